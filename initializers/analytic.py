@@ -1,0 +1,326 @@
+"""The analytical initializer: reflected P3P per image, triplets, spectral clustering.
+
+Algorithm 1 of Hesch et al., made to scale:
+
+1. every image with >= 3 known points gives up to 4 candidates ``{A, b}`` (eq. 9-12);
+2. *bootstrap*: a bounded random set of triplets, each solved for all of its up to 64 P3P
+   combinations (eq. 13-16), keeping the combination of least reprojection error; the
+   solutions are clustered (eq. 17) and the largest cluster averaged;
+3. every image's P3P ambiguity is settled against that estimate, which also gives its
+   mirror normal;
+4. *refinement*: with the normals known, triplets are chosen whose normals span the most
+   volume (the paper's failure mode is ill-conditioned triplets), each image in a bounded
+   number of them; they are solved, clustered again, and the largest cluster fused by
+   Appendix 1 and by information (eq. 17's covariances) weighting;
+5. the final estimate settles each image's ambiguity once more and gives its mirror.
+
+Cost: O(N) for steps 1, 3, 5, and a bounded O(K^2) (K <= ``max_triplets``) for clustering,
+independent of N once N is large.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from itertools import combinations
+from typing import Any
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+from initializers.clustering import largest_cluster, mahalanobis_distances
+from initializers.reflected_pnp import reflected_candidates
+from initializers.rotations import average_rotations, so3_exp, so3_log
+from initializers.triplets import refine_triplets, reflect_project, solve_triplets
+from mirror_factors.errors import DegenerateGeometryError
+from mirror_factors.geometry import plane_from_normal_distance
+from mirror_factors.observations import ObservationSet
+
+FloatArray = NDArray[np.float64]
+_MIN_CONDITIONING = 1e-3  # sine below which a triplet's normals are taken as coplanar
+_WARN_SPREAD_DEG = 3.0
+
+
+@dataclass
+class AnalyticSolution:
+    """cam_from_base, one mirror per input image (None where rejected), diagnostics."""
+
+    cam_from_base: gtsam.Pose3
+    mirrors: list[gtsam.OrientedPlane3 | None]
+    covariance: FloatArray
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+
+@dataclass
+class _Images:
+    """Usable images in padded arrays. U images, up to 4 candidates, up to P points each."""
+
+    index: NDArray[np.intp]  # (U,) position in the input
+    A: FloatArray  # (U, 4, 3, 3)
+    b: FloatArray  # (U, 4, 3)
+    n_cand: NDArray[np.intp]  # (U,)
+    points: FloatArray  # (U, P, 3) known base points, padded
+    xy: FloatArray  # (U, P, 2) normalised measurements, padded
+    mask: NDArray[np.bool_]  # (U, P)
+    probe: NDArray[np.intp]  # (U, 3) indices of 3 well-spread points into the padded axis
+
+    def probe_points(self, rows: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
+        sel = self.probe[rows]
+        return (np.take_along_axis(self.points[rows], sel[..., None], axis=-2),
+                np.take_along_axis(self.xy[rows], sel[..., None], axis=-2))
+
+
+def _non_collinear(points: FloatArray, probe: NDArray[np.intp], tol: float = 1e-9) -> bool:
+    """Whether the probe triangle of ``points`` (k, 3) has an area above ``tol`` * scale^2."""
+    a, b, c = points[probe]
+    area = np.linalg.norm(np.cross(b - a, c - a))
+    scale = max(np.linalg.norm(b - a), np.linalg.norm(c - a), 1e-300)
+    return bool(area > tol * scale**2)
+
+
+def _probe(points: FloatArray) -> NDArray[np.intp]:
+    """Three well-spread points: first, farthest from it, farthest from their line."""
+    if len(points) == 3:
+        return np.arange(3)
+    i0 = 0
+    i1 = int(np.argmax(np.linalg.norm(points - points[i0], axis=1)))
+    u = points[i1] - points[i0]
+    i2 = int(np.argmax(np.linalg.norm(np.cross(points - points[i0], u), axis=1)))
+    return np.array([i0, i1, i2])
+
+
+def _prepare(obs: ObservationSet, warnings: list[str]) -> tuple[_Images, list[str]]:
+    known = {k: v for k, v in obs.points_in_base.items() if v is not None}
+    known_pts = np.array(list(known.values())).reshape(-1, 3)
+    if len(known) < 3 or not _non_collinear(known_pts, _probe(known_pts)):
+        raise DegenerateGeometryError(
+            "need at least 3 non-collinear points known in the base frame, have "
+            f"{len(known)}" + ("" if len(known) < 3 else " (collinear)"))
+    reasons: list[str] = [""] * len(obs.images)
+    rows, A, b, nc, pts, xys = [], [], [], [], [], []
+    all_px = [img.pixels for img in obs.images]
+    offsets = np.cumsum([0] + [len(p) for p in all_px])
+    normalized = obs.camera.normalized_from_pixels(np.concatenate(all_px)) if offsets[-1] else None
+    for j, img in enumerate(obs.images):
+        sel = [i for i, pid in enumerate(img.point_ids) if pid in known]
+        if len(sel) < 3:
+            reasons[j] = f"sees {len(sel)} known point(s), needs 3"
+            continue
+        p = np.array([known[img.point_ids[i]] for i in sel])
+        if not _non_collinear(p, _probe(p)):
+            reasons[j] = "its known points are collinear"
+            continue
+        xy = normalized[offsets[j] + np.array(sel)]
+        if not np.all(np.isfinite(xy)):
+            reasons[j] = "undistortion failed for some of its pixels"
+            continue
+        cand = reflected_candidates(p, xy)
+        if len(cand) == 0:
+            reasons[j] = "no P3P/PnP solution"
+            continue
+        rows.append(j)
+        k = min(len(cand), 4)
+        Aj = np.tile(np.eye(3), (4, 1, 1))
+        bj = np.zeros((4, 3))
+        Aj[:k], bj[:k] = cand.A[:k], cand.b[:k]
+        A.append(Aj)
+        b.append(bj)
+        nc.append(k)
+        pts.append(p)
+        xys.append(xy)
+    if len(rows) < 3:
+        raise DegenerateGeometryError(
+            f"need at least 3 usable images, have {len(rows)}"
+            + "".join(f"; {obs.images[j].name}: {r}" for j, r in enumerate(reasons) if r)[:300])
+    P = max(len(p) for p in pts)
+    U = len(rows)
+    points = np.zeros((U, P, 3))
+    xy = np.zeros((U, P, 2))
+    mask = np.zeros((U, P), dtype=bool)
+    probe = np.zeros((U, 3), dtype=np.intp)
+    for u, (p, q) in enumerate(zip(pts, xys, strict=True)):
+        points[u, : len(p)], xy[u, : len(p)], mask[u, : len(p)] = p, q, True
+        probe[u] = _probe(p)
+    return _Images(np.array(rows), np.array(A), np.array(b), np.array(nc), points, xy, mask,
+                   probe), reasons
+
+
+def _random_triplets(U: int, K: int, rng: np.random.Generator) -> NDArray[np.intp]:
+    """Up to K distinct sorted triplets of range(U), all of them when there are few."""
+    if math.comb(U, 3) <= K:
+        return np.array(list(combinations(range(U), 3)), dtype=np.intp)
+    T = np.sort(rng.integers(0, U, size=(2 * K + 16, 3)), axis=1)
+    T = np.unique(T[(T[:, 0] != T[:, 1]) & (T[:, 1] != T[:, 2])], axis=0)
+    return T[rng.permutation(len(T))[:K]]
+
+
+def _reprojection_cost(R, t, n, d, points, xy, mask) -> FloatArray:
+    """Sum of squared normalised residuals over (..., P) points; inf where not physical."""
+    pred, z = reflect_project(R, t, n, d, points)
+    p_c = np.einsum("...ij,...pj->...pi", R, points) + t[..., None, :]
+    s = np.einsum("...pi,...i->...p", p_c, n) - d[..., None]
+    bad = ((z <= 0) | (s >= 0)) & mask
+    r2 = np.where(mask, ((pred - xy) ** 2).sum(-1), 0.0)
+    return np.where(bad.any(-1), np.inf, r2.sum(-1))
+
+
+def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
+                        combos: NDArray[np.intp] | None) -> dict[str, FloatArray]:
+    """Solve triplets (K, 3); with ``combos`` None try all 64 P3P combinations and keep the
+    one of least reprojection error, otherwise use candidate ``combos`` (K, 3)."""
+    K = len(triplets)
+    if combos is None:
+        grid = np.array(np.meshgrid(range(4), range(4), range(4), indexing="ij"))
+        grid = grid.reshape(3, -1).T  # (64, 3)
+        tri = np.repeat(triplets[:, None, :], 64, axis=1)  # (K, 64, 3)
+        cand = np.broadcast_to(grid, (K, 64, 3))
+    else:
+        tri, cand = triplets[:, None, :], combos[:, None, :]
+    valid = (cand < images.n_cand[tri]).all(-1)
+    shape = tri.shape[:2]
+    tri_f, cand_f = tri.reshape(-1, 3), cand.reshape(-1, 3)
+    sol = solve_triplets(images.A[tri_f, cand_f], images.b[tri_f, cand_f])
+    pts, xy = images.probe_points(tri_f)
+    cost = _reprojection_cost(sol["R"][:, None], sol["t"][:, None], sol["n"], sol["d"],
+                              pts, xy, np.ones(pts.shape[:-1], dtype=bool)).sum(-1)
+    cost = np.where(valid.reshape(-1) & (sol["conditioning"] > _MIN_CONDITIONING)
+                    & np.isfinite(cost), cost, np.inf).reshape(shape)
+    best = np.argmin(cost, axis=1)
+    flat = np.arange(K) * shape[1] + best
+    out = {k: v[flat] for k, v in sol.items()}
+    out["cost"] = cost[np.arange(K), best]
+    out["candidates"] = cand[np.arange(K), best]
+    return out
+
+
+def _fuse(R: FloatArray, t: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                                   FloatArray]:
+    """Appendix-1 rotation average, then one information-weighted step in the tangent."""
+    rot_sigma = np.sqrt(np.maximum(np.trace(cov[:, :3, :3], axis1=1, axis2=2), 1e-30))
+    R0 = average_rotations(R, weights=1.0 / rot_sigma)
+    t0 = t.mean(axis=0)
+    info = np.linalg.pinv(cov, hermitian=True)
+    delta = np.concatenate([so3_log(R @ R0.T), t - t0], axis=-1)
+    total = info.sum(axis=0)
+    cov_fused = np.linalg.pinv(total, hermitian=True)
+    step = cov_fused @ np.einsum("kij,kj->i", info, delta)
+    return so3_exp(step[:3]) @ R0, t0 + step[3:], cov_fused
+
+
+def _resolve_images(images: _Images, R: FloatArray, t: FloatArray) -> dict[str, FloatArray]:
+    """Each image's candidate that best fits cam_from_base (R, t), with its mirror.
+
+    From eq. (11)-(12): ``A R^T = I - 2 n n^T`` gives n (eigenvector of eigenvalue -1 of its
+    symmetric part) and ``n . (b + t) = 2 d``.
+    """
+    Mh = images.A @ R.T  # (U, 4, 3, 3)
+    _, vecs = np.linalg.eigh(0.5 * (Mh + np.swapaxes(Mh, -1, -2)))
+    n = vecs[..., :, 0]
+    d = 0.5 * np.einsum("uki,uki->uk", n, images.b + t)
+    sign = np.where(d < 0, -1.0, 1.0)
+    n, d = n * sign[..., None], d * sign
+    cost = _reprojection_cost(R, t, n, d, images.points[:, None], images.xy[:, None],
+                              images.mask[:, None])
+    cost = np.where(np.arange(4) < images.n_cand[:, None], cost, np.inf)
+    best = np.argmin(cost, axis=1)
+    rows = np.arange(len(best))
+    npts = images.mask.sum(axis=1)
+    return {"candidate": best, "n": n[rows, best], "d": d[rows, best],
+            "rms": np.sqrt(cost[rows, best] / np.maximum(npts, 1))}
+
+
+def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
+                      pool: int = 20000) -> NDArray[np.intp]:
+    """Up to K triplets whose normals span the most volume, each image in few of them."""
+    U = len(normals)
+    T = _random_triplets(U, pool, rng)
+    score = np.abs(np.linalg.det(normals[T]))
+    order = np.argsort(-score)
+    cap = max(3, int(math.ceil(3 * K / U)) + 1)
+    used = np.zeros(U, dtype=int)
+    chosen = []
+    for idx in order:
+        if score[idx] <= 0:
+            break
+        tri = T[idx]
+        if (used[tri] < cap).all():
+            chosen.append(idx)
+            used[tri] += 1
+            if len(chosen) == K:
+                break
+    return T[np.array(chosen, dtype=np.intp)]
+
+
+def _cluster_and_fuse(sol: dict[str, FloatArray], images: _Images, triplets, sigma_n: float,
+                      rng: np.random.Generator):
+    ok = np.isfinite(sol["cost"])
+    if not ok.any():
+        raise DegenerateGeometryError(
+            "no triplet of images gives a solution: the mirror normals do not span two "
+            "rotation axes (rotate the mirror about two different axes)")
+    pts, xy = images.probe_points(triplets[ok])
+    sol = refine_triplets({k: sol[k][ok] for k in ("R", "t", "n", "d")}, pts, xy)
+    R, t = sol["R"], sol["t"]
+    cov = np.linalg.pinv(sol["info"] / sigma_n**2, hermitian=True)
+    members = largest_cluster(mahalanobis_distances(R, t, cov), rng)
+    R_f, t_f, cov_f = _fuse(R[members], t[members], cov[members])
+    return R_f, t_f, cov_f, int(ok.sum()), len(members)
+
+
+def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 300,
+                      bootstrap_triplets: int = 120) -> AnalyticSolution:
+    """Camera-to-base transform and every mirror, from no initial guess.
+
+    Raises :class:`DegenerateGeometryError` when fewer than 3 non-collinear known points,
+    fewer than 3 usable images, or mirror normals that do not span two rotation axes; puts
+    a warning in the result where the geometry is only ill-conditioned.
+    """
+    rng = np.random.default_rng(seed)
+    warnings: list[str] = []
+    images, reasons = _prepare(obs, warnings)
+    U = len(images.index)
+    fx, fy = obs.camera.focal_lengths
+    focal = 0.5 * (fx + fy)
+    sigma_n = obs.pixel_sigma / focal
+
+    boot = _random_triplets(U, bootstrap_triplets, rng)
+    sol = _solve_combinations(images, boot, None)
+    R0, t0, _, tried0, _ = _cluster_and_fuse(sol, images, boot, sigma_n, rng)
+    res = _resolve_images(images, R0, t0)
+
+    tried, cluster = tried0, 0
+    R, t, cov = R0, t0, np.full((6, 6), np.nan)
+    if U >= 3:
+        trip = _well_conditioned(res["n"], max_triplets, rng)
+        if len(trip):
+            sol2 = _solve_combinations(images, trip, res["candidate"][trip])
+            R, t, cov, tried2, cluster = _cluster_and_fuse(sol2, images, trip, sigma_n, rng)
+            tried += tried2
+    res = _resolve_images(images, R, t)
+
+    normals = res["n"]
+    spread = np.linalg.svd(normals, compute_uv=False)[-1] / math.sqrt(U)
+    spread_deg = float(np.degrees(np.arcsin(min(1.0, spread))))
+    if spread_deg < _WARN_SPREAD_DEG:
+        warnings.append(f"near-degenerate mirror motion: the mirror normals leave their "
+                        f"common plane by only {spread_deg:.2f} deg (rms); rotate the mirror "
+                        "about two axes")
+    if U < 10:
+        warnings.append(f"few images: {U} usable")
+    mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
+    residual_px: list[float | None] = [None] * len(obs.images)
+    for u, j in enumerate(images.index):
+        mirrors[j] = plane_from_normal_distance(res["n"][u], float(res["d"][u]))
+        residual_px[j] = float(res["rms"][u] * focal)
+    pose = gtsam.Pose3(gtsam.Rot3(R), t)
+    diagnostics = {
+        "usable_images": U,
+        "triplets_tried": int(tried),
+        "cluster_size": int(cluster),
+        "mirror_spread_deg": spread_deg,
+        "per_image_residual_px": residual_px,
+        "rejected": {obs.images[j].name: r for j, r in enumerate(reasons) if r},
+    }
+    return AnalyticSolution(pose, mirrors, cov, diagnostics, warnings)

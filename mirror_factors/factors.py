@@ -1,0 +1,242 @@
+"""GTSAM factors for pixels of base-frame points seen through a planar mirror.
+
+Measurement model (Hesch et al., eq. 3-6), for a point ``point_in_base`` (3,):
+
+    p_C  = R p_B + t                          cam_from_base: gtsam.Pose3
+    p'   = p_C - 2 (m . p_C + delta) m         mirror_in_cam: gtsam.OrientedPlane3 (m, delta)
+    z    = K(p'_xy / p'_z)                     calibration.uncalibrate (Cal3_S2, Cal3DS2, ...)
+
+The error is ``z - measured`` in pixels (GTSAM's prediction - measurement). Jacobians are
+analytic, on each variable's manifold: Pose3 ``[w; v]`` (retract ``T * Exp(xi)``),
+OrientedPlane3 ``[Unit3 tangent (2); delta]``, Point3. The calibration's own ``Dp`` is used.
+
+Invalid configurations are never silent NaNs. A point whose reflection lies behind the camera
+(``p'_z <= 1e-9``, in the units of the points) or that lies behind the mirror (on the side
+away from the camera) is handled as GTSAM's ``GenericProjectionFactor`` does with
+``throwCheirality=False``: its two residuals are the constant ``2 fx`` and its Jacobian rows
+are zero. With ``throw_cheirality=True`` a :class:`CheiralityError` is raised instead.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mirror_factors.cameras import Calibration
+
+FloatArray = NDArray[np.float64]
+_MIN_DEPTH = 1e-9
+
+
+class CheiralityError(RuntimeError):
+    """A point is behind the camera or behind the mirror (``throw_cheirality=True``)."""
+
+
+class _BatchProjector:
+    """``calibration.uncalibrate`` over (N, 2) intrinsic coordinates, with ``Dp`` (N, 2, 2)."""
+
+    def __init__(self, calibration: Calibration) -> None:
+        self.calibration = calibration
+        self.fx = float(calibration.fx())
+        self._linear = isinstance(calibration, gtsam.Cal3_S2)
+        if self._linear:
+            Dp = np.zeros((2, 2), order="F")
+            c = calibration.uncalibrate(np.zeros(2), None, Dp)
+            self._Dp = np.array(Dp)
+            self._c = np.asarray(c, dtype=float)
+
+    def __call__(self, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Pixels (N, 2) and ``Dp``: (2, 2) for a linear calibration, else (N, 2, 2)."""
+        n = xy.shape[0]
+        if self._linear:
+            return xy @ self._Dp.T + self._c, self._Dp
+        uv = np.empty((n, 2))
+        Dp_all = np.empty((n, 2, 2))
+        Dp = np.zeros((2, 2), order="F")
+        for i in range(n):
+            uv[i] = self.calibration.uncalibrate(xy[i], None, Dp)
+            Dp_all[i] = Dp
+        return uv, Dp_all
+
+
+def reflected_projection(
+    cam_from_base: FloatArray,
+    plane: FloatArray,
+    points_in_base: FloatArray,
+    project: _BatchProjector,
+    basis: FloatArray | None = None,
+) -> tuple[FloatArray, NDArray[np.bool_], dict[str, FloatArray]]:
+    """Pixels (N, 2) of points (N, 3) through the mirror, a validity mask (N,) and Jacobians.
+
+    Invalid points (behind the camera or the mirror) get NaN pixels and zero Jacobian rows.
+
+    ``cam_from_base`` is the 4x4 matrix, ``plane`` the coefficients ``(m, delta)`` (4,) of
+    ``m . x + delta = 0``. When ``basis`` (3, 2), the Unit3 tangent basis of ``m``, is given,
+    the Jacobians ``pose`` (N, 2, 6), ``plane`` (N, 2, 3) and ``point`` (N, 2, 3) are returned.
+    """
+    R, t = cam_from_base[:3, :3], cam_from_base[:3, 3]
+    m, delta = plane[:3], plane[3]
+    p_c = points_in_base @ R.T + t
+    s = p_c @ m + delta  # signed distance to the mirror, > 0 on the camera's side
+    p_r = p_c - 2.0 * s[:, None] * m  # eq. (4)
+    z = p_r[:, 2]
+    valid = (z > _MIN_DEPTH) & (s * delta > 0.0)
+    z_safe = np.where(valid, z, 1.0)
+    xy = p_r[:, :2] / z_safe[:, None]
+    xy[~valid] = 0.0
+    uv, Dp = project(xy)
+    uv[~valid] = np.nan
+    if basis is None:
+        return uv, valid, {}
+    inv_z = np.where(valid, 1.0 / z_safe, 0.0)  # zero rows for invalid points
+    D_proj = np.zeros((len(z), 2, 3))
+    D_proj[:, 0, 0] = inv_z
+    D_proj[:, 1, 1] = inv_z
+    D_proj[:, :, 2] = -xy * inv_z[:, None]
+    D_r = Dp @ D_proj  # d uv / d p'            (N, 2, 3)
+    D_rm = D_r @ m  # (N, 2)
+    D_c = D_r - 2.0 * D_rm[:, :, None] * m  # d uv / d p_C = D_r (I - 2 m m^T)
+    G = D_c @ R  # d uv / d p_B and d uv / d v
+    H_pose = np.empty((len(z), 2, 6))
+    # d p_C / d w = -R [p_B]x, and g (-[p]x) = (p x g)^T for a row vector g.
+    px, py, pz = (points_in_base[:, i, None] for i in range(3))
+    gx, gy, gz = G[:, :, 0], G[:, :, 1], G[:, :, 2]
+    H_pose[:, :, 0] = py * gz - pz * gy
+    H_pose[:, :, 1] = pz * gx - px * gz
+    H_pose[:, :, 2] = px * gy - py * gx
+    H_pose[:, :, 3:] = G
+    # d p' / d m = -2 (s I + m p_C^T); d p' / d delta = -2 m; d m / d tangent = basis.
+    D_m = -2.0 * (s[:, None, None] * D_r + D_rm[:, :, None] * p_c[:, None, :])
+    H_plane = np.empty((len(z), 2, 3))
+    H_plane[:, :, :2] = D_m @ basis
+    H_plane[:, :, 2] = -2.0 * D_rm
+    return uv, valid, {"pose": H_pose, "plane": H_plane, "point": G}
+
+
+def _as_points(points: ArrayLike, name: str) -> FloatArray:
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} must be finite points of shape (N, 3), got {p.shape}")
+    return np.ascontiguousarray(p)
+
+
+def _as_pixels(measured: ArrayLike, n: int) -> FloatArray:
+    z = np.asarray(measured, dtype=float).reshape(-1, 2) if np.size(measured) else None
+    if z is None or z.shape != (n, 2) or not np.all(np.isfinite(z)):
+        raise ValueError(f"measured must be {n} finite pixel pairs, got {np.shape(measured)}")
+    return z
+
+
+def _check_noise(noise_model: gtsam.noiseModel.Base, dim: int) -> None:
+    if noise_model.dim() != dim:
+        raise ValueError(f"noise model has dimension {noise_model.dim()}, factor needs {dim}")
+
+
+class _MirrorFactor(gtsam.CustomFactor):
+    """Shared evaluation for the three public factors."""
+
+    def _setup(self, measured: FloatArray, points: FloatArray, calibration: Calibration,
+               throw_cheirality: bool) -> None:
+        self._measured = measured
+        self._points = points
+        self._calibration = calibration
+        self._project = _BatchProjector(calibration)
+        self._throw = throw_cheirality
+
+    def measured(self) -> FloatArray:
+        """The measured pixels, (2,) for one point or (N, 2) for an image."""
+        return self._measured.copy()
+
+    def calibration(self) -> Calibration:
+        return self._calibration
+
+    def _evaluate(self, values: gtsam.Values, jacobians: gtsam.JacobianVector | None,
+                  points: FloatArray, with_point: bool) -> FloatArray:
+        keys = self.keys()
+        T = values.atPose3(keys[0]).matrix()
+        plane = values.atOrientedPlane3(keys[1])
+        basis = plane.normal().basis() if jacobians is not None else None
+        uv, valid, H = reflected_projection(T, plane.planeCoefficients(), points,
+                                            self._project, basis)
+        if self._throw and not valid.all():
+            raise CheiralityError(f"point(s) {np.flatnonzero(~valid).tolist()} behind the "
+                                  "camera or the mirror")
+        error = uv - self._measured.reshape(-1, 2)
+        error[~valid] = 2.0 * self._project.fx
+        if jacobians is not None:
+            jacobians[0] = H["pose"].reshape(-1, 6)
+            jacobians[1] = H["plane"].reshape(-1, 3)
+            if with_point:
+                jacobians[2] = H["point"].reshape(-1, 3)
+        return error.reshape(-1)
+
+
+class MirrorProjectionFactor(_MirrorFactor):
+    """One pixel of a known base-frame point seen through the mirror of one image.
+
+    Keys: ``cam_from_base_key`` (gtsam.Pose3, maps base to camera coordinates) and
+    ``mirror_key`` (gtsam.OrientedPlane3, the mirror in the camera frame). ``measured`` (2,)
+    raw pixel; ``noise_model`` of dimension 2 (robust models welcome); ``point_in_base`` (3,).
+    """
+
+    def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
+                 cam_from_base_key: int, mirror_key: int, point_in_base: ArrayLike,
+                 calibration: Calibration, throw_cheirality: bool = False) -> None:
+        _check_noise(noise_model, 2)
+        self._setup(_as_pixels(measured, 1)[0], _as_points(point_in_base, "point_in_base"),
+                    calibration, throw_cheirality)
+        super().__init__(noise_model, [cam_from_base_key, mirror_key], self._error)
+
+    def point_in_base(self) -> FloatArray:
+        return self._points[0].copy()
+
+    def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
+               jacobians: gtsam.JacobianVector | None) -> FloatArray:
+        return self._evaluate(values, jacobians, self._points, with_point=False)
+
+
+class MirrorImageFactor(_MirrorFactor):
+    """All pixels of one image (one mirror) in one factor: one Python call per linearisation.
+
+    ``measured`` (N, 2) and ``points_in_base`` (N, 3) in the same order; ``noise_model`` of
+    dimension 2N, residuals ordered ``[u_1, v_1, u_2, v_2, ...]`` (a diagonal model lets each
+    point carry its own weight). Keys as :class:`MirrorProjectionFactor`. Equivalent to N
+    of those factors sharing a Gaussian noise model, and about N times cheaper to evaluate.
+    """
+
+    def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
+                 cam_from_base_key: int, mirror_key: int, points_in_base: ArrayLike,
+                 calibration: Calibration, throw_cheirality: bool = False) -> None:
+        points = _as_points(points_in_base, "points_in_base")
+        _check_noise(noise_model, 2 * len(points))
+        self._setup(_as_pixels(measured, len(points)), points, calibration, throw_cheirality)
+        super().__init__(noise_model, [cam_from_base_key, mirror_key], self._error)
+
+    def points_in_base(self) -> FloatArray:
+        return self._points.copy()
+
+    def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
+               jacobians: gtsam.JacobianVector | None) -> FloatArray:
+        return self._evaluate(values, jacobians, self._points, with_point=False)
+
+
+class MirrorLandmarkFactor(_MirrorFactor):
+    """One pixel of an *unknown* base-frame point (a ``gtsam.Point3`` variable).
+
+    Keys: ``cam_from_base_key`` (Pose3), ``mirror_key`` (OrientedPlane3), ``point_key``
+    (Point3 in the base frame). Used to reconstruct body points (paper, Appendix 2).
+    """
+
+    def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
+                 cam_from_base_key: int, mirror_key: int, point_key: int,
+                 calibration: Calibration, throw_cheirality: bool = False) -> None:
+        _check_noise(noise_model, 2)
+        self._setup(_as_pixels(measured, 1)[0], np.zeros((1, 3)), calibration,
+                    throw_cheirality)
+        super().__init__(noise_model, [cam_from_base_key, mirror_key, point_key], self._error)
+
+    def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
+               jacobians: gtsam.JacobianVector | None) -> FloatArray:
+        point = values.atPoint3(self.keys()[2]).reshape(1, 3)
+        return self._evaluate(values, jacobians, point, with_point=True)

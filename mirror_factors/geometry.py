@@ -1,0 +1,109 @@
+"""Planar-mirror geometry of Hesch et al., eq. (1)-(6), as vectorised numpy functions.
+
+Two plane conventions meet here:
+
+* the paper's (and the result file's): ``{x : normal . x = distance}`` in the camera frame
+  {C}, ``normal`` a unit vector pointing from the camera towards the mirror, ``distance > 0``;
+* GTSAM's ``OrientedPlane3``: ``{x : m . x + delta = 0}``. A mirror in front of the camera is
+  stored with ``m = -normal`` (pointing from the mirror back towards the camera) and
+  ``delta = distance > 0``, so that the camera centre lies on the positive side.
+
+The reflection itself does not depend on the orientation of the plane:
+``p' = p - 2 (m . p + delta) m = (I - 2 n n^T) p + 2 d n`` (eq. 4).
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def reflection_matrix(normal: ArrayLike) -> FloatArray:
+    """``I - 2 n n^T`` for a unit normal ``n`` (3,), or a stack (..., 3) -> (..., 3, 3)."""
+    n = np.asarray(normal, dtype=float)
+    return np.eye(3) - 2.0 * n[..., :, None] * n[..., None, :]
+
+
+def mirror_matrix(normal: ArrayLike, distance: float) -> FloatArray:
+    """The 4x4 homogeneous reflection of eq. (5) for the plane ``{x : n . x = d}``."""
+    n = np.asarray(normal, dtype=float)
+    T = np.eye(4)
+    T[:3, :3] = reflection_matrix(n)
+    T[:3, 3] = 2.0 * distance * n
+    return T
+
+
+def reflect_points(points: ArrayLike, normal: ArrayLike, distance: float) -> FloatArray:
+    """Reflect points (N, 3) about ``{x : n . x = d}`` (eq. 4); returns (N, 3)."""
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    n = np.asarray(normal, dtype=float)
+    signed = distance - p @ n  # d_p of eq. (2)
+    return p + 2.0 * signed[:, None] * n
+
+
+def transform_points(cam_from_base: gtsam.Pose3, points_in_base: ArrayLike) -> FloatArray:
+    """``p_C = R p_B + t`` (eq. 3) for points (N, 3) in the base frame; returns (N, 3)."""
+    T = cam_from_base.matrix()
+    p = np.atleast_2d(np.asarray(points_in_base, dtype=float))
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def plane_from_normal_distance(normal: ArrayLike, distance: float) -> gtsam.OrientedPlane3:
+    """GTSAM plane for the paper's ``{x : normal . x = distance}``, camera on its + side.
+
+    ``normal`` need not be unit length; a negative distance flips the orientation so that the
+    returned plane always has ``distance() > 0`` (the camera-facing convention above).
+    """
+    n = np.asarray(normal, dtype=float)
+    norm = float(np.linalg.norm(n))
+    if not np.isfinite(norm) or norm == 0.0 or not np.isfinite(distance):
+        raise ValueError(f"invalid mirror plane: normal={n.tolist()}, distance={distance}")
+    n = n / norm
+    d = float(distance) / norm
+    if d < 0.0:
+        n, d = -n, -d
+    return gtsam.OrientedPlane3(gtsam.Unit3(-n), d)
+
+
+def normal_distance_from_plane(plane: gtsam.OrientedPlane3) -> tuple[FloatArray, float]:
+    """Inverse of :func:`plane_from_normal_distance`: ``(normal (3,), distance >= 0)``."""
+    m = plane.normal().point3()
+    delta = float(plane.distance())
+    if delta < 0.0:
+        return m, -delta
+    return -m, delta
+
+
+def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
+    """Angle in degrees of the relative rotation ``R_a R_b^T``."""
+    Q = np.asarray(R_a) @ np.asarray(R_b).T
+    c = np.clip((np.trace(Q) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.degrees(np.arccos(c)))
+
+
+def pose_error(estimate: gtsam.Pose3, truth: gtsam.Pose3) -> FloatArray:
+    """Error ``[d_theta; d_t]`` (6,) with ``R_true = Exp(d_theta) R`` and ``t_true = t + d_t``.
+
+    Both parts are in the camera frame, rotation in radians first: the convention of the
+    result file's covariance.
+    """
+    R = estimate.rotation().matrix()
+    d_theta = gtsam.Rot3.Logmap(gtsam.Rot3(truth.rotation().matrix() @ R.T))
+    d_t = truth.translation() - estimate.translation()
+    return np.concatenate([d_theta, d_t])
+
+
+def tangent_to_camera_frame(cam_from_base: gtsam.Pose3) -> FloatArray:
+    """Jacobian (6, 6) from GTSAM's Pose3 tangent ``[w; v]`` to ``[d_theta; d_t]`` above.
+
+    GTSAM retracts on the right: ``R' = R Exp(w) = Exp(R w) R`` and ``t' = t + R v`` to first
+    order, so ``d_theta = R w`` and ``d_t = R v``.
+    """
+    R = cam_from_base.rotation().matrix()
+    J = np.zeros((6, 6))
+    J[:3, :3] = R
+    J[3:, 3:] = R
+    return J

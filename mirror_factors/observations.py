@@ -1,0 +1,121 @@
+"""The observation file: intrinsics, base-frame points, and the pixels of every image.
+
+```json
+{"camera": {"model": "OPENCV", "width": 1024, "height": 768, "params": [...]},
+ "points": {"P1": [0, 0, 0], "U1": null},
+ "pixel_sigma": 1.0,
+ "images": [{"name": "frame_0001", "observations": {"P1": [u, v], "U1": [u, v]}}]}
+```
+
+``points`` are base-frame coordinates in any unit; ``null`` marks a point unknown in the base
+frame. Pixels are raw (distorted) image coordinates. Every error names where it is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mirror_factors.cameras import Camera
+from mirror_factors.errors import InputError
+
+
+@dataclass
+class ImageObservations:
+    """The pixels of one image: ``point_ids`` (k,) and raw ``pixels`` (k, 2)."""
+
+    name: str
+    point_ids: list[str]
+    pixels: NDArray[np.float64]
+
+
+@dataclass
+class ObservationSet:
+    camera: Camera
+    points_in_base: dict[str, NDArray[np.float64] | None]
+    pixel_sigma: float
+    images: list[ImageObservations]
+
+    @property
+    def known_ids(self) -> list[str]:
+        return [k for k, v in self.points_in_base.items() if v is not None]
+
+    @property
+    def unknown_ids(self) -> list[str]:
+        return [k for k, v in self.points_in_base.items() if v is None]
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _vector(v: Any, n: int, where: str) -> NDArray[np.float64]:
+    if not isinstance(v, list) or len(v) != n or not all(_number(x) for x in v):
+        raise InputError(f"{where}: expected {n} finite numbers, got {json.dumps(v)[:60]}")
+    return np.array(v, dtype=float)
+
+
+def parse_observations(data: Any, source: str = "observations") -> ObservationSet:
+    """Validate a decoded observation file; raises :class:`InputError` naming the place."""
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: the top level must be a JSON object")
+    for key in ("camera", "points", "images"):
+        if key not in data:
+            raise InputError(f"{source}: missing field '{key}'")
+    camera = Camera.from_dict(data["camera"], where=f"{source}: camera")
+    if not isinstance(data["points"], dict) or not data["points"]:
+        raise InputError(f"{source}: points: expected a non-empty object of id -> [x, y, z]")
+    points: dict[str, NDArray[np.float64] | None] = {}
+    for pid, xyz in data["points"].items():
+        points[pid] = None if xyz is None else _vector(xyz, 3, f"{source}: points.{pid}")
+    sigma = data.get("pixel_sigma", 1.0)
+    if not _number(sigma) or sigma <= 0:
+        raise InputError(f"{source}: pixel_sigma must be a positive number, got {sigma!r}")
+    if not isinstance(data["images"], list):
+        raise InputError(f"{source}: images: expected a list")
+    images: list[ImageObservations] = []
+    seen: set[str] = set()
+    for j, img in enumerate(data["images"]):
+        where = f"{source}: images[{j}]"
+        if not isinstance(img, dict) or not isinstance(img.get("name"), str):
+            raise InputError(f"{where}: expected an object with a string 'name'")
+        name = img["name"]
+        where = f"{source}: image '{name}'"
+        if name in seen:
+            raise InputError(f"{where}: duplicate image name")
+        seen.add(name)
+        obs = img.get("observations")
+        if not isinstance(obs, dict):
+            raise InputError(f"{where}: observations: expected an object of id -> [u, v]")
+        ids, pix = [], []
+        for pid, uv in obs.items():
+            if pid not in points:
+                raise InputError(f"{where}: observes unknown point id '{pid}'")
+            pix.append(_vector(uv, 2, f"{where}: observations.{pid}"))
+            ids.append(pid)
+        images.append(ImageObservations(name, ids, np.array(pix).reshape(-1, 2)))
+    if not images:
+        raise InputError(f"{source}: images: the list is empty")
+    return ObservationSet(camera, points, float(sigma), images)
+
+
+def load_observations(path: str | Path) -> ObservationSet:
+    """Read and validate an observation file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: cannot read ({e})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}:{e.lineno}:{e.colno}: invalid JSON ({e.msg})") from None
+    return parse_observations(data, source=str(path))

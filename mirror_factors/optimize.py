@@ -1,0 +1,59 @@
+"""Levenberg-Marquardt driven from Python over GTSAM's own linearise / solve / retract.
+
+Why not ``gtsam.LevenbergMarquardtOptimizer``: it works with these factors, but inside it
+every Python factor callback receives the optimizer's internal ``Values``, which the bindings
+copy on each call (the argument is not a Python-owned object), so one iteration costs
+O(factors x variables): 0.4 s per iteration at 1000 images, 1.5 s at 2000. Here the Values
+are Python-owned, nothing is copied, and an iteration is linear in the number of images.
+The linear algebra (elimination, ordering) is still GTSAM's.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+
+
+def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
+            lam: float) -> gtsam.GaussianFactorGraph:
+    damped = linear.clone()
+    for key, dim in dims.items():
+        damped.add(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
+                                        gtsam.noiseModel.Unit.Create(dim)))
+    return damped
+
+
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                        max_iterations: int = 100, relative_tol: float = 1e-10,
+                        absolute_tol: float = 1e-12, lambda_initial: float = 1e-5,
+                        lambda_max: float = 1e10) -> tuple[gtsam.Values, int]:
+    """Minimise ``graph.error``; returns the values and the number of accepted steps.
+
+    Damping ``lambda * I`` on every variable's tangent (GTSAM's default, non-diagonal
+    damping), lambda divided by 10 after an accepted step and multiplied by 10 after a
+    rejected one. Stops on relative or absolute decrease below the tolerances.
+    """
+    error = graph.error(values)
+    dims = {int(key): int(dim) for key, dim in values.dims().items()}
+    lam = lambda_initial
+    iterations = 0
+    for _ in range(max_iterations):
+        linear = graph.linearize(values)
+        accepted = False
+        while lam <= lambda_max:
+            delta = _damped(linear, dims, lam).optimize()
+            candidate = values.retract(delta)
+            new_error = graph.error(candidate)
+            if np.isfinite(new_error) and new_error <= error:
+                accepted = True
+                break
+            lam *= 10.0
+        if not accepted:
+            break
+        decrease = error - new_error
+        values, error = candidate, new_error
+        iterations += 1
+        lam = max(lam / 10.0, 1e-12)
+        if error <= absolute_tol or decrease <= relative_tol * max(error, 1e-300):
+            break
+    return values, iterations

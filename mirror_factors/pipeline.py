@@ -1,0 +1,321 @@
+"""Standalone calibration: analytical start, robust maximum likelihood, honest uncertainty.
+
+1. :func:`initializers.analytic_solution` gives cam_from_base and every mirror;
+   unknown points are triangulated from their mirror views (Appendix 2);
+2. robust stage (``auto`` = Cauchy): iteratively reweighted Levenberg-Marquardt, each
+   point's weight from GTSAM's m-estimator at its whitened residual;
+3. observations failing a chi-square test (99.9 %, 2 dof) at the known pixel sigma are
+   outliers; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
+4. ``gtsam.Marginals`` gives the covariance of cam_from_base and of unknown points.
+
+Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from importlib.metadata import version
+from typing import Any
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, M, X
+from numpy.typing import NDArray
+
+from initializers import analytic_solution
+from mirror_factors.errors import DegenerateGeometryError, InputError
+from mirror_factors.factors import MirrorImageFactor, MirrorLandmarkFactor, reflected_projection
+from mirror_factors.geometry import normal_distance_from_plane, tangent_to_camera_frame
+from mirror_factors.observations import ObservationSet
+from mirror_factors.optimize import levenberg_marquardt
+from mirror_factors.reconstruction import mirror_rays_in_base, triangulate
+
+FloatArray = NDArray[np.float64]
+CHI2_2DOF_999 = 13.815510557964274  # chi-square 99.9 % quantile, 2 dof
+ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
+
+
+@dataclass
+class _Problem:
+    """The inputs of one solve: which observations of which image are active."""
+
+    obs: ObservationSet
+    calibration: Any
+    active: list[NDArray[np.bool_]]  # per image, a mask over its observations
+    used: list[bool]
+    unknown_index: dict[str, int]
+
+    def known_rows(self, j: int) -> NDArray[np.intp]:
+        img = self.obs.images[j]
+        return np.array([i for i, pid in enumerate(img.point_ids)
+                         if self.active[j][i] and pid not in self.unknown_index], dtype=np.intp)
+
+    def unknown_rows(self, j: int) -> list[int]:
+        img = self.obs.images[j]
+        return [i for i, pid in enumerate(img.point_ids)
+                if self.active[j][i] and pid in self.unknown_index]
+
+
+@dataclass
+class CalibrationResult:
+    cam_from_base: gtsam.Pose3
+    covariance: FloatArray | None
+    initial: gtsam.Pose3
+    mirrors: list[gtsam.OrientedPlane3 | None]
+    used: list[bool]
+    points: dict[str, tuple[FloatArray, FloatArray]]
+    outliers: list[tuple[str, str]]
+    warnings: list[str]
+    reprojection_rms_px: float
+    reprojection_mean_px: float
+    iterations: int
+    seconds: float
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+def _build_graph(problem: _Problem, weights: list[FloatArray] | None,
+                 kernel: gtsam.noiseModel.mEstimator.Base | None):
+    """Factor graph over the active observations; ``weights`` per observation (IRLS)."""
+    obs, sigma = problem.obs, problem.obs.pixel_sigma
+    graph = gtsam.NonlinearFactorGraph()
+    point_noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
+    if kernel is not None:
+        point_noise = gtsam.noiseModel.Robust.Create(kernel, point_noise)
+    for j, img in enumerate(obs.images):
+        if not problem.used[j]:
+            continue
+        rows = problem.known_rows(j)
+        if len(rows):
+            if weights is None:
+                noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(rows), sigma)
+            else:
+                w = np.repeat(np.maximum(weights[j][rows], 1e-12), 2)
+                noise = gtsam.noiseModel.Diagonal.Sigmas(sigma / np.sqrt(w))
+            pts = np.array([obs.points_in_base[img.point_ids[i]] for i in rows])
+            graph.add(MirrorImageFactor(img.pixels[rows], noise, X(0), M(j), pts,
+                                        problem.calibration))
+        for i in problem.unknown_rows(j):
+            graph.add(MirrorLandmarkFactor(img.pixels[i], point_noise, X(0), M(j),
+                                           L(problem.unknown_index[img.point_ids[i]]),
+                                           problem.calibration))
+    return graph
+
+
+def _residuals(problem: _Problem, values: gtsam.Values) -> list[FloatArray]:
+    """Per image, the pixel residual norm (k,) of every observation (NaN if unused)."""
+    from mirror_factors.factors import _BatchProjector
+
+    project = _BatchProjector(problem.calibration)
+    T = values.atPose3(X(0)).matrix()
+    out = []
+    for j, img in enumerate(problem.obs.images):
+        r = np.full(len(img.point_ids), np.nan)
+        if problem.used[j]:
+            pts = np.zeros((len(img.point_ids), 3))
+            ok = np.zeros(len(img.point_ids), dtype=bool)
+            for i, pid in enumerate(img.point_ids):
+                p = problem.obs.points_in_base[pid]
+                if p is None and pid in problem.unknown_index:
+                    key = L(problem.unknown_index[pid])
+                    if values.exists(key):
+                        p = values.atPoint3(key)
+                if p is not None:
+                    pts[i], ok[i] = p, True
+            uv, valid, _ = reflected_projection(
+                T, values.atOrientedPlane3(M(j)).planeCoefficients(), pts, project)
+            err = np.linalg.norm(uv - img.pixels, axis=1)
+            r = np.where(ok & valid, err, np.inf)
+            r[~ok] = np.nan
+        out.append(r)
+    return out
+
+
+def _optimize(graph, values, max_iterations: int = 100, rel_tol: float = 1e-10):
+    try:
+        return levenberg_marquardt(graph, values, max_iterations=max_iterations,
+                                   relative_tol=rel_tol)
+    except RuntimeError as e:  # e.g. gtsam's IndeterminantLinearSystemException
+        lines = [ln for ln in str(e).splitlines() if ln.strip()]
+        raise DegenerateGeometryError("the calibration is not determined by the data ("
+                                      + " ".join(lines[:2]) + ")") from None
+
+
+def _kernel(name: str):
+    if name in ("auto", "cauchy"):
+        return gtsam.noiseModel.mEstimator.Cauchy.Create(2.3849)  # 95 % Gaussian efficiency
+    if name == "huber":
+        return gtsam.noiseModel.mEstimator.Huber.Create(1.345)
+    return None
+
+
+def _drop_weak_images(problem: _Problem, warnings: list[str]) -> None:
+    """Images left with fewer than 2 active known-point observations cannot fix a mirror."""
+    for j, img in enumerate(problem.obs.images):
+        if problem.used[j] and len(problem.known_rows(j)) < 2:
+            problem.used[j] = False
+            warnings.append(f"image '{img.name}' dropped: fewer than 2 inlier known points")
+
+
+def _initial_points(problem: _Problem, values: gtsam.Values, warnings: list[str]) -> None:
+    """Triangulate every unknown point (Appendix 2); drop those that cannot be placed."""
+    obs = problem.obs
+    pose = values.atPose3(X(0))
+    rays: dict[str, tuple[list[FloatArray], list[FloatArray]]] = {
+        pid: ([], []) for pid in problem.unknown_index}
+    for j, img in enumerate(obs.images):
+        if not problem.used[j]:
+            continue
+        rows = problem.unknown_rows(j)
+        if not rows:
+            continue
+        xy = obs.camera.normalized_from_pixels(img.pixels[rows])
+        origin, dirs = mirror_rays_in_base(pose, values.atOrientedPlane3(M(j)), xy)
+        for r, i in enumerate(rows):
+            if np.all(np.isfinite(dirs[r])):
+                rays[img.point_ids[i]][0].append(origin)
+                rays[img.point_ids[i]][1].append(dirs[r])
+    known = np.array([p for p in obs.points_in_base.values() if p is not None])
+    scale = float(np.linalg.norm(known - known.mean(axis=0), axis=1).max())
+    for pid in list(problem.unknown_index):
+        origins, dirs = rays[pid]
+        p, reason = triangulate(np.array(origins).reshape(-1, 3),
+                                np.array(dirs).reshape(-1, 3), min_baseline=1e-3 * scale)
+        if p is None:
+            warnings.append(f"point '{pid}' not reconstructed: {reason}")
+            del problem.unknown_index[pid]
+        else:
+            values.insert(L(problem.unknown_index[pid]), p)
+
+
+def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
+              init_only: bool = False) -> CalibrationResult:
+    """Calibrate cam_from_base from an observation set (see the module docstring)."""
+    if robust not in ROBUST_KERNELS:
+        raise InputError(f"--robust must be one of {', '.join(ROBUST_KERNELS)}, got {robust!r}")
+    start = time.perf_counter()
+    init = analytic_solution(obs, seed=seed)
+    warnings = list(init.warnings)
+    unknown = {pid: i for i, pid in enumerate(obs.unknown_ids)}
+    problem = _Problem(obs, obs.camera.calibration(),
+                       [np.ones(len(img.point_ids), dtype=bool) for img in obs.images],
+                       [m is not None for m in init.mirrors], dict(unknown))
+    for j, img in enumerate(obs.images):
+        if init.mirrors[j] is None:
+            reason = init.diagnostics["rejected"].get(img.name, "rejected by the initializer")
+            warnings.append(f"image '{img.name}' not used: {reason}")
+    values = gtsam.Values()
+    values.insert(X(0), init.cam_from_base)
+    for j, plane in enumerate(init.mirrors):
+        if plane is not None:
+            values.insert(M(j), plane)
+    _initial_points(problem, values, warnings)
+    iterations = 0
+    outliers: list[tuple[str, str]] = []
+    if not init_only:
+        kernel = _kernel(robust)
+        if kernel is not None:
+            values, iterations = _robust_stage(problem, values, kernel)
+            outliers = _reject_outliers(problem, values)
+            _drop_weak_images(problem, warnings)
+            values = _restrict(values, problem)
+        graph = _build_graph(problem, None, None)
+        values, its = _optimize(graph, values)
+        iterations += its
+    residuals = _residuals(problem, values)
+    flat = np.concatenate([r[np.isfinite(r) & a] for r, a in zip(residuals, problem.active,
+                                                                  strict=True)])
+    rms = float(np.sqrt(np.mean(flat**2))) if flat.size else float("nan")
+    mean = float(np.mean(flat)) if flat.size else float("nan")
+    if np.isfinite(rms) and rms > 3.0 * obs.pixel_sigma:
+        warnings.append(f"large residuals: reprojection RMS {rms:.2f} px is over 3x the stated "
+                        f"pixel_sigma {obs.pixel_sigma:g}")
+    covariance, points = None, {}
+    pose = values.atPose3(X(0))
+    if not init_only:
+        graph = _build_graph(problem, None, None)
+        try:
+            marginals = gtsam.Marginals(graph, values)
+            J = tangent_to_camera_frame(pose)
+            covariance = J @ marginals.marginalCovariance(X(0)) @ J.T
+            for pid, i in problem.unknown_index.items():
+                points[pid] = (values.atPoint3(L(i)), marginals.marginalCovariance(L(i)))
+        except RuntimeError as e:
+            raise DegenerateGeometryError(f"the calibration is not determined by the data "
+                                          f"(singular information matrix: {e})") from None
+    else:
+        for pid, i in problem.unknown_index.items():
+            points[pid] = (values.atPoint3(L(i)), np.full((3, 3), np.nan))
+    mirrors = [values.atOrientedPlane3(M(j)) if problem.used[j] else None
+               for j in range(len(obs.images))]
+    return CalibrationResult(
+        cam_from_base=pose, covariance=covariance, initial=init.cam_from_base,
+        mirrors=mirrors, used=list(problem.used), points=points, outliers=outliers,
+        warnings=warnings, reprojection_rms_px=rms, reprojection_mean_px=mean,
+        iterations=int(iterations), seconds=time.perf_counter() - start,
+        diagnostics={"initializer": {k: v for k, v in init.diagnostics.items()
+                                     if k != "per_image_residual_px"}})
+
+
+def _restrict(values: gtsam.Values, problem: _Problem) -> gtsam.Values:
+    """Values without the mirrors of dropped images."""
+    out = gtsam.Values()
+    out.insert(X(0), values.atPose3(X(0)))
+    for j in range(len(problem.obs.images)):
+        if problem.used[j]:
+            out.insert(M(j), values.atOrientedPlane3(M(j)))
+    for i in problem.unknown_index.values():
+        out.insert(L(i), values.atPoint3(L(i)))
+    return out
+
+
+def _robust_stage(problem: _Problem, values: gtsam.Values, kernel,
+                  outer: int = 6) -> tuple[gtsam.Values, int]:
+    """Iteratively reweighted LM: weights from ``kernel`` at each whitened residual."""
+    sigma = problem.obs.pixel_sigma
+    total = 0
+    weights = None
+    for _ in range(outer):
+        res = _residuals(problem, values)
+        new = [np.array([kernel.weight(e / sigma) if np.isfinite(e) else 0.0 for e in r])
+               for r in res]
+        if weights is not None and max(
+                float(np.max(np.abs(a - b), initial=0.0))
+                for a, b in zip(new, weights, strict=True)) < 0.05:
+            break
+        weights = new
+        values, its = _optimize(_build_graph(problem, weights, kernel), values,
+                                max_iterations=20, rel_tol=1e-5)
+        total += its
+    return values, total
+
+
+def _reject_outliers(problem: _Problem, values: gtsam.Values) -> list[tuple[str, str]]:
+    """Deactivate observations whose whitened squared residual fails the chi-square test."""
+    threshold = CHI2_2DOF_999 * problem.obs.pixel_sigma**2
+    outliers = []
+    for j, r in enumerate(_residuals(problem, values)):
+        img = problem.obs.images[j]
+        with np.errstate(invalid="ignore"):
+            bad = np.isinf(r) | (np.isfinite(r) & (r**2 > threshold))
+        for i in np.flatnonzero(bad & problem.active[j]):
+            problem.active[j][i] = False
+            outliers.append((img.name, img.point_ids[i]))
+    return outliers
+
+
+def mirror_entries(result: CalibrationResult, obs: ObservationSet) -> list[dict[str, Any]]:
+    out = []
+    for img, plane, used in zip(obs.images, result.mirrors, result.used, strict=True):
+        if plane is None:
+            out.append({"image": img.name, "normal": None, "distance": None, "used": False})
+            continue
+        n, d = normal_distance_from_plane(plane)
+        out.append({"image": img.name, "normal": n.tolist(), "distance": d, "used": used})
+    return out
+
+
+def versions() -> dict[str, str]:
+    from mirror_factors import __version__
+
+    return {"mirror_calib": __version__, "gtsam": version("gtsam")}
