@@ -78,10 +78,9 @@ def normal_distance_from_plane(plane: gtsam.OrientedPlane3) -> tuple[FloatArray,
 
 
 def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
-    """Angle in degrees of the relative rotation ``R_a R_b^T``."""
-    Q = np.asarray(R_a) @ np.asarray(R_b).T
-    c = np.clip((np.trace(Q) - 1.0) / 2.0, -1.0, 1.0)
-    return float(np.degrees(np.arccos(c)))
+    """Angle in degrees of the relative rotation ``R_a R_b^T`` (log map: exact near 0)."""
+    Q = gtsam.Rot3(np.asarray(R_a) @ np.asarray(R_b).T)
+    return float(np.degrees(np.linalg.norm(gtsam.Rot3.Logmap(Q))))
 
 
 def pose_error(estimate: gtsam.Pose3, truth: gtsam.Pose3) -> FloatArray:
