@@ -65,16 +65,16 @@ def test_residual_and_jacobians(camera):
             np.testing.assert_allclose(f.unwhitenedError(v), expected[i] - z, atol=1e-6)
             A, _ = f.linearize(v).jacobian()
             H_pose = numericalDerivative11(
-                lambda x, f=f: f.unwhitenedError(values_for(x, plane)), pose)
+                lambda x, f=f, pl=plane: f.unwhitenedError(values_for(x, pl)), pose)
             H_plane = numericalDerivative11(
-                lambda x, f=f: f.unwhitenedError(values_for(pose, x)), plane)
+                lambda x, f=f, po=pose: f.unwhitenedError(values_for(po, x)), plane)
             assert rel_err(A[:, :6], H_pose) < 1e-5
             assert rel_err(A[:, 6:9], H_plane) < 1e-5
             g = MirrorLandmarkFactor(z, UNIT2, X(0), M(0), P(0), cal)
             np.testing.assert_allclose(g.unwhitenedError(v), expected[i] - z, atol=1e-6)
             A, _ = g.linearize(v).jacobian()
             H_point = numericalDerivative11(
-                lambda x, g=g: g.unwhitenedError(values_for(pose, plane, x)), p)
+                lambda x, g=g, po=pose, pl=plane: g.unwhitenedError(values_for(po, pl, x)), p)
             assert rel_err(A[:, 9:12], H_point) < 1e-5
             assert rel_err(A[:, :6], H_pose) < 1e-5
 
