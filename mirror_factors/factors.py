@@ -136,6 +136,9 @@ def _check_noise(noise_model: gtsam.noiseModel.Base, dim: int) -> None:
 class _MirrorFactor(gtsam.CustomFactor):
     """Shared evaluation for the three public factors."""
 
+    _kernel = None  # per-point m-estimator (MirrorImageFactor only)
+    _sigma = 1.0
+
     def _setup(self, measured: FloatArray, points: FloatArray, calibration: Calibration,
                throw_cheirality: bool) -> None:
         self._measured = measured
@@ -143,6 +146,27 @@ class _MirrorFactor(gtsam.CustomFactor):
         self._calibration = calibration
         self._project = _BatchProjector(calibration)
         self._throw = throw_cheirality
+
+    def _robustify(self, error: FloatArray, H: dict[str, FloatArray] | None) -> FloatArray:
+        """Per-point robust kernel, with the semantics of ``gtsam.noiseModel.Robust``.
+
+        For the whitened residual ``e_i = r_i / sigma`` of a point, ``u = |e_i|``: the cost
+        (no Jacobians asked, as in ``error()``) is ``rho(u)``, returned as
+        ``e_i sqrt(2 rho(u)) / u``; the linearisation (Jacobians asked) is reweighted as
+        GTSAM's ``Robust::WhitenSystem`` does, residual and Jacobian rows times
+        ``sqrt(w(u))``. ``rho`` and ``w`` are the kernel's own ``loss`` and ``weight``.
+        """
+        kernel = self._kernel
+        e = error / self._sigma
+        u = np.sqrt((e**2).sum(axis=1))
+        if H is None:
+            loss = np.array([kernel.loss(float(x)) for x in u])
+            g = np.where(u > 1e-12, np.sqrt(2.0 * loss) / np.maximum(u, 1e-300), 1.0)
+            return g[:, None] * e
+        sw = np.sqrt(np.array([kernel.weight(float(x)) for x in u]))
+        for name in H:
+            H[name] = (sw / self._sigma)[:, None, None] * H[name]
+        return sw[:, None] * e
 
     def measured(self) -> FloatArray:
         """The measured pixels, (2,) for one point or (N, 2) for an image."""
@@ -164,6 +188,8 @@ class _MirrorFactor(gtsam.CustomFactor):
                                   "camera or the mirror")
         error = uv - self._measured.reshape(-1, 2)
         error[~valid] = 2.0 * self._project.fx
+        if self._kernel is not None:
+            error = self._robustify(error, H if jacobians is not None else None)
         if jacobians is not None:
             jacobians[0] = H["pose"].reshape(-1, 6)
             jacobians[1] = H["plane"].reshape(-1, 3)
@@ -203,14 +229,27 @@ class MirrorImageFactor(_MirrorFactor):
     dimension 2N, residuals ordered ``[u_1, v_1, u_2, v_2, ...]`` (a diagonal model lets each
     point carry its own weight). Keys as :class:`MirrorProjectionFactor`. Equivalent to N
     of those factors sharing a Gaussian noise model, and about N times cheaper to evaluate.
+
+    ``point_kernel`` (a ``gtsam.noiseModel.mEstimator``) applies a robust kernel to each
+    point separately, as N factors with ``noiseModel.Robust`` would (a robust noise model on
+    this factor would weight the whole image at once). It needs an isotropic
+    ``noise_model``; the factor's error vector is then the whitened, kernel-rescaled
+    residual, whose half squared norm is the sum of the kernel's losses.
     """
 
     def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
                  cam_from_base_key: int, mirror_key: int, points_in_base: ArrayLike,
-                 calibration: Calibration, throw_cheirality: bool = False) -> None:
+                 calibration: Calibration, throw_cheirality: bool = False,
+                 point_kernel: gtsam.noiseModel.mEstimator.Base | None = None) -> None:
         points = _as_points(points_in_base, "points_in_base")
         _check_noise(noise_model, 2 * len(points))
         self._setup(_as_pixels(measured, len(points)), points, calibration, throw_cheirality)
+        if point_kernel is not None:
+            sigmas = np.asarray(noise_model.sigmas())
+            if not np.allclose(sigmas, sigmas[0]):
+                raise ValueError("point_kernel needs an isotropic noise model")
+            self._kernel, self._sigma = point_kernel, float(sigmas[0])
+            noise_model = gtsam.noiseModel.Unit.Create(2 * len(points))
         super().__init__(noise_model, [cam_from_base_key, mirror_key], self._error)
 
     def points_in_base(self) -> FloatArray:

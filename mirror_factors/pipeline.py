@@ -2,8 +2,9 @@
 
 1. :func:`initializers.analytic_solution` gives cam_from_base and every mirror;
    unknown points are triangulated from their mirror views (Appendix 2);
-2. robust stage (``auto`` = Cauchy): iteratively reweighted Levenberg-Marquardt, each
-   point's weight from GTSAM's m-estimator at its whitened residual;
+2. robust stage (``auto`` = Cauchy): Levenberg-Marquardt on the robust cost, GTSAM's
+   m-estimator applied to each observation separately (``MirrorImageFactor(point_kernel=)``,
+   ``noiseModel.Robust`` for unknown-point factors);
 3. observations failing a chi-square test (99.9 %, 2 dof) at the known pixel sigma are
    outliers; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
 4. ``gtsam.Marginals`` gives the covariance of cam_from_base and of unknown points.
@@ -13,6 +14,7 @@ Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unk
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from importlib.metadata import version
@@ -26,7 +28,13 @@ from numpy.typing import NDArray
 from initializers import analytic_solution
 from mirror_factors.errors import DegenerateGeometryError, InputError
 from mirror_factors.factors import MirrorImageFactor, MirrorLandmarkFactor, reflected_projection
-from mirror_factors.geometry import normal_distance_from_plane, tangent_to_camera_frame
+from mirror_factors.geometry import (
+    normal_distance_from_plane,
+    plane_from_normal_distance,
+    tangent_to_camera_frame,
+    transform_points,
+)
+from mirror_factors.mirror_fit import robust_mirror
 from mirror_factors.observations import ObservationSet
 from mirror_factors.optimize import levenberg_marquardt
 from mirror_factors.reconstruction import mirror_rays_in_base, triangulate
@@ -74,9 +82,8 @@ class CalibrationResult:
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
-def _build_graph(problem: _Problem, weights: list[FloatArray] | None,
-                 kernel: gtsam.noiseModel.mEstimator.Base | None):
-    """Factor graph over the active observations; ``weights`` per observation (IRLS)."""
+def _build_graph(problem: _Problem, kernel: gtsam.noiseModel.mEstimator.Base | None):
+    """Factor graph over the active observations, robust per observation with ``kernel``."""
     obs, sigma = problem.obs, problem.obs.pixel_sigma
     graph = gtsam.NonlinearFactorGraph()
     point_noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
@@ -87,14 +94,10 @@ def _build_graph(problem: _Problem, weights: list[FloatArray] | None,
             continue
         rows = problem.known_rows(j)
         if len(rows):
-            if weights is None:
-                noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(rows), sigma)
-            else:
-                w = np.repeat(np.maximum(weights[j][rows], 1e-12), 2)
-                noise = gtsam.noiseModel.Diagonal.Sigmas(sigma / np.sqrt(w))
+            noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(rows), sigma)
             pts = np.array([obs.points_in_base[img.point_ids[i]] for i in rows])
             graph.add(MirrorImageFactor(img.pixels[rows], noise, X(0), M(j), pts,
-                                        problem.calibration))
+                                        problem.calibration, point_kernel=kernel))
         for i in problem.unknown_rows(j):
             graph.add(MirrorLandmarkFactor(img.pixels[i], point_noise, X(0), M(j),
                                            L(problem.unknown_index[img.point_ids[i]]),
@@ -188,6 +191,59 @@ def _initial_points(problem: _Problem, values: gtsam.Values, warnings: list[str]
             values.insert(L(problem.unknown_index[pid]), p)
 
 
+def _refit_mirrors(problem: _Problem, values: gtsam.Values, kernel, warnings: list[str]
+                   ) -> int:
+    """Mirrors of suspicious images re-chosen robustly given the current cam_from_base.
+
+    An image's analytical mirror comes from its own P3P, which an outlier among its few
+    points corrupts, and a robust solve started there can stay in that basin. For every image
+    with a residual failing the chi-square test, :func:`robust_mirror` also tries the mirror
+    of every pair of its points. Images the initializer could not use (2 known points) get a
+    mirror here too. Returns the number of mirrors changed or added.
+    """
+    obs = problem.obs
+    threshold = math.sqrt(CHI2_2DOF_999) * obs.pixel_sigma
+    residuals = _residuals(problem, values)
+    changed = 0
+    pose = values.atPose3(X(0))
+    focal = 0.5 * sum(obs.camera.focal_lengths)
+    scale = focal / obs.pixel_sigma
+    if kernel is None:
+        def cost(r):
+            return float(np.sum(np.where(np.isfinite(r), (scale * r) ** 2, 1e30)))
+    else:
+        def cost(r):
+            return float(sum(kernel.loss(float(scale * x)) if np.isfinite(x) else 1e30
+                             for x in r))
+    for j, img in enumerate(obs.images):
+        rows = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
+        if len(rows) < 2:
+            continue
+        if not problem.used[j] and len(rows) >= 3:
+            continue  # the initializer had a reason (collinear, no solution)
+        if problem.used[j] and not np.any(~(residuals[j] <= threshold) & problem.active[j]):
+            continue
+        pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
+                                               for i in rows]))
+        xy = obs.camera.normalized_from_pixels(img.pixels[rows])
+        if not np.all(np.isfinite(xy)):
+            continue
+        initial = (normal_distance_from_plane(values.atOrientedPlane3(M(j)))
+                   if values.exists(M(j)) else None)
+        best = robust_mirror(pts, xy, cost, initial)
+        if best is None or (initial is not None and best is initial):
+            continue
+        changed += 1
+        plane = plane_from_normal_distance(*best)
+        if values.exists(M(j)):
+            values.update(M(j), plane)
+        else:
+            values.insert(M(j), plane)
+            problem.used[j] = True
+            warnings[:] = [w for w in warnings if not w.startswith(f"image '{img.name}' not")]
+    return changed
+
+
 def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
               init_only: bool = False) -> CalibrationResult:
     """Calibrate cam_from_base from an observation set (see the module docstring)."""
@@ -215,11 +271,15 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     if not init_only:
         kernel = _kernel(robust)
         if kernel is not None:
-            values, iterations = _robust_stage(problem, values, kernel)
+            values, iterations = _optimize(_build_graph(problem, kernel), values,
+                                           rel_tol=1e-4)
+            if _refit_mirrors(problem, values, kernel, warnings):
+                values, its = _optimize(_build_graph(problem, kernel), values, rel_tol=1e-4)
+                iterations += its
             outliers = _reject_outliers(problem, values)
             _drop_weak_images(problem, warnings)
             values = _restrict(values, problem)
-        graph = _build_graph(problem, None, None)
+        graph = _build_graph(problem, None)
         values, its = _optimize(graph, values)
         iterations += its
     residuals = _residuals(problem, values)
@@ -233,7 +293,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     covariance, points = None, {}
     pose = values.atPose3(X(0))
     if not init_only:
-        graph = _build_graph(problem, None, None)
+        graph = _build_graph(problem, None)
         try:
             marginals = gtsam.Marginals(graph, values)
             J = tangent_to_camera_frame(pose)
@@ -267,27 +327,6 @@ def _restrict(values: gtsam.Values, problem: _Problem) -> gtsam.Values:
     for i in problem.unknown_index.values():
         out.insert(L(i), values.atPoint3(L(i)))
     return out
-
-
-def _robust_stage(problem: _Problem, values: gtsam.Values, kernel,
-                  outer: int = 6) -> tuple[gtsam.Values, int]:
-    """Iteratively reweighted LM: weights from ``kernel`` at each whitened residual."""
-    sigma = problem.obs.pixel_sigma
-    total = 0
-    weights = None
-    for _ in range(outer):
-        res = _residuals(problem, values)
-        new = [np.array([kernel.weight(e / sigma) if np.isfinite(e) else 0.0 for e in r])
-               for r in res]
-        if weights is not None and max(
-                float(np.max(np.abs(a - b), initial=0.0))
-                for a, b in zip(new, weights, strict=True)) < 0.05:
-            break
-        weights = new
-        values, its = _optimize(_build_graph(problem, weights, kernel), values,
-                                max_iterations=20, rel_tol=1e-5)
-        total += its
-    return values, total
 
 
 def _reject_outliers(problem: _Problem, values: gtsam.Values) -> list[tuple[str, str]]:
