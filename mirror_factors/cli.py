@@ -53,6 +53,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise InputError(f"--mirror-distance must be positive, got {args.mirror_distance}")
     if not (0 < args.rotation_deg < 80):
         raise InputError(f"--rotation-deg must be in (0, 80), got {args.rotation_deg}")
+    if not (0 <= args.unknown <= 100):
+        raise InputError(f"--unknown must be between 0 and 100, got {args.unknown}")
     if not (0 <= args.outliers < 0.5):
         raise InputError(f"--outliers must be a fraction in [0, 0.5), got {args.outliers}")
     for path in (args.output, args.truth):
@@ -63,7 +65,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         scenario = simulate(np.random.default_rng(args.seed), n_images=args.images,
                             pixel_sigma=args.sigma, mirror_distance=args.mirror_distance,
                             rotation_deg=args.rotation_deg, camera=camera,
-                            outlier_fraction=args.outliers)
+                            outlier_fraction=args.outliers, n_unknown=args.unknown)
     except RuntimeError as e:
         raise InputError(str(e)) from None
     write_json_atomic(args.truth, scenario.truth_dict(), force=args.force)
@@ -137,6 +139,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rotation-deg", type=float, default=30.0)
     s.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers")
     s.add_argument("--distortion", action="store_true", help="strongly distorted OPENCV camera")
+    s.add_argument("--unknown", type=int, default=0,
+                   help="extra body points within 20 cm, written as null (to reconstruct)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--force", action="store_true")
     s.set_defaults(func=_cmd_simulate)

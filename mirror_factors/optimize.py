@@ -31,7 +31,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
 
     Damping ``lambda * I`` on every variable's tangent (GTSAM's default, non-diagonal
     damping), lambda divided by 10 after an accepted step and multiplied by 10 after a
-    rejected one. Stops on relative or absolute decrease below the tolerances.
+    rejected one or an indeterminate linear system. Stops on relative or absolute decrease
+    below the tolerances; raises GTSAM's error if no step could ever be solved.
     """
     error = graph.error(values)
     dims = {int(key): int(dim) for key, dim in values.dims().items()}
@@ -40,8 +41,14 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     for _ in range(max_iterations):
         linear = graph.linearize(values)
         accepted = False
+        failure: RuntimeError | None = None
         while lam <= lambda_max:
-            delta = _damped(linear, dims, lam).optimize()
+            try:
+                delta = _damped(linear, dims, lam).optimize()
+            except RuntimeError as e:  # indeterminate at this damping: damp more, as GTSAM
+                failure = e
+                lam *= 10.0
+                continue
             candidate = values.retract(delta)
             new_error = graph.error(candidate)
             if np.isfinite(new_error) and new_error <= error:
@@ -49,6 +56,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 break
             lam *= 10.0
         if not accepted:
+            if failure is not None and iterations == 0:
+                raise failure
             break
         decrease = error - new_error
         values, error = candidate, new_error

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from initializers import analytic_solution
 from mirror_factors.errors import DegenerateGeometryError, InputError
-from mirror_factors.factors import MirrorImageFactor, MirrorLandmarkFactor, reflected_projection
+from mirror_factors.factors import reflected_projection
 from mirror_factors.geometry import (
     normal_distance_from_plane,
     plane_from_normal_distance,
@@ -38,6 +38,7 @@ from mirror_factors.mirror_fit import robust_mirror
 from mirror_factors.observations import ObservationSet
 from mirror_factors.optimize import levenberg_marquardt
 from mirror_factors.reconstruction import mirror_rays_in_base, triangulate
+from mirror_factors.slam import add_mirror_image
 
 FloatArray = NDArray[np.float64]
 CHI2_2DOF_999 = 13.815510557964274  # chi-square 99.9 % quantile, 2 dof
@@ -57,7 +58,8 @@ class _Problem:
     def known_rows(self, j: int) -> NDArray[np.intp]:
         img = self.obs.images[j]
         return np.array([i for i, pid in enumerate(img.point_ids)
-                         if self.active[j][i] and pid not in self.unknown_index], dtype=np.intp)
+                         if self.active[j][i] and self.obs.points_in_base[pid] is not None],
+                        dtype=np.intp)
 
     def unknown_rows(self, j: int) -> list[int]:
         img = self.obs.images[j]
@@ -82,26 +84,26 @@ class CalibrationResult:
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
-def _build_graph(problem: _Problem, kernel: gtsam.noiseModel.mEstimator.Base | None):
-    """Factor graph over the active observations, robust per observation with ``kernel``."""
-    obs, sigma = problem.obs, problem.obs.pixel_sigma
+def _build_graph(problem: _Problem, kernel: gtsam.noiseModel.mEstimator.Base | None,
+                 values: gtsam.Values):
+    """Factor graph over the active observations, robust per observation with ``kernel``.
+
+    ``values`` must already hold every used mirror (nothing is inserted).
+    """
+    obs = problem.obs
     graph = gtsam.NonlinearFactorGraph()
-    point_noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
-    if kernel is not None:
-        point_noise = gtsam.noiseModel.Robust.Create(kernel, point_noise)
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, obs.pixel_sigma)
     for j, img in enumerate(obs.images):
         if not problem.used[j]:
             continue
         rows = problem.known_rows(j)
-        if len(rows):
-            noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(rows), sigma)
-            pts = np.array([obs.points_in_base[img.point_ids[i]] for i in rows])
-            graph.add(MirrorImageFactor(img.pixels[rows], noise, X(0), M(j), pts,
-                                        problem.calibration, point_kernel=kernel))
-        for i in problem.unknown_rows(j):
-            graph.add(MirrorLandmarkFactor(img.pixels[i], point_noise, X(0), M(j),
-                                           L(problem.unknown_index[img.point_ids[i]]),
-                                           problem.calibration))
+        unknown = problem.unknown_rows(j)
+        add_mirror_image(
+            graph, values, img.pixels[rows],
+            [obs.points_in_base[img.point_ids[i]] for i in rows], problem.calibration, noise,
+            X(0), M(j), unknown_pixels=[img.pixels[i] for i in unknown],
+            point_keys=[L(problem.unknown_index[img.point_ids[i]]) for i in unknown],
+            point_kernel=kernel)
     return graph
 
 
@@ -271,15 +273,15 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     if not init_only:
         kernel = _kernel(robust)
         if kernel is not None:
-            values, iterations = _optimize(_build_graph(problem, kernel), values,
+            values, iterations = _optimize(_build_graph(problem, kernel, values), values,
                                            rel_tol=1e-4)
             if _refit_mirrors(problem, values, kernel, warnings):
-                values, its = _optimize(_build_graph(problem, kernel), values, rel_tol=1e-4)
+                values, its = _optimize(_build_graph(problem, kernel, values), values, rel_tol=1e-4)
                 iterations += its
             outliers = _reject_outliers(problem, values)
             _drop_weak_images(problem, warnings)
             values = _restrict(values, problem)
-        graph = _build_graph(problem, None)
+        graph = _build_graph(problem, None, values)
         values, its = _optimize(graph, values)
         iterations += its
     residuals = _residuals(problem, values)
@@ -293,7 +295,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     covariance, points = None, {}
     pose = values.atPose3(X(0))
     if not init_only:
-        graph = _build_graph(problem, None)
+        graph = _build_graph(problem, None, values)
         try:
             marginals = gtsam.Marginals(graph, values)
             J = tangent_to_camera_frame(pose)

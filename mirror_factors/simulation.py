@@ -93,12 +93,25 @@ def simulate(
     camera: Camera = DEFAULT_CAMERA,
     outlier_fraction: float = 0.0,
     cam_from_base: gtsam.Pose3 | None = None,
-    unknown: tuple[str, ...] = (),
+    n_unknown: int = 0,
     max_tries: int = 200,
 ) -> Scenario:
-    """Draw one data set. ``points_in_base`` (P, 3) defaults to the paper's triangle."""
+    """Draw one data set. ``points_in_base`` (P, 3) defaults to the paper's triangle.
+
+    ``n_unknown`` more body points ``U1..`` are drawn within 20 cm of the known points'
+    centroid (uniform in a ball of 0.2 m radius) and written as null.
+    """
     pts = TRIANGLE if points_in_base is None else np.asarray(points_in_base, dtype=float)
     ids = [f"P{i + 1}" for i in range(len(pts))]
+    if n_unknown:
+        centre = pts.mean(axis=0)
+        extra = []
+        while len(extra) < n_unknown:
+            q = rng.uniform(-0.2, 0.2, 3)
+            if np.linalg.norm(q) <= 0.2:
+                extra.append(centre + q)
+        pts = np.vstack([pts, extra])
+        ids += [f"U{i + 1}" for i in range(n_unknown)]
     if cam_from_base is None:
         R = random_rotation(rng)
         centroid = pts.mean(axis=0)
@@ -136,5 +149,6 @@ def simulate(
             observations[j][k] = observations[j][k] + r * np.array([np.cos(phi), np.sin(phi)])
             outliers.append((int(j), k))
         outliers.sort()
+    unknown = tuple(i for i in ids if i.startswith("U"))
     return Scenario(camera, dict(zip(ids, pts, strict=True)), cam_from_base, mirrors,
-                    observations, pixel_sigma, outliers, tuple(unknown))
+                    observations, pixel_sigma, outliers, unknown)
