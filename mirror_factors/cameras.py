@@ -273,3 +273,26 @@ def read_opencv_yaml(path: str | Path) -> Camera:
         return Camera.from_opencv(K, D, int(w.real()), int(h.real()), fisheye=fisheye)
     finally:
         fs.release()
+
+
+def read_camera(path: str | Path) -> Camera:
+    """Intrinsics from a JSON camera block (or an observation file holding one), a COLMAP
+    ``cameras.txt`` or reconstruction folder, or an OpenCV YAML/XML calibration file."""
+    import json
+
+    path = Path(path)
+    if path.is_dir():
+        return read_colmap_cameras(path)
+    suffix = path.suffix.lower()
+    if suffix in (".yaml", ".yml", ".xml"):
+        return read_opencv_yaml(path)
+    if suffix == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such file") from None
+        except (OSError, ValueError) as e:
+            raise InputError(f"{path}: not a readable JSON file ({e})") from None
+        block = data.get("camera", data) if isinstance(data, dict) else data
+        return Camera.from_dict(block, where=f"{path}: camera")
+    return read_colmap_cameras(path)

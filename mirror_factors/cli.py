@@ -43,7 +43,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from mirror_factors.results import write_json_atomic
-    from mirror_factors.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
+    from mirror_factors.simulation import (
+        DEFAULT_CAMERA,
+        STRONG_DISTORTION_CAMERA,
+        TRIANGLE,
+        simulate,
+    )
 
     if args.images < 3:
         raise InputError(f"--images must be at least 3, got {args.images}")
@@ -60,9 +65,19 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     for path in (args.output, args.truth):
         if Path(path).exists() and not args.force:
             raise InputError(f"{path} exists; pass --force to overwrite it")
+    if not (0 <= args.extra_points <= 1000):
+        raise InputError(f"--extra-points must be between 0 and 1000, got {args.extra_points}")
     camera = STRONG_DISTORTION_CAMERA if args.distortion else DEFAULT_CAMERA
+    points = None
+    if args.extra_points:
+        rng = np.random.default_rng([args.seed, 1])
+        ball = rng.normal(size=(args.extra_points, 3))
+        ball *= 0.2 * rng.uniform(0, 1, (args.extra_points, 1)) ** (1 / 3) / np.linalg.norm(
+            ball, axis=1, keepdims=True)
+        points = np.vstack([TRIANGLE, TRIANGLE.mean(axis=0) + ball])
     try:
         scenario = simulate(np.random.default_rng(args.seed), n_images=args.images,
+                            points_in_base=points,
                             pixel_sigma=args.sigma, mirror_distance=args.mirror_distance,
                             rotation_deg=args.rotation_deg, camera=camera,
                             outlier_fraction=args.outliers, n_unknown=args.unknown)
@@ -112,6 +127,177 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"error: {self.prog}: {message} (see --help)\n")
 
 
+def _parse_grid(text: str, flag: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"{flag} takes COLSxROWS, e.g. 10x7; got {text!r}") from None
+    return cols, rows
+
+
+def _cmd_detect(args: argparse.Namespace) -> int:
+    from mirror_factors import detection as det
+    from mirror_factors.cameras import read_camera
+    from mirror_factors.results import write_json_atomic
+
+    out = Path(args.output)
+    if out.exists() and not args.force:
+        raise InputError(f"{out} exists; pass --force to overwrite it")
+    targets = [args.chessboard is not None, args.charuco is not None,
+               args.fiducials is not None]
+    if sum(targets) != 1:
+        raise InputError("give exactly one target: --chessboard, --charuco or --fiducials")
+    if not (args.pixel_sigma > 0):
+        raise InputError(f"--pixel-sigma must be positive, got {args.pixel_sigma}")
+    camera = read_camera(args.camera)
+    paths = det.expand_inputs(args.inputs)
+    total = det.count_frames(paths)
+    bar = _progress(total, "frames")
+    warnings: list[str] = []
+    images: list[dict] = []
+    folder = out.parent if str(out.parent) else Path(".")
+    if args.chessboard is not None:
+        cols, rows = _parse_grid(args.chessboard, "--chessboard")
+        target = det.ChessboardTarget(cols, rows, args.square, args.first_square)
+        views = []
+        for name, path, gray in det.frames(paths):
+            view = det.board_view(name, path, gray, target, camera)
+            if view is None:
+                warnings.append(f"{name}: no mirror view of the {cols}x{rows} chessboard found")
+            else:
+                views.append(view)
+            bar.update(1)
+        orders = det.settle_orderings(views, target, camera, warnings) if views else []
+        kept = [v for v in views if not any(f"image '{v.name}'" in w for w in warnings)]
+        points = {pid: p.tolist() for pid, p in zip(target.ids, target.points(), strict=True)}
+        for v, order in zip(kept, orders, strict=True):
+            images.append({"name": v.name, "path": det.relpath(v.path, folder),
+                           "observations": {pid: uv.tolist() for pid, uv in
+                                            zip(target.ids, v.corners[order], strict=True)}})
+        how = ("colour of the first square" if target.colour_breaks_symmetry
+               else "agreement across images")
+        info = (f"orderings by reflected PnP handedness, 180 deg symmetry by {how}")
+    elif args.charuco is not None:
+        cols, rows = _parse_grid(args.charuco, "--charuco")
+        if args.marker is None:
+            raise InputError("--charuco needs --marker (the marker side length)")
+        target = det.CharucoTarget(cols, rows, args.square, args.marker, args.dictionary)
+        pts = target.points()
+        points = {f"C{i}": p.tolist() for i, p in enumerate(pts)}
+        for name, path, gray in det.frames(paths):
+            found = det.find_charuco_mirrored(gray, target)
+            if found is None:
+                warnings.append(f"{name}: no mirrored ChArUco board found")
+            else:
+                ids, px = found
+                images.append({"name": name, "path": det.relpath(path, folder),
+                               "observations": {f"C{i}": uv.tolist()
+                                                for i, uv in zip(ids, px, strict=True)}})
+            bar.update(1)
+        info = "ChArUco ids decoded in the flipped image"
+    else:
+        points, first = _read_fiducials(args.fiducials)
+        ids = list(first)
+        tracks = det.track_points(det.frames(paths), np.array([first[i] for i in ids]),
+                                  progress=bar.update)
+        for name, path, alive, px in tracks:
+            if alive.sum() < 3:
+                warnings.append(f"{name}: fewer than 3 fiducials still tracked; dropped")
+                continue
+            images.append({"name": name, "path": det.relpath(path, folder),
+                           "observations": {i: uv.tolist() for i, uv, a in
+                                            zip(ids, px, alive, strict=True) if a}})
+        info = "pyramidal KLT with forward-backward check"
+    bar.close()
+    if not images:
+        raise InputError("no usable detection in any of the " f"{total} frame(s)")
+    names = [img["name"] for img in images]
+    if len(set(names)) != len(names):  # same stem in two folders
+        for k, img in enumerate(images):
+            img["name"] = f"{k:05d}_{img['name']}"
+    data = {"camera": camera.to_dict(), "points": points, "pixel_sigma": args.pixel_sigma,
+            "images": images}
+    write_json_atomic(out, data, force=args.force)
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"{len(images)} of {total} frame(s) detected ({info}); written to {out}")
+    return 0
+
+
+def _read_fiducials(path: str) -> tuple[dict, dict]:
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file") from None
+    except (OSError, ValueError) as e:
+        raise InputError(f"{p}: not a readable JSON file ({e})") from None
+    if not isinstance(data, dict) or not isinstance(data.get("points"), dict) or \
+            not isinstance(data.get("first_frame"), dict):
+        raise InputError(f"{p}: expected {{'points': {{id: [x, y, z] | null}}, "
+                         "'first_frame': {id: [u, v]}}")
+    first = {}
+    for k, uv in data["first_frame"].items():
+        if k not in data["points"]:
+            raise InputError(f"{p}: first_frame names unknown point id '{k}'")
+        if not (isinstance(uv, list) and len(uv) == 2 and all(
+                isinstance(x, (int, float)) and np.isfinite(x) for x in uv)):
+            raise InputError(f"{p}: first_frame.{k}: expected [u, v]")
+        first[k] = uv
+    if len(first) < 3:
+        raise InputError(f"{p}: first_frame needs at least 3 points")
+    return data["points"], first
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from mirror_factors.observations import load_observations
+
+    try:
+        from mirror_factors.report import make_report
+    except ImportError:  # pragma: no cover - matplotlib is the 'plot' extra
+        raise InputError("report needs matplotlib: pip install 'mirror-calib[plot]'") from None
+    out = Path(args.output)
+    if (out / "report.md").exists() and not args.force:
+        raise InputError(f"{out / 'report.md'} exists; pass --force to overwrite it")
+    obs = load_observations(args.observations)
+    written = make_report(Path(args.result), obs, Path(args.observations), out,
+                          max_images=args.max_images)
+    print(f"report written to {out / 'report.md'} ({len(written)} files)")
+    return 0
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from mirror_factors.study import SWEEPS, run_study, write_study
+
+    sweeps = [s.strip() for s in args.sweeps.split(",") if s.strip()]
+    unknown = [s for s in sweeps if s not in SWEEPS]
+    if unknown or not sweeps:
+        raise InputError(f"--sweeps takes a comma list of {', '.join(SWEEPS)}; got "
+                         f"{args.sweeps!r}")
+    if args.trials < 1 or args.workers < 0:
+        raise InputError("--trials must be >= 1 and --workers >= 0")
+    out = Path(args.output)
+    if (out / "study.json").exists() and not args.force:
+        raise InputError(f"{out / 'study.json'} exists; pass --force to overwrite it")
+    total = args.trials * sum(len(SWEEPS[s].values) for s in sweeps)
+    bar = _progress(total, "trials")
+    study = run_study(args.trials, sweeps, workers=args.workers or None, progress=bar.update)
+    bar.close()
+    written = write_study(study, out)
+    print((out / "study.md").read_text())
+    print("written: " + ", ".join(str(p) for p in written))
+    if not any(p.suffix == ".png" for p in written):
+        print("no plots: install the 'plot' extra (matplotlib)")
+    return 0
+
+
+def _progress(total: int, unit: str):
+    """A tqdm bar on a terminal, silent otherwise."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit=unit, disable=not sys.stderr.isatty(), leave=False)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(
         prog="mirror-calib",
@@ -139,11 +325,47 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rotation-deg", type=float, default=30.0)
     s.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers")
     s.add_argument("--distortion", action="store_true", help="strongly distorted OPENCV camera")
+    s.add_argument("--extra-points", type=int, default=0,
+                   help="known body points added within 20 cm of the triangle")
     s.add_argument("--unknown", type=int, default=0,
                    help="extra body points within 20 cm, written as null (to reconstruct)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--force", action="store_true")
     s.set_defaults(func=_cmd_simulate)
+
+    de = sub.add_parser("detect", help="images or a video -> observation file")
+    de.add_argument("inputs", nargs="+", metavar="IMAGE", help="images, folders, globs, videos")
+    de.add_argument("--camera", required=True, metavar="CAMERA",
+                    help="camera JSON block, COLMAP cameras.txt, or OpenCV YAML")
+    de.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
+    de.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
+    de.add_argument("--fiducials", metavar="FIDUCIALS.json",
+                    help="points and their first-frame pixels, tracked with KLT")
+    de.add_argument("--square", type=float, default=1.0, help="square size (point units)")
+    de.add_argument("--marker", type=float, help="ChArUco marker size (point units)")
+    de.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary")
+    de.add_argument("--first-square", choices=["black", "white"], default="black",
+                    help="colour of the chessboard square between P1, P2, P(cols+1)")
+    de.add_argument("--pixel-sigma", type=float, default=0.5)
+    de.add_argument("-o", "--output", required=True, metavar="OBS.json")
+    de.add_argument("--force", action="store_true")
+    de.set_defaults(func=_cmd_detect)
+
+    rp = sub.add_parser("report", help="PNG figures and a Markdown summary of a result")
+    rp.add_argument("result", metavar="RESULT.json")
+    rp.add_argument("observations", metavar="OBS.json")
+    rp.add_argument("-o", "--output", required=True, metavar="DIR")
+    rp.add_argument("--max-images", type=int, default=12, help="image overlays at most")
+    rp.add_argument("--force", action="store_true")
+    rp.set_defaults(func=_cmd_report)
+
+    st = sub.add_parser("study", help="the paper's simulation study: sweeps, CRB, plots")
+    st.add_argument("-o", "--output", default="study", metavar="DIR")
+    st.add_argument("--trials", type=int, default=10, help="trials per sweep point")
+    st.add_argument("--sweeps", default="noise,images,distance,rotation")
+    st.add_argument("--workers", type=int, default=0, help="processes (0: one per core)")
+    st.add_argument("--force", action="store_true")
+    st.set_defaults(func=_cmd_study)
 
     d = sub.add_parser("demo", help="calibrate the bundled real data set")
     d.add_argument("-o", "--output", default="mirror-calib-demo", metavar="DIR")

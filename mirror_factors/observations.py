@@ -33,6 +33,7 @@ class ImageObservations:
     name: str
     point_ids: list[str]
     pixels: NDArray[np.float64]
+    path: str | None = None  # the image file, relative to the observation file's folder
 
 
 @dataclass
@@ -99,7 +100,10 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
                 raise InputError(f"{where}: observes unknown point id '{pid}'")
             pix.append(_vector(uv, 2, f"{where}: observations.{pid}"))
             ids.append(pid)
-        images.append(ImageObservations(name, ids, np.array(pix).reshape(-1, 2)))
+        path = img.get("path")
+        if path is not None and not isinstance(path, str):
+            raise InputError(f"{where}: path must be a string")
+        images.append(ImageObservations(name, ids, np.array(pix).reshape(-1, 2), path))
     if not images:
         raise InputError(f"{source}: images: the list is empty")
     return ObservationSet(camera, points, float(sigma), images)

@@ -253,6 +253,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         raise InputError(f"--robust must be one of {', '.join(ROBUST_KERNELS)}, got {robust!r}")
     start = time.perf_counter()
     init = analytic_solution(obs, seed=seed)
+    t_init = time.perf_counter() - start
     warnings = list(init.warnings)
     unknown = {pid: i for i, pid in enumerate(obs.unknown_ids)}
     problem = _Problem(obs, obs.camera.calibration(),
@@ -315,7 +316,9 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         mirrors=mirrors, used=list(problem.used), points=points, outliers=outliers,
         warnings=warnings, reprojection_rms_px=rms, reprojection_mean_px=mean,
         iterations=int(iterations), seconds=time.perf_counter() - start,
-        diagnostics={"initializer": {k: v for k, v in init.diagnostics.items()
+        diagnostics={"seconds_initializer": t_init,
+                     "seconds_refinement": time.perf_counter() - start - t_init,
+                     "initializer": {k: v for k, v in init.diagnostics.items()
                                      if k != "per_image_residual_px"}})
 
 

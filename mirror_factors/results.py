@@ -75,6 +75,8 @@ def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any
     out["transforms"] = robotics_entries(result.cam_from_base)
     out["versions"] = versions()
     out["initializer"] = result.diagnostics.get("initializer", {})
+    out["timing_s"] = {k.removeprefix("seconds_"): v for k, v in result.diagnostics.items()
+                       if k.startswith("seconds_")}
     return out
 
 

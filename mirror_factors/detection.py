@@ -1,0 +1,408 @@
+"""From images to observations: targets seen through a mirror (OpenCV).
+
+A mirror flips handedness, which breaks the usual detectors in two ways, handled here:
+
+* chessboard corners come back in an order that may be mirrored or rotated with respect to
+  the board. Every ordering the grid allows (4, or 8 for a square grid) is tried; the
+  reflected PnP of the paper (negated image y, ``initializers.reflected_pnp``) has a
+  solution with a small reprojection error only for orderings of the right handedness, which
+  leaves the board's rotational symmetry (180 deg, or 90 deg for a square grid). The 180 deg
+  one is settled by the colour of the first interior square when the board's colours break
+  it (``cols + rows`` odd, not square), else across images (one ordering for the first
+  image, the others chosen to agree with it), and the base frame is then defined up to that
+  rotation (a warning says so);
+* mirrored ArUco markers do not decode, so ChArUco boards are detected in the horizontally
+  flipped image and the corners mapped back; their ids give the correspondences.
+
+Fiducial points (the paper's experiment) are tracked with pyramidal KLT from positions given
+for the first frame; a point that is lost (status, or forward-backward error above 1 px) is
+dropped for the rest of the sequence, and frames left with fewer than 3 points are dropped.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from initializers.reflected_pnp import reflected_candidates
+from mirror_factors.cameras import Camera
+from mirror_factors.errors import InputError
+
+FloatArray = NDArray[np.float64]
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
+VIDEO_SUFFIXES = {".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v"}
+
+
+# --------------------------------------------------------------------------- inputs
+def expand_inputs(specs: Iterable[str]) -> list[Path]:
+    """Files from folders (their images, sorted), globs and plain paths, in order given."""
+    out: list[Path] = []
+    for spec in specs:
+        p = Path(spec)
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                raise InputError(f"{p}: no images in this folder")
+            out += files
+        elif any(ch in spec for ch in "*?["):
+            files = sorted(Path(f) for f in glob.glob(spec))
+            if not files:
+                raise InputError(f"{spec}: the pattern matches no file")
+            out += files
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise InputError(f"{p}: no such file or folder")
+    return out
+
+
+def frames(paths: list[Path]) -> Iterator[tuple[str, str, NDArray[np.uint8]]]:
+    """``(name, path, gray image)`` for image files and every frame of video files."""
+    for path in paths:
+        if path.suffix.lower() in VIDEO_SUFFIXES:
+            cap = cv2.VideoCapture(str(path))
+            if not cap.isOpened():
+                raise InputError(f"{path}: cannot open the video")
+            k = 0
+            try:
+                while True:
+                    ok, frame = cap.read()
+                    if not ok:
+                        break
+                    yield f"{path.stem}_{k:06d}", str(path), _gray(frame)
+                    k += 1
+            finally:
+                cap.release()
+            if k == 0:
+                raise InputError(f"{path}: the video has no readable frame")
+        else:
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise InputError(f"{path}: not an image OpenCV can read")
+            yield path.stem, str(path), _gray(img)
+
+
+def count_frames(paths: list[Path]) -> int:
+    n = 0
+    for path in paths:
+        if path.suffix.lower() in VIDEO_SUFFIXES:
+            cap = cv2.VideoCapture(str(path))
+            n += max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
+            cap.release()
+        else:
+            n += 1
+    return n
+
+
+def _gray(img: NDArray) -> NDArray[np.uint8]:
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return img
+
+
+# --------------------------------------------------------------------------- geometry
+def reflected_fit_px(points: FloatArray, pixels: FloatArray,
+                     camera: Camera) -> tuple[float, FloatArray | None]:
+    """RMS pixel error of the best reflected PnP fit (inf when there is none), and the
+    virtual camera centre ``-A^T b`` in the base frame.
+
+    The fit is a pose followed by a reflection, ``p' = A p + b`` with det A = -1: for a
+    non-planar target only a correspondence of mirror handedness reaches a small error. A
+    planar target's mirrored correspondence also fits, seen from behind the plane, which
+    the virtual centre tells.
+    """
+    xy = camera.normalized_from_pixels(pixels)
+    if not np.all(np.isfinite(xy)):
+        return float("inf"), None
+    cand = reflected_candidates(points, xy)
+    best, centre = float("inf"), None
+    for A, b in zip(cand.A, cand.b, strict=True):
+        uv = camera.pixels_from_points(points @ A.T + b)
+        if np.all(np.isfinite(uv)):
+            err = float(np.sqrt(np.mean(np.sum((uv - pixels) ** 2, axis=1))))
+            if err < best:
+                best, centre = err, -A.T @ b
+    return best, centre
+
+
+# --------------------------------------------------------------------------- chessboard
+@dataclass(frozen=True)
+class ChessboardTarget:
+    """A chessboard of ``cols`` x ``rows`` inner corners, spacing ``square`` (any unit).
+
+    Points ``P1..`` in row-major order (``cols`` per row), ``z = 0``: ``P1`` at the origin,
+    ``P2`` along +x, ``P(cols+1)`` along +y. ``first_square`` is the colour of the interior
+    square between P1, P2, P(cols+1) and P(cols+2) on the physical board; it fixes the
+    board's 180 degree symmetry when ``cols + rows`` is odd.
+    """
+
+    cols: int
+    rows: int
+    square: float
+    first_square: str = "black"
+
+    def __post_init__(self) -> None:
+        if self.cols < 2 or self.rows < 2:
+            raise InputError(f"--chessboard needs at least 2x2 inner corners, got "
+                             f"{self.cols}x{self.rows}")
+        if not (self.square > 0 and np.isfinite(self.square)):
+            raise InputError(f"--square must be a positive length, got {self.square}")
+        if self.first_square not in ("black", "white"):
+            raise InputError("--first-square must be black or white")
+
+    @property
+    def ids(self) -> list[str]:
+        return [f"P{i + 1}" for i in range(self.cols * self.rows)]
+
+    def points(self) -> FloatArray:
+        j, i = np.mgrid[0: self.rows, 0: self.cols]
+        return np.column_stack([i.ravel() * self.square, j.ravel() * self.square,
+                                np.zeros(i.size)])
+
+    @property
+    def colour_breaks_symmetry(self) -> bool:
+        return (self.cols + self.rows) % 2 == 1 and self.cols != self.rows
+
+    def orderings(self) -> list[NDArray[np.intp]]:
+        """Index permutations of a detection onto P1.. that the grid's symmetry allows."""
+        grid = np.arange(self.cols * self.rows).reshape(self.rows, self.cols)
+        perms = [grid, grid[::-1], grid[:, ::-1], grid[::-1, ::-1]]
+        if self.cols == self.rows:
+            perms += [p.T for p in perms]
+        return [p.ravel() for p in perms]
+
+    def rotate180(self, order: NDArray[np.intp]) -> NDArray[np.intp]:
+        return order.reshape(self.rows, self.cols)[::-1, ::-1].ravel()
+
+
+def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget) -> FloatArray | None:
+    """Inner corners (N, 2) in OpenCV's order, sub-pixel, or None."""
+    size = (target.cols, target.rows)
+    ok, corners = cv2.findChessboardCornersSB(
+        gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    if not ok:
+        ok, corners = cv2.findChessboardCorners(
+            gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if not ok:
+            return None
+        corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), (
+            cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3))
+    return np.asarray(corners, dtype=float).reshape(-1, 2)
+
+
+def first_square_colour(gray: NDArray[np.uint8], ordered: FloatArray,
+                        target: ChessboardTarget) -> str:
+    """Colour of the interior square at P1, against its neighbour along the row."""
+    g = ordered.reshape(target.rows, target.cols, 2)
+
+    def mean_in(quad: FloatArray) -> float:
+        centre = quad.mean(axis=0)
+        shrunk = (centre + 0.5 * (quad - centre)).astype(np.float32)
+        mask = np.zeros(gray.shape, np.uint8)
+        cv2.fillConvexPoly(mask, np.round(shrunk[[0, 1, 3, 2]]).astype(np.int32), 1)
+        return float(cv2.mean(gray, mask)[0])
+
+    first = mean_in(np.array([g[0, 0], g[0, 1], g[1, 0], g[1, 1]]))
+    second = mean_in(np.array([g[0, 1], g[0, 2], g[1, 1], g[1, 2]]))
+    return "black" if first < second else "white"
+
+
+@dataclass
+class BoardView:
+    """One image's chessboard: corners (N, 2) and the mirror-consistent orderings."""
+
+    name: str
+    path: str
+    corners: FloatArray
+    orderings: list[NDArray[np.intp]]
+    errors: list[float]
+    colours: list[str] = field(default_factory=list)
+
+
+def board_view(name: str, path: str, gray: NDArray[np.uint8], target: ChessboardTarget,
+               camera: Camera) -> BoardView | None:
+    """Detect; keep the orderings whose reflected PnP fits (within 3x the best + 1 px) with
+    the (virtual) camera in front of the board, on its -z side (P1 -> P2 to the right and
+    P1 -> P(cols+1) downwards as seen from the front)."""
+    corners = find_chessboard(gray, target)
+    if corners is None:
+        return None
+    pts = target.points()
+    scored = []
+    for order in target.orderings():
+        # order[k] is the detection index of board point k
+        err, centre = reflected_fit_px(pts, corners[order], camera)
+        if centre is not None and centre[2] < 0:
+            scored.append((err, order))
+    if not scored:
+        return None
+    best = min(s for s, _ in scored)
+    if not np.isfinite(best):
+        return None
+    keep = [(s, o) for s, o in scored if s <= 3.0 * best + 1.0]
+    colours = [first_square_colour(gray, corners[o], target) for _, o in keep]
+    return BoardView(name, path, corners, [o for _, o in keep], [s for s, _ in keep], colours)
+
+
+def settle_orderings(views: list[BoardView], target: ChessboardTarget, camera: Camera,
+                     warnings: list[str]) -> list[NDArray[np.intp]]:
+    """One ordering per view: by colour when the board allows it, else across images."""
+    chosen: list[NDArray[np.intp] | None] = [None] * len(views)
+    if target.colour_breaks_symmetry:
+        for k, v in enumerate(views):
+            match = [o for o, c in zip(v.orderings, v.colours, strict=True)
+                     if c == target.first_square]
+            if match:
+                chosen[k] = match[0]
+            else:
+                warnings.append(f"image '{v.name}': no ordering puts a {target.first_square} "
+                                "square at P1; skipped")
+        return [c for c in chosen if c is not None]
+    turn = "a 90" if target.cols == target.rows else "a 180"
+    warnings.append(f"the board is symmetric under {turn} deg rotation (its colours do not "
+                    "break it): the base frame is defined up to that rotation, fixed by the "
+                    "first image")
+    return _settle_across_images(views, target, camera)
+
+
+def _settle_across_images(views: list[BoardView], target: ChessboardTarget,
+                          camera: Camera) -> list[NDArray[np.intp]]:
+    """Fix the first view's ordering; pick the others that agree with it.
+
+    The first three views are solved together (analytical solution) for each combination of
+    the second and third views' orderings, keeping the one of least residual; every further
+    view takes the ordering whose mirror, fitted in closed form to that cam_from_base, has the
+    least reprojection error.
+    """
+    from initializers import analytic_solution
+    from mirror_factors.geometry import transform_points
+    from mirror_factors.mirror_fit import mirror_from_rays, ray_residuals
+    from mirror_factors.observations import ImageObservations, ObservationSet
+
+    pts = target.points()
+    ids = target.ids
+    base = {pid: p for pid, p in zip(ids, pts, strict=True)}
+
+    def obs_for(sel: list[tuple[BoardView, NDArray[np.intp]]]) -> ObservationSet:
+        return ObservationSet(camera, base, 1.0, [
+            ImageObservations(v.name, ids, v.corners[o]) for v, o in sel])
+
+    chosen = [views[0].orderings[0]]
+    if len(views) < 3:
+        return chosen + [v.orderings[0] for v in views[1:]]
+    best, best_pose = None, None
+    for o1 in views[1].orderings:
+        for o2 in views[2].orderings:
+            try:
+                sol = analytic_solution(obs_for([(views[0], chosen[0]), (views[1], o1),
+                                                 (views[2], o2)]))
+            except InputError:
+                continue
+            r = np.nanmean([x for x in sol.diagnostics["per_image_residual_px"]
+                            if x is not None])
+            if best is None or r < best[0]:
+                best, best_pose = (r, o1, o2), sol.cam_from_base
+    if best is None:
+        return chosen + [v.orderings[0] for v in views[1:]]
+    chosen += [best[1], best[2]]
+    p_cam = transform_points(best_pose, pts)
+    for v in views[3:]:
+        scores = []
+        for o in v.orderings:
+            xy = camera.normalized_from_pixels(v.corners[o])
+            fit = mirror_from_rays(p_cam, xy)
+            scores.append(np.inf if fit is None else
+                          float(np.mean(ray_residuals(p_cam, xy, *fit) ** 2)))
+        chosen.append(v.orderings[int(np.argmin(scores))])
+    return chosen
+
+
+# --------------------------------------------------------------------------- ChArUco
+@dataclass(frozen=True)
+class CharucoTarget:
+    """A ChArUco board: ``cols`` x ``rows`` squares of ``square``, markers of ``marker``."""
+
+    cols: int
+    rows: int
+    square: float
+    marker: float
+    dictionary: str = "DICT_5X5_100"
+
+    def board(self):
+        if not hasattr(cv2.aruco, self.dictionary):
+            raise InputError(f"unknown ArUco dictionary {self.dictionary!r}")
+        if not (0 < self.marker < self.square):
+            raise InputError("--marker must be positive and smaller than --square")
+        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square, self.marker, d)
+
+    def points(self) -> FloatArray:
+        return np.asarray(self.board().getChessboardCorners(), dtype=float).reshape(-1, 3)
+
+    @property
+    def ids(self) -> list[str]:
+        return [f"C{i}" for i in range(len(self.points()))]
+
+
+def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget
+                          ) -> tuple[NDArray[np.intp], FloatArray] | None:
+    """ChArUco corner ids (k,) and raw pixels (k, 2) of a board seen in a mirror.
+
+    The markers are decoded in the horizontally flipped image (a mirror view flipped is a
+    direct view); pixel columns are mapped back with ``u -> (width - 1) - u``.
+    """
+    detector = cv2.aruco.CharucoDetector(target.board())
+    flipped = cv2.flip(gray, 1)
+    corners, ids, _, _ = detector.detectBoard(flipped)
+    if ids is None or len(ids) < 4:
+        return None
+    px = np.asarray(corners, dtype=float).reshape(-1, 2)
+    px[:, 0] = (gray.shape[1] - 1) - px[:, 0]
+    return np.asarray(ids, dtype=np.intp).ravel(), px
+
+
+# --------------------------------------------------------------------------- KLT
+def track_points(gray_frames: Iterable[tuple[str, str, NDArray[np.uint8]]],
+                 first_pixels: FloatArray, window: int = 21, levels: int = 3,
+                 max_fb_error: float = 1.0,
+                 progress: Callable[[int], object] | None = None
+                 ) -> list[tuple[str, str, NDArray[np.bool_], FloatArray]]:
+    """Pyramidal KLT of points (k, 2) from the first frame: per frame (name, path, alive
+    mask (k,), pixels (k, 2)). A point lost once stays lost."""
+    out = []
+    prev = None
+    pts = np.asarray(first_pixels, dtype=np.float32).reshape(-1, 1, 2)
+    alive = np.ones(len(pts), dtype=bool)
+    lk = {"winSize": (window, window), "maxLevel": levels,
+          "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    for name, path, gray in gray_frames:
+        if prev is not None and alive.any():
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, gray, pts, None, **lk)
+            back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, prev, nxt, None, **lk)
+            fb = np.linalg.norm((back - pts).reshape(-1, 2), axis=1)
+            h, w = gray.shape
+            inside = ((nxt[:, 0, 0] >= 0) & (nxt[:, 0, 0] < w) & (nxt[:, 0, 1] >= 0)
+                      & (nxt[:, 0, 1] < h))
+            alive &= (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < max_fb_error) & inside
+            pts = nxt
+        out.append((name, path, alive.copy(), pts.reshape(-1, 2).astype(float)))
+        prev = gray
+        if progress:
+            progress(1)
+    return out
+
+
+def relpath(path: str, start: Path) -> str:
+    try:
+        return os.path.relpath(path, start)
+    except ValueError:  # another drive on Windows
+        return path
