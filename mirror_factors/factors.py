@@ -33,6 +33,35 @@ class CheiralityError(RuntimeError):
     """A point is behind the camera or behind the mirror (``throw_cheirality=True``)."""
 
 
+class VectorKernel:
+    """A per-point m-estimator evaluated on arrays, with the matching GTSAM one.
+
+    ``MirrorImageFactor(point_kernel=...)`` accepts a GTSAM ``mEstimator`` (one Python call per
+    point) or one of these, which computes GTSAM's Cauchy or Huber ``loss`` and ``weight``
+    formulas on all points at once; ``gtsam_kernel`` is the same kernel for GTSAM's own
+    ``noiseModel.Robust``. ``tests/test_factors.py`` checks the two agree.
+    """
+
+    def __init__(self, name: str, k: float) -> None:
+        if name not in ("cauchy", "huber"):
+            raise ValueError(f"no vectorised kernel {name!r}")
+        self.name, self.k = name, float(k)
+        est = gtsam.noiseModel.mEstimator
+        self.gtsam_kernel = (est.Cauchy.Create(k) if name == "cauchy" else est.Huber.Create(k))
+
+    def loss(self, u: FloatArray) -> FloatArray:
+        k = self.k
+        if self.name == "cauchy":
+            return 0.5 * k * k * np.log1p((u / k) ** 2)
+        return np.where(u <= k, 0.5 * u * u, k * (u - 0.5 * k))
+
+    def weight(self, u: FloatArray) -> FloatArray:
+        k = self.k
+        if self.name == "cauchy":
+            return k * k / (k * k + u * u)
+        return np.where(u <= k, 1.0, k / np.maximum(u, 1e-300))
+
+
 class _BatchProjector:
     """``calibration.uncalibrate`` over (N, 2) intrinsic coordinates, with ``Dp`` (N, 2, 2)."""
 
@@ -79,26 +108,29 @@ def reflected_projection(
     m, delta = plane[:3], plane[3]
     p_c = points_in_base @ R.T + t
     s = p_c @ m + delta  # signed distance to the mirror, > 0 on the camera's side
-    p_r = p_c - 2.0 * s[:, None] * m  # eq. (4)
+    p_r = p_c - (2.0 * s)[:, None] * m  # eq. (4)
     z = p_r[:, 2]
     valid = (z > _MIN_DEPTH) & (s * delta > 0.0)
-    z_safe = np.where(valid, z, 1.0)
-    xy = p_r[:, :2] / z_safe[:, None]
-    xy[~valid] = 0.0
+    all_valid = bool(valid.all())
+    if all_valid:
+        inv_z = 1.0 / z
+    else:  # zero rows, and no division by a non-positive depth, for invalid points
+        inv_z = np.where(valid, 1.0 / np.where(valid, z, 1.0), 0.0)
+    xy = p_r[:, :2] * inv_z[:, None]
     uv, Dp = project(xy)
-    uv[~valid] = np.nan
+    if not all_valid:
+        uv[~valid] = np.nan
     if basis is None:
         return uv, valid, {}
-    inv_z = np.where(valid, 1.0 / z_safe, 0.0)  # zero rows for invalid points
-    D_proj = np.zeros((len(z), 2, 3))
-    D_proj[:, 0, 0] = inv_z
-    D_proj[:, 1, 1] = inv_z
-    D_proj[:, :, 2] = -xy * inv_z[:, None]
-    D_r = Dp @ D_proj  # d uv / d p'            (N, 2, 3)
+    n = len(z)
+    # d uv / d p' = Dp [[1/z, 0, -x/z], [0, 1/z, -y/z]], built without the (N, 2, 3) middle.
+    a = Dp * inv_z[:, None, None]  # (N, 2, 2)
+    D_r = np.empty((n, 2, 3))
+    D_r[:, :, :2] = a
+    D_r[:, :, 2] = -(a @ xy[:, :, None])[:, :, 0]
     D_rm = D_r @ m  # (N, 2)
-    D_c = D_r - 2.0 * D_rm[:, :, None] * m  # d uv / d p_C = D_r (I - 2 m m^T)
-    G = D_c @ R  # d uv / d p_B and d uv / d v
-    H_pose = np.empty((len(z), 2, 6))
+    G = (D_r - 2.0 * D_rm[:, :, None] * m) @ R  # d uv / d p_C = D_r (I - 2 m m^T); then R
+    H_pose = np.empty((n, 2, 6))
     # d p_C / d w = -R [p_B]x, and g (-[p]x) = (p x g)^T for a row vector g.
     px, py, pz = (points_in_base[:, i, None] for i in range(3))
     gx, gy, gz = G[:, :, 0], G[:, :, 1], G[:, :, 2]
@@ -107,9 +139,9 @@ def reflected_projection(
     H_pose[:, :, 2] = px * gy - py * gx
     H_pose[:, :, 3:] = G
     # d p' / d m = -2 (s I + m p_C^T); d p' / d delta = -2 m; d m / d tangent = basis.
-    D_m = -2.0 * (s[:, None, None] * D_r + D_rm[:, :, None] * p_c[:, None, :])
-    H_plane = np.empty((len(z), 2, 3))
-    H_plane[:, :, :2] = D_m @ basis
+    H_plane = np.empty((n, 2, 3))
+    H_plane[:, :, :2] = -2.0 * (s[:, None, None] * (D_r @ basis)
+                                + D_rm[:, :, None] * (p_c @ basis)[:, None, :])
     H_plane[:, :, 2] = -2.0 * D_rm
     return uv, valid, {"pose": H_pose, "plane": H_plane, "point": G}
 
@@ -159,11 +191,13 @@ class _MirrorFactor(gtsam.CustomFactor):
         kernel = self._kernel
         e = error / self._sigma
         u = np.sqrt((e**2).sum(axis=1))
+        vector = isinstance(kernel, VectorKernel)
         if H is None:
-            loss = np.array([kernel.loss(float(x)) for x in u])
+            loss = kernel.loss(u) if vector else np.array([kernel.loss(float(x)) for x in u])
             g = np.where(u > 1e-12, np.sqrt(2.0 * loss) / np.maximum(u, 1e-300), 1.0)
             return g[:, None] * e
-        sw = np.sqrt(np.array([kernel.weight(float(x)) for x in u]))
+        w = kernel.weight(u) if vector else np.array([kernel.weight(float(x)) for x in u])
+        sw = np.sqrt(w)
         for name in H:
             H[name] = (sw / self._sigma)[:, None, None] * H[name]
         return sw[:, None] * e
@@ -240,7 +274,8 @@ class MirrorImageFactor(_MirrorFactor):
     def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
                  cam_from_base_key: int, mirror_key: int, points_in_base: ArrayLike,
                  calibration: Calibration, throw_cheirality: bool = False,
-                 point_kernel: gtsam.noiseModel.mEstimator.Base | None = None) -> None:
+                 point_kernel: gtsam.noiseModel.mEstimator.Base | VectorKernel | None = None
+                 ) -> None:
         points = _as_points(points_in_base, "points_in_base")
         _check_noise(noise_model, 2 * len(points))
         self._setup(_as_pixels(measured, len(points)), points, calibration, throw_cheirality)

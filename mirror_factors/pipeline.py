@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from initializers import analytic_solution
 from mirror_factors.errors import DegenerateGeometryError, InputError
-from mirror_factors.factors import reflected_projection
+from mirror_factors.factors import VectorKernel, reflected_projection
 from mirror_factors.geometry import (
     normal_distance_from_plane,
     plane_from_normal_distance,
@@ -146,11 +146,12 @@ def _optimize(graph, values, max_iterations: int = 100, rel_tol: float = 1e-10):
                                       + " ".join(lines[:2]) + ")") from None
 
 
-def _kernel(name: str):
+def _kernel(name: str) -> VectorKernel | None:
+    """The robust kernel (tuning constants of 95 % efficiency under Gaussian noise)."""
     if name in ("auto", "cauchy"):
-        return gtsam.noiseModel.mEstimator.Cauchy.Create(2.3849)  # 95 % Gaussian efficiency
+        return VectorKernel("cauchy", 2.3849)
     if name == "huber":
-        return gtsam.noiseModel.mEstimator.Huber.Create(1.345)
+        return VectorKernel("huber", 1.345)
     return None
 
 
@@ -215,8 +216,8 @@ def _refit_mirrors(problem: _Problem, values: gtsam.Values, kernel, warnings: li
             return float(np.sum(np.where(np.isfinite(r), (scale * r) ** 2, 1e30)))
     else:
         def cost(r):
-            return float(sum(kernel.loss(float(scale * x)) if np.isfinite(x) else 1e30
-                             for x in r))
+            return float(np.sum(np.where(np.isfinite(r), kernel.loss(scale * np.nan_to_num(r)),
+                                         1e30)))
     for j, img in enumerate(obs.images):
         rows = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
         if len(rows) < 2:
@@ -274,16 +275,19 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     if not init_only:
         kernel = _kernel(robust)
         if kernel is not None:
-            values, iterations = _optimize(_build_graph(problem, kernel, values), values,
-                                           rel_tol=1e-4)
+            robust_graph = _build_graph(problem, kernel, values)
+            values, iterations = _optimize(robust_graph, values, rel_tol=1e-4)
+            used_before = sum(problem.used)
             if _refit_mirrors(problem, values, kernel, warnings):
-                values, its = _optimize(_build_graph(problem, kernel, values), values, rel_tol=1e-4)
+                if sum(problem.used) != used_before:  # images given a mirror: their factors
+                    robust_graph = _build_graph(problem, kernel, values)
+                values, its = _optimize(robust_graph, values, rel_tol=1e-4)
                 iterations += its
             outliers = _reject_outliers(problem, values)
             _drop_weak_images(problem, warnings)
             values = _restrict(values, problem)
         graph = _build_graph(problem, None, values)
-        values, its = _optimize(graph, values)
+        values, its = _optimize(graph, values, rel_tol=1e-8)
         iterations += its
     residuals = _residuals(problem, values)
     flat = np.concatenate([r[np.isfinite(r) & a] for r, a in zip(residuals, problem.active,
@@ -296,7 +300,6 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     covariance, points = None, {}
     pose = values.atPose3(X(0))
     if not init_only:
-        graph = _build_graph(problem, None, values)
         try:
             marginals = gtsam.Marginals(graph, values)
             J = tangent_to_camera_frame(pose)

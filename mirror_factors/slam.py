@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mirror_factors.cameras import Calibration
-from mirror_factors.factors import MirrorImageFactor, MirrorLandmarkFactor
+from mirror_factors.factors import MirrorImageFactor, MirrorLandmarkFactor, VectorKernel
 from mirror_factors.geometry import plane_from_normal_distance, transform_points
 from mirror_factors.mirror_fit import mirror_from_rays
 
@@ -46,7 +46,7 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      mirror_key: int, unknown_pixels: Sequence[ArrayLike] = (),
                      point_keys: Sequence[int] = (),
                      mirror: gtsam.OrientedPlane3 | None = None,
-                     point_kernel: gtsam.noiseModel.mEstimator.Base | None = None,
+                     point_kernel: gtsam.noiseModel.mEstimator.Base | VectorKernel | None = None,
                      points_initial: Mapping[int, ArrayLike] | None = None) -> None:
     """Add the mirror measurements of one image to ``graph`` and its mirror to ``values``.
 
@@ -69,7 +69,8 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     for z, key in zip(unknown_pixels, point_keys, strict=True):
         noise = noise_model
         if point_kernel is not None:
-            noise = gtsam.noiseModel.Robust.Create(point_kernel, noise_model)
+            gk = getattr(point_kernel, "gtsam_kernel", point_kernel)
+            noise = gtsam.noiseModel.Robust.Create(gk, noise_model)
         graph.add(MirrorLandmarkFactor(z, noise, cam_from_base_key, mirror_key, key,
                                        calibration))
         if points_initial is not None and key in points_initial and not values.exists(key):
