@@ -79,6 +79,7 @@ class CalibrationResult:
     warnings: list[str]
     reprojection_rms_px: float
     reprojection_mean_px: float
+    pixel_sigma_estimated: float
     iterations: int
     seconds: float
     diagnostics: dict[str, Any] = field(default_factory=dict)
@@ -216,7 +217,8 @@ def _refit_mirrors(problem: _Problem, values: gtsam.Values, kernel, warnings: li
             return float(np.sum(np.where(np.isfinite(r), (scale * r) ** 2, 1e30)))
     else:
         def cost(r):
-            return float(np.sum(np.where(np.isfinite(r), kernel.loss(scale * np.nan_to_num(r)),
+            finite = np.isfinite(r)
+            return float(np.sum(np.where(finite, kernel.loss(scale * np.where(finite, r, 0.0)),
                                          1e30)))
     for j, img in enumerate(obs.images):
         rows = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
@@ -289,6 +291,19 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         graph = _build_graph(problem, None, values)
         values, its = _optimize(graph, values, rel_tol=1e-8)
         iterations += its
+    sigma_hat = float("nan")
+    if not init_only:
+        # a posteriori pixel sigma: chi-square of the MLE over its degrees of freedom
+        n_meas = 2 * sum(int(a[i]) for j, a in enumerate(problem.active) if problem.used[j]
+                         for i in range(len(a)))
+        dof = n_meas - values.dim()
+        if dof > 0:
+            sigma_hat = obs.pixel_sigma * float(np.sqrt(2.0 * graph.error(values) / dof))
+            ratio = sigma_hat / obs.pixel_sigma
+            if not 0.5 <= ratio <= 2.0:
+                warnings.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, "
+                                f"not the stated {obs.pixel_sigma:g} px: the covariance "
+                                f"scales with it")
     residuals = _residuals(problem, values)
     flat = np.concatenate([r[np.isfinite(r) & a] for r, a in zip(residuals, problem.active,
                                                                   strict=True)])
@@ -318,6 +333,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         cam_from_base=pose, covariance=covariance, initial=init.cam_from_base,
         mirrors=mirrors, used=list(problem.used), points=points, outliers=outliers,
         warnings=warnings, reprojection_rms_px=rms, reprojection_mean_px=mean,
+        pixel_sigma_estimated=sigma_hat,
         iterations=int(iterations), seconds=time.perf_counter() - start,
         diagnostics={"seconds_initializer": t_init,
                      "seconds_refinement": time.perf_counter() - start - t_init,

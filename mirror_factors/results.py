@@ -70,6 +70,8 @@ def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any
     out["warnings"] = list(result.warnings)
     out["reprojection_rms_px"] = result.reprojection_rms_px
     out["reprojection_mean_px"] = result.reprojection_mean_px
+    out["pixel_sigma"] = obs.pixel_sigma
+    out["pixel_sigma_estimated"] = result.pixel_sigma_estimated
     out["iterations"] = result.iterations
     out["seconds"] = result.seconds
     out["transforms"] = robotics_entries(result.cam_from_base)
@@ -132,7 +134,8 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
     used = sum(result.used)
     lines.append(f"images used {used}/{len(obs.images)}, outliers {len(result.outliers)}, "
                  f"reprojection RMS {result.reprojection_rms_px:.3f} px "
-                 f"(mean {result.reprojection_mean_px:.3f} px), LM iterations "
+                 f"(mean {result.reprojection_mean_px:.3f} px; a posteriori sigma "
+                 f"{result.pixel_sigma_estimated:.3f} px), LM iterations "
                  f"{result.iterations}, {result.seconds:.2f} s")
     for pid, (p, _) in result.points.items():
         lines.append(f"point {pid} reconstructed at [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
