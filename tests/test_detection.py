@@ -189,3 +189,39 @@ def test_transform_points_helper_consistency():
     _, sc = board_scene(4, 3, 0.05, 3, seed=1)
     p = transform_points(sc.cam_from_base, np.zeros((1, 3)))
     assert np.allclose(p[0], sc.cam_from_base.translation())
+
+
+def test_detect_cli_fiducials_in_a_video(tmp_path):
+    """Three fiducials rendered as blobs in a video of a smoothly moving mirror, tracked."""
+    from mirror_factors.simulation import mirror_normal
+
+    pts = np.array([[0.0, 0.0, 0.0], [0.12, 0.0, 0.0], [0.0, 0.1, 0.0]])
+    sc = facing_scene(pts, 3, seed=4, rotation_deg=8.0)
+    p_cam = transform_points(sc.cam_from_base, pts)
+    truth = []
+    for k in range(40):
+        a, b = np.radians(8.0 * np.sin(0.15 * k)), np.radians(6.0 * np.cos(0.1 * k))
+        truth.append(CAM.pixels_from_points(reflect_points(p_cam, mirror_normal(a, b), 0.6)))
+    video = tmp_path / "run.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10,
+                             (CAM.width, CAM.height), False)
+    assert writer.isOpened()
+    for uv in truth:
+        img = np.full((CAM.height, CAM.width), 20, np.uint8)
+        for q in uv:
+            cv2.circle(img, tuple(int(round(v * 16)) for v in q), 7 * 16, 235, -1,
+                       cv2.LINE_AA, shift=4)
+        writer.write(cv2.GaussianBlur(img, (7, 7), 2.0))
+    writer.release()
+    (tmp_path / "fid.json").write_text(json.dumps({
+        "points": {f"F{i + 1}": p.tolist() for i, p in enumerate(pts)},
+        "first_frame": {f"F{i + 1}": uv.tolist() for i, uv in enumerate(truth[0])}}))
+    (tmp_path / "cam.json").write_text(json.dumps({"camera": CAM.to_dict()}))
+    out = tmp_path / "obs.json"
+    assert main(["detect", str(video), "--camera", str(tmp_path / "cam.json"), "--fiducials",
+                 str(tmp_path / "fid.json"), "-o", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert len(data["images"]) == 40 and data["images"][0]["path"] == "run.avi"
+    errs = [np.linalg.norm(np.array(img["observations"][f"F{i + 1}"]) - truth[k][i])
+            for k, img in enumerate(data["images"]) for i in range(3)]
+    assert np.median(errs) < 0.5 and max(errs) < 1.5
