@@ -17,12 +17,12 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
-from common import cramer_rao
 
 from mirror_factors.geometry import pose_error
 from mirror_factors.observations import parse_observations
 from mirror_factors.pipeline import calibrate
 from mirror_factors.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors.study import cramer_rao
 
 
 def trial(job: tuple[int, argparse.Namespace]) -> dict:

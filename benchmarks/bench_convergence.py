@@ -22,10 +22,10 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import M, X
 
-from mirror_factors.geometry import plane_from_normal_distance
 from mirror_factors.observations import parse_observations
 from mirror_factors.pipeline import _build_graph, _optimize, _Problem, calibrate
 from mirror_factors.simulation import simulate
+from mirror_factors.study import naive_start
 
 SETTINGS = {
     "standard (200 images, 1 px, 0.5 m)": dict(n_images=200, pixel_sigma=1.0),
@@ -56,16 +56,7 @@ def trial(job):
     e_best, e_mine = graph.error(best), graph.error(mine)
     ok = e_mine <= e_best * (1 + 1e-6) + 1e-12
     same_pose = best.atPose3(X(0)).equals(res.cam_from_base, 1e-6)
-    rng = np.random.default_rng(10_000 + seed)
-    axis = rng.normal(size=3)
-    axis *= np.radians(30.0) / np.linalg.norm(axis)
-    shift = rng.normal(size=3)
-    shift *= 0.2 / np.linalg.norm(shift)
-    naive = gtsam.Values()
-    naive.insert(X(0), gtsam.Pose3(gtsam.Rot3.Expmap(axis) * sc.cam_from_base.rotation(),
-                                   sc.cam_from_base.translation() + shift))
-    for j in range(len(obs.images)):
-        naive.insert(M(j), plane_from_normal_distance([0.0, 0.0, 1.0], 0.5))
+    naive = naive_start(sc, seed, 0.5)
     try:
         naive_res, naive_its = _optimize(graph, naive)
         naive_ok = graph.error(naive_res) <= e_best * (1 + 1e-6) + 1e-12

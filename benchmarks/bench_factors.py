@@ -1,8 +1,9 @@
-"""Cost of one linearisation: per-point MirrorProjectionFactor vs per-image MirrorImageFactor.
+"""Cost of one linearisation: per-point MirrorProjectionFactor vs per-image MirrorImageFactor,
+and the per-image factors evaluated in bulk by BatchedGraph (what the pipeline's LM does).
 
     python benchmarks/bench_factors.py --images 1000 --points 3
 
-Prints the time of graph.linearize and graph.error for both forms of the same problem.
+Prints the time of linearize and error for the three forms of the same problem.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ import numpy as np
 from gtsam.symbol_shorthand import M, X
 
 from mirror_factors import MirrorImageFactor, MirrorProjectionFactor
+from mirror_factors.batch import BatchedGraph
 from mirror_factors.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
 
 
@@ -50,10 +52,13 @@ def main() -> None:
             per_image.add(MirrorImageFactor(Z, gtsam.noiseModel.Isotropic.Sigma(2 * len(Z), 1.0),
                                             X(0), M(j), P, cal))
             values.insert(M(j), sc.mirrors[j])
-        for name, g in (("per-point", per_point), ("per-image", per_image)):
+        batched = BatchedGraph(per_image)
+        for name, g in (("per-point", per_point), ("per-image", per_image),
+                        ("batched", batched)):
             lin = best_of(lambda g=g, v=values: g.linearize(v))
             err = best_of(lambda g=g, v=values: g.error(v))
-            print(f"{cam.model:8s} {name}: {g.size():6d} factors, linearize {1e3 * lin:7.1f} ms,"
+            size = per_image.size() if g is batched else g.size()
+            print(f"{cam.model:8s} {name:9s}: {size:6d} factors, linearize {1e3 * lin:7.1f} ms,"
                   f" error {1e3 * err:6.1f} ms  ({a.images} images x {a.points} points)")
 
 

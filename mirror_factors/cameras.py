@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mirror_factors.errors import InputError
+from mirror_factors.jsonio import read_json
 
 Calibration = gtsam.Cal3_S2 | gtsam.Cal3DS2 | gtsam.Cal3Fisheye
 
@@ -278,7 +279,6 @@ def read_opencv_yaml(path: str | Path) -> Camera:
 def read_camera(path: str | Path) -> Camera:
     """Intrinsics from a JSON camera block (or an observation file holding one), a COLMAP
     ``cameras.txt`` or reconstruction folder, or an OpenCV YAML/XML calibration file."""
-    import json
 
     path = Path(path)
     if path.is_dir():
@@ -287,12 +287,7 @@ def read_camera(path: str | Path) -> Camera:
     if suffix in (".yaml", ".yml", ".xml"):
         return read_opencv_yaml(path)
     if suffix == ".json":
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise InputError(f"{path}: no such file") from None
-        except (OSError, ValueError) as e:
-            raise InputError(f"{path}: not a readable JSON file ({e})") from None
+        data = read_json(path)
         block = data.get("camera", data) if isinstance(data, dict) else data
         return Camera.from_dict(block, where=f"{path}: camera")
     return read_colmap_cameras(path)

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from mirror_factors.errors import InputError
+from mirror_factors.jsonio import read_json
 
 
 def _version() -> str:
@@ -226,12 +227,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
 def _read_fiducials(path: str) -> tuple[dict, dict]:
     p = Path(path)
-    try:
-        data = json.loads(p.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{p}: no such file") from None
-    except (OSError, ValueError) as e:
-        raise InputError(f"{p}: not a readable JSON file ({e})") from None
+    data = read_json(p)
     if not isinstance(data, dict) or not isinstance(data.get("points"), dict) or \
             not isinstance(data.get("first_frame"), dict):
         raise InputError(f"{p}: expected {{'points': {{id: [x, y, z] | null}}, "

@@ -63,7 +63,7 @@ class VectorKernel:
 
 
 class _BatchProjector:
-    """``calibration.uncalibrate`` over (N, 2) intrinsic coordinates, with ``Dp`` (N, 2, 2)."""
+    """``calibration.uncalibrate`` over (..., 2) intrinsic coordinates, with ``Dp``."""
 
     def __init__(self, calibration: Calibration) -> None:
         self.calibration = calibration
@@ -76,17 +76,18 @@ class _BatchProjector:
             self._c = np.asarray(c, dtype=float)
 
     def __call__(self, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Pixels (N, 2) and ``Dp``: (2, 2) for a linear calibration, else (N, 2, 2)."""
-        n = xy.shape[0]
+        """Pixels (..., 2) and ``Dp``: (2, 2) for a linear calibration, else (..., 2, 2)."""
         if self._linear:
             return xy @ self._Dp.T + self._c, self._Dp
+        flat = xy.reshape(-1, 2)
+        n = flat.shape[0]
         uv = np.empty((n, 2))
         Dp_all = np.empty((n, 2, 2))
         Dp = np.zeros((2, 2), order="F")
         for i in range(n):
-            uv[i] = self.calibration.uncalibrate(xy[i], None, Dp)
+            uv[i] = self.calibration.uncalibrate(flat[i], None, Dp)
             Dp_all[i] = Dp
-        return uv, Dp_all
+        return uv.reshape(xy.shape), Dp_all.reshape(xy.shape + (2,))
 
 
 def reflected_projection(
@@ -96,54 +97,88 @@ def reflected_projection(
     project: _BatchProjector,
     basis: FloatArray | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], dict[str, FloatArray]]:
-    """Pixels (N, 2) of points (N, 3) through the mirror, a validity mask (N,) and Jacobians.
+    """Pixels (..., N, 2) of points (..., N, 3) through the mirror, validity (..., N), Jacobians.
 
     Invalid points (behind the camera or the mirror) get NaN pixels and zero Jacobian rows.
 
-    ``cam_from_base`` is the 4x4 matrix, ``plane`` the coefficients ``(m, delta)`` (4,) of
-    ``m . x + delta = 0``. When ``basis`` (3, 2), the Unit3 tangent basis of ``m``, is given,
-    the Jacobians ``pose`` (N, 2, 6), ``plane`` (N, 2, 3) and ``point`` (N, 2, 3) are returned.
+    ``cam_from_base`` is the 4x4 matrix (..., 4, 4), ``plane`` the coefficients ``(m, delta)``
+    (..., 4) of ``m . x + delta = 0``; the leading dimensions ``...`` (none for one image, or
+    one per image of a batch) broadcast. When ``basis`` (..., 3, 2), the Unit3 tangent basis
+    of ``m``, is given, the Jacobians ``pose`` (..., N, 2, 6), ``plane`` (..., N, 2, 3) and
+    ``point`` (..., N, 2, 3) are returned.
     """
-    R, t = cam_from_base[:3, :3], cam_from_base[:3, 3]
-    m, delta = plane[:3], plane[3]
-    p_c = points_in_base @ R.T + t
-    s = p_c @ m + delta  # signed distance to the mirror, > 0 on the camera's side
-    p_r = p_c - (2.0 * s)[:, None] * m  # eq. (4)
-    z = p_r[:, 2]
+    R, t = cam_from_base[..., :3, :3], cam_from_base[..., None, :3, 3]
+    m, delta = plane[..., None, :3], plane[..., 3:4]  # (..., 1, 3), (..., 1)
+    p_c = points_in_base @ np.swapaxes(R, -1, -2) + t
+    s = (p_c * m).sum(axis=-1) + delta  # signed distance to the mirror, > 0 on the camera's side
+    p_r = p_c - (2.0 * s)[..., None] * m  # eq. (4)
+    z = p_r[..., 2]
     valid = (z > _MIN_DEPTH) & (s * delta > 0.0)
     all_valid = bool(valid.all())
     if all_valid:
         inv_z = 1.0 / z
     else:  # zero rows, and no division by a non-positive depth, for invalid points
         inv_z = np.where(valid, 1.0 / np.where(valid, z, 1.0), 0.0)
-    xy = p_r[:, :2] * inv_z[:, None]
+    xy = p_r[..., :2] * inv_z[..., None]
     uv, Dp = project(xy)
     if not all_valid:
         uv[~valid] = np.nan
     if basis is None:
         return uv, valid, {}
-    n = len(z)
     # d uv / d p' = Dp [[1/z, 0, -x/z], [0, 1/z, -y/z]], built without the (N, 2, 3) middle.
-    a = Dp * inv_z[:, None, None]  # (N, 2, 2)
-    D_r = np.empty((n, 2, 3))
-    D_r[:, :, :2] = a
-    D_r[:, :, 2] = -(a @ xy[:, :, None])[:, :, 0]
-    D_rm = D_r @ m  # (N, 2)
-    G = (D_r - 2.0 * D_rm[:, :, None] * m) @ R  # d uv / d p_C = D_r (I - 2 m m^T); then R
-    H_pose = np.empty((n, 2, 6))
+    a = Dp * inv_z[..., None, None]  # (..., N, 2, 2)
+    D_r = np.empty(z.shape + (2, 3))
+    D_r[..., :2] = a
+    D_r[..., 2] = -(a @ xy[..., None])[..., 0]
+    mv = m[..., None, :]  # (..., 1, 1, 3)
+    D_rm = (D_r * mv).sum(axis=-1)  # (..., N, 2)
+    # d uv / d p_C = D_r (I - 2 m m^T); then times R for d uv / d p_B.
+    G = (D_r - 2.0 * D_rm[..., None] * mv) @ R[..., None, :, :]
+    H_pose = np.empty(z.shape + (2, 6))
     # d p_C / d w = -R [p_B]x, and g (-[p]x) = (p x g)^T for a row vector g.
-    px, py, pz = (points_in_base[:, i, None] for i in range(3))
-    gx, gy, gz = G[:, :, 0], G[:, :, 1], G[:, :, 2]
-    H_pose[:, :, 0] = py * gz - pz * gy
-    H_pose[:, :, 1] = pz * gx - px * gz
-    H_pose[:, :, 2] = px * gy - py * gx
-    H_pose[:, :, 3:] = G
+    px, py, pz = (points_in_base[..., i, None] for i in range(3))
+    gx, gy, gz = G[..., 0], G[..., 1], G[..., 2]
+    H_pose[..., 0] = py * gz - pz * gy
+    H_pose[..., 1] = pz * gx - px * gz
+    H_pose[..., 2] = px * gy - py * gx
+    H_pose[..., 3:] = G
     # d p' / d m = -2 (s I + m p_C^T); d p' / d delta = -2 m; d m / d tangent = basis.
-    H_plane = np.empty((n, 2, 3))
-    H_plane[:, :, :2] = -2.0 * (s[:, None, None] * (D_r @ basis)
-                                + D_rm[:, :, None] * (p_c @ basis)[:, None, :])
-    H_plane[:, :, 2] = -2.0 * D_rm
+    B = basis[..., None, :, :]  # (..., 1, 3, 2)
+    H_plane = np.empty(z.shape + (2, 3))
+    H_plane[..., :2] = -2.0 * (s[..., None, None] * (D_r @ B)
+                               + D_rm[..., None] * (p_c @ basis)[..., None, :])
+    H_plane[..., 2] = -2.0 * D_rm
     return uv, valid, {"pose": H_pose, "plane": H_plane, "point": G}
+
+
+def robustify(kernel: gtsam.noiseModel.mEstimator.Base | VectorKernel, sigma: float,
+              error: FloatArray, H: dict[str, FloatArray] | None) -> FloatArray:
+    """Per-point robust kernel on pixel errors (..., N, 2), GTSAM ``noiseModel.Robust`` style.
+
+    For the whitened residual ``e_i = r_i / sigma`` of a point, ``u = |e_i|``: the cost
+    (no Jacobians asked, as in ``error()``) is ``rho(u)``, returned as
+    ``e_i sqrt(2 rho(u)) / u``; the linearisation (Jacobians asked) is reweighted as
+    GTSAM's ``Robust::WhitenSystem`` does, residual and Jacobian rows (``H`` values
+    (..., N, 2, d), scaled in place of the dict) times ``sqrt(w(u))``. ``rho`` and ``w`` are
+    the kernel's own ``loss`` and ``weight``.
+    """
+    e = error / sigma
+    u = np.sqrt((e**2).sum(axis=-1))
+    if isinstance(kernel, VectorKernel):
+        loss_of, weight_of = kernel.loss, kernel.weight
+    else:
+        def loss_of(x):
+            return np.array([kernel.loss(float(v)) for v in x.ravel()]).reshape(x.shape)
+
+        def weight_of(x):
+            return np.array([kernel.weight(float(v)) for v in x.ravel()]).reshape(x.shape)
+    if H is None:
+        g = np.where(u > 1e-12, np.sqrt(2.0 * loss_of(u)) / np.maximum(u, 1e-300), 1.0)
+        return g[..., None] * e
+    sw = np.sqrt(weight_of(u))
+    for name in H:
+        H[name] = (sw / sigma)[..., None, None] * H[name]
+    return sw[..., None] * e
 
 
 def _as_points(points: ArrayLike, name: str) -> FloatArray:
@@ -170,6 +205,15 @@ class _MirrorFactor(gtsam.CustomFactor):
 
     _kernel = None  # per-point m-estimator (MirrorImageFactor only)
     _sigma = 1.0
+    _primed: tuple | None = None  # this factor's share of a mirror_factors.batch evaluation
+
+    @staticmethod
+    def _answer(primed: tuple, jacobians: gtsam.JacobianVector | None) -> FloatArray:
+        if jacobians is not None:
+            jacobians[0], jacobians[1] = primed[2], primed[3]
+            if primed[4] is not None:
+                jacobians[2] = primed[4]
+        return primed[1]
 
     def _setup(self, measured: FloatArray, points: FloatArray, calibration: Calibration,
                throw_cheirality: bool) -> None:
@@ -180,27 +224,7 @@ class _MirrorFactor(gtsam.CustomFactor):
         self._throw = throw_cheirality
 
     def _robustify(self, error: FloatArray, H: dict[str, FloatArray] | None) -> FloatArray:
-        """Per-point robust kernel, with the semantics of ``gtsam.noiseModel.Robust``.
-
-        For the whitened residual ``e_i = r_i / sigma`` of a point, ``u = |e_i|``: the cost
-        (no Jacobians asked, as in ``error()``) is ``rho(u)``, returned as
-        ``e_i sqrt(2 rho(u)) / u``; the linearisation (Jacobians asked) is reweighted as
-        GTSAM's ``Robust::WhitenSystem`` does, residual and Jacobian rows times
-        ``sqrt(w(u))``. ``rho`` and ``w`` are the kernel's own ``loss`` and ``weight``.
-        """
-        kernel = self._kernel
-        e = error / self._sigma
-        u = np.sqrt((e**2).sum(axis=1))
-        vector = isinstance(kernel, VectorKernel)
-        if H is None:
-            loss = kernel.loss(u) if vector else np.array([kernel.loss(float(x)) for x in u])
-            g = np.where(u > 1e-12, np.sqrt(2.0 * loss) / np.maximum(u, 1e-300), 1.0)
-            return g[:, None] * e
-        w = kernel.weight(u) if vector else np.array([kernel.weight(float(x)) for x in u])
-        sw = np.sqrt(w)
-        for name in H:
-            H[name] = (sw / self._sigma)[:, None, None] * H[name]
-        return sw[:, None] * e
+        return robustify(self._kernel, self._sigma, error, H)
 
     def measured(self) -> FloatArray:
         """The measured pixels, (2,) for one point or (N, 2) for an image."""
@@ -210,8 +234,12 @@ class _MirrorFactor(gtsam.CustomFactor):
         return self._calibration
 
     def _evaluate(self, values: gtsam.Values, jacobians: gtsam.JacobianVector | None,
-                  points: FloatArray, with_point: bool) -> FloatArray:
+                  with_point: bool) -> FloatArray:
+        primed = self._primed
+        if primed is not None and primed[0] == (jacobians is not None):
+            return self._answer(primed, jacobians)
         keys = self.keys()
+        points = values.atPoint3(keys[2]).reshape(1, 3) if with_point else self._points
         T = values.atPose3(keys[0]).matrix()
         plane = values.atOrientedPlane3(keys[1])
         basis = plane.normal().basis() if jacobians is not None else None
@@ -253,7 +281,7 @@ class MirrorProjectionFactor(_MirrorFactor):
 
     def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
                jacobians: gtsam.JacobianVector | None) -> FloatArray:
-        return self._evaluate(values, jacobians, self._points, with_point=False)
+        return self._evaluate(values, jacobians, with_point=False)
 
 
 class MirrorImageFactor(_MirrorFactor):
@@ -292,7 +320,7 @@ class MirrorImageFactor(_MirrorFactor):
 
     def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
                jacobians: gtsam.JacobianVector | None) -> FloatArray:
-        return self._evaluate(values, jacobians, self._points, with_point=False)
+        return self._evaluate(values, jacobians, with_point=False)
 
 
 class MirrorLandmarkFactor(_MirrorFactor):
@@ -312,5 +340,4 @@ class MirrorLandmarkFactor(_MirrorFactor):
 
     def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
                jacobians: gtsam.JacobianVector | None) -> FloatArray:
-        point = values.atPoint3(self.keys()[2]).reshape(1, 3)
-        return self._evaluate(values, jacobians, point, with_point=True)
+        return self._evaluate(values, jacobians, with_point=True)

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from mirror_factors.cameras import Camera
 from mirror_factors.errors import InputError
+from mirror_factors.jsonio import read_json
 
 
 @dataclass
@@ -111,15 +112,4 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
 
 def load_observations(path: str | Path) -> ObservationSet:
     """Read and validate an observation file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read ({e})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}:{e.lineno}:{e.colno}: invalid JSON ({e.msg})") from None
-    return parse_observations(data, source=str(path))
+    return parse_observations(read_json(path), source=str(path))

@@ -5,13 +5,16 @@ every Python factor callback receives the optimizer's internal ``Values``, which
 copy on each call (the argument is not a Python-owned object), so one iteration costs
 O(factors x variables): 0.4 s per iteration at 1000 images, 1.5 s at 2000. Here the Values
 are Python-owned, nothing is copied, and an iteration is linear in the number of images.
-The linear algebra (elimination, ordering) is still GTSAM's.
+The linear algebra (elimination, ordering) is still GTSAM's; the mirror image factors are
+evaluated for all images at once (:mod:`mirror_factors.batch`).
 """
 
 from __future__ import annotations
 
 import gtsam
 import numpy as np
+
+from mirror_factors.batch import BatchedGraph
 
 
 def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
@@ -29,17 +32,20 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                         lambda_max: float = 1e10) -> tuple[gtsam.Values, int]:
     """Minimise ``graph.error``; returns the values and the number of accepted steps.
 
+    The graph's ``MirrorImageFactor``s are evaluated in bulk (:class:`BatchedGraph`).
+
     Damping ``lambda * I`` on every variable's tangent (GTSAM's default, non-diagonal
     damping), lambda divided by 10 after an accepted step and multiplied by 10 after a
     rejected one or an indeterminate linear system. Stops on relative or absolute decrease
     below the tolerances; raises GTSAM's error if no step could ever be solved.
     """
-    error = graph.error(values)
+    evaluator = BatchedGraph(graph)
+    error = evaluator.error(values)
     dims = {int(key): int(dim) for key, dim in values.dims().items()}
     lam = lambda_initial
     iterations = 0
     for _ in range(max_iterations):
-        linear = graph.linearize(values)
+        linear = evaluator.linearize(values)
         accepted = False
         failure: RuntimeError | None = None
         while lam <= lambda_max:
@@ -50,7 +56,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 lam *= 10.0
                 continue
             candidate = values.retract(delta)
-            new_error = graph.error(candidate)
+            new_error = evaluator.error(candidate)
             if np.isfinite(new_error) and new_error <= error:
                 accepted = True
                 break

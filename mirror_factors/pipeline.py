@@ -26,6 +26,7 @@ from gtsam.symbol_shorthand import L, M, X
 from numpy.typing import NDArray
 
 from initializers import analytic_solution
+from mirror_factors.batch import BatchedGraph
 from mirror_factors.errors import DegenerateGeometryError, InputError
 from mirror_factors.factors import VectorKernel, reflected_projection
 from mirror_factors.geometry import (
@@ -109,31 +110,37 @@ def _build_graph(problem: _Problem, kernel: gtsam.noiseModel.mEstimator.Base | N
 
 
 def _residuals(problem: _Problem, values: gtsam.Values) -> list[FloatArray]:
-    """Per image, the pixel residual norm (k,) of every observation (NaN if unused)."""
+    """Per image, the pixel residual norm (k,) of every observation: inf where the point is
+    behind the camera or the mirror, NaN where the image is unused or the point unplaced."""
     from mirror_factors.factors import _BatchProjector
 
-    project = _BatchProjector(problem.calibration)
-    T = values.atPose3(X(0)).matrix()
-    out = []
-    for j, img in enumerate(problem.obs.images):
-        r = np.full(len(img.point_ids), np.nan)
-        if problem.used[j]:
-            pts = np.zeros((len(img.point_ids), 3))
-            ok = np.zeros(len(img.point_ids), dtype=bool)
-            for i, pid in enumerate(img.point_ids):
-                p = problem.obs.points_in_base[pid]
-                if p is None and pid in problem.unknown_index:
-                    key = L(problem.unknown_index[pid])
-                    if values.exists(key):
-                        p = values.atPoint3(key)
-                if p is not None:
-                    pts[i], ok[i] = p, True
-            uv, valid, _ = reflected_projection(
-                T, values.atOrientedPlane3(M(j)).planeCoefficients(), pts, project)
-            err = np.linalg.norm(uv - img.pixels, axis=1)
-            r = np.where(ok & valid, err, np.inf)
-            r[~ok] = np.nan
-        out.append(r)
+    obs = problem.obs
+    out = [np.full(len(img.point_ids), np.nan) for img in obs.images]
+    used = [j for j in range(len(obs.images)) if problem.used[j]]
+    if not used:
+        return out
+    P = max(len(obs.images[j].point_ids) for j in used)
+    pts = np.zeros((len(used), P, 3))
+    pixels = np.zeros((len(used), P, 2))
+    ok = np.zeros((len(used), P), dtype=bool)
+    placed = {pid: values.atPoint3(L(i)) for pid, i in problem.unknown_index.items()
+              if values.exists(L(i))}
+    for r, j in enumerate(used):
+        img = obs.images[j]
+        pixels[r, :len(img.point_ids)] = img.pixels
+        for i, pid in enumerate(img.point_ids):
+            p = obs.points_in_base[pid]
+            if p is None:
+                p = placed.get(pid)
+            if p is not None:
+                pts[r, i], ok[r, i] = p, True
+    planes = np.array([values.atOrientedPlane3(M(j)).planeCoefficients() for j in used])
+    uv, valid, _ = reflected_projection(values.atPose3(X(0)).matrix(), planes, pts,
+                                        _BatchProjector(problem.calibration))
+    err = np.where(valid, np.linalg.norm(uv - pixels, axis=-1), np.inf)
+    err[~ok] = np.nan
+    for r, j in enumerate(used):
+        out[j] = err[r, :len(obs.images[j].point_ids)]
     return out
 
 
@@ -298,7 +305,8 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
                          for i in range(len(a)))
         dof = n_meas - values.dim()
         if dof > 0:
-            sigma_hat = obs.pixel_sigma * float(np.sqrt(2.0 * graph.error(values) / dof))
+            chi2 = 2.0 * BatchedGraph(graph).error(values)
+            sigma_hat = obs.pixel_sigma * float(np.sqrt(chi2 / dof))
             ratio = sigma_hat / obs.pixel_sigma
             if not 0.5 <= ratio <= 2.0:
                 warnings.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, "
@@ -316,7 +324,8 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     pose = values.atPose3(X(0))
     if not init_only:
         try:
-            marginals = gtsam.Marginals(graph, values)
+            with BatchedGraph(graph).primed(values, jacobians=True):
+                marginals = gtsam.Marginals(graph, values)
             J = tangent_to_camera_frame(pose)
             covariance = J @ marginals.marginalCovariance(X(0)) @ J.T
             for pid, i in problem.unknown_index.items():

@@ -5,7 +5,6 @@ Needs matplotlib (the ``plot`` extra). Figures are PNG; ``report.md`` embeds the
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +13,7 @@ import numpy as np
 from mirror_factors.errors import InputError
 from mirror_factors.factors import _BatchProjector, reflected_projection
 from mirror_factors.geometry import plane_from_normal_distance
+from mirror_factors.jsonio import read_json
 from mirror_factors.observations import ObservationSet
 
 
@@ -67,12 +67,7 @@ def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    try:
-        result = json.loads(Path(result_path).read_text())
-    except FileNotFoundError:
-        raise InputError(f"{result_path}: no such file") from None
-    except (OSError, ValueError) as e:
-        raise InputError(f"{result_path}: not a readable result file ({e})") from None
+    result = read_json(result_path)
     if not isinstance(result, dict) or "cam_from_base" not in result:
         raise InputError(f"{result_path}: not a mirror-calib result (no cam_from_base)")
     reps = reprojections(result, obs)

@@ -81,7 +81,7 @@ def cramer_rao(sc: Scenario, sigma: float) -> np.ndarray:
     return J @ gtsam.Marginals(graph, truth).marginalCovariance(X(0)) @ J.T
 
 
-def _naive_start(sc: Scenario, seed: int, distance: float) -> gtsam.Values:
+def naive_start(sc: Scenario, seed: int, distance: float) -> gtsam.Values:
     rng = np.random.default_rng(10_000 + seed)
     axis = rng.normal(size=3)
     axis *= math.radians(30.0) / np.linalg.norm(axis)
@@ -128,7 +128,7 @@ def run_trial(setting: dict[str, float], seed: int) -> dict[str, Any]:
         "global_minimum": bool(graph.error(mine) <= e_best + tol),
     })
     try:
-        naive, its = levenberg_marquardt(graph, _naive_start(sc, seed,
+        naive, its = levenberg_marquardt(graph, naive_start(sc, seed,
                                                              kwargs["mirror_distance"]))
         out["naive_iterations"] = its
         out["naive_global_minimum"] = bool(graph.error(naive) <= e_best + tol)

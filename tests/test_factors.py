@@ -227,3 +227,63 @@ def test_vector_kernel_matches_gtsam_and_robust_factor_cost(name, k):
         sw = np.repeat(np.sqrt([vk.gtsam_kernel.weight(x) for x in u_pts]), 2)
         np.testing.assert_allclose(A, sw[:, None] * A0, rtol=1e-9, atol=1e-9)
         np.testing.assert_allclose(b, sw * b0, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("camera", CAMERAS[:2] + CAMERAS[4:6], ids=lambda c: c.model)
+def test_batched_graph_equals_plain_evaluation(camera):
+    """BatchedGraph: same error, same linear system, same marginals as GTSAM's own calls, for
+    images with different point counts, two poses, robust and plain factors, an invalid
+    point, landmark and single-point factors (with GTSAM robust noise), and factors it must
+    leave alone (throw_cheirality, a gtsam m-estimator as point_kernel, a prior)."""
+    from mirror_factors.batch import BatchedGraph
+    from mirror_factors.factors import VectorKernel
+
+    cal = camera.calibration()
+    sc, pts = scene(camera, 7, n_images=6)
+    rng = np.random.default_rng(8)
+    v = gtsam.Values()
+    v.insert(X(0), sc.cam_from_base.retract(1e-3 * rng.normal(size=6)))
+    v.insert(X(1), sc.cam_from_base.retract(1e-3 * rng.normal(size=6)))
+    v.insert(P(0), pts[0] + 1e-3)
+    cauchy = VectorKernel("cauchy", 2.3849)
+    graph = gtsam.NonlinearFactorGraph()
+    n, d = normal_distance_from_plane(sc.mirrors[0])
+    beyond = sc.cam_from_base.transformTo((d + 0.2) * n)  # behind the mirror: invalid
+    for j, plane in enumerate(sc.mirrors):
+        v.insert(M(j), plane.retract(1e-3 * rng.normal(size=3)))
+        k = 4 - j % 3
+        z = np.array(list(sc.observations[j].values()))[:k] + rng.normal(size=(k, 2))
+        p = pts[:k].copy()
+        if j == 0:
+            z[1] += [40.0, -25.0]
+            p[-1] = beyond
+        noise = gtsam.noiseModel.Isotropic.Sigma(2 * k, 1.5)
+        kernel = cauchy if j % 2 else None
+        graph.add(MirrorImageFactor(z, noise, X(j % 2), M(j), p, cal, point_kernel=kernel))
+    graph.add(MirrorImageFactor(z, noise, X(0), M(5), p, cal, throw_cheirality=True))
+    graph.add(MirrorImageFactor(z, noise, X(1), M(4), p, cal, point_kernel=cauchy.gtsam_kernel))
+    graph.add(MirrorLandmarkFactor(z[0], UNIT2, X(0), M(3), P(0), cal))
+    robust2 = gtsam.noiseModel.Robust.Create(cauchy.gtsam_kernel, UNIT2)
+    graph.add(MirrorLandmarkFactor(z[1] + 30.0, robust2, X(1), M(2), P(0), cal))
+    graph.add(MirrorProjectionFactor(z[1] - 20.0, robust2, X(1), M(1), pts[1], cal))
+    graph.add(MirrorLandmarkFactor(z[0], UNIT2, X(0), M(3), P(0), cal, throw_cheirality=True))
+    graph.add(gtsam.PriorFactorPose3(X(1), sc.cam_from_base,
+                                     gtsam.noiseModel.Isotropic.Sigma(6, 1e-2)))
+    graph.add(gtsam.PriorFactorPoint3(P(0), pts[0], gtsam.noiseModel.Isotropic.Sigma(3, 1e-2)))
+    batched = BatchedGraph(graph)
+    assert sum(len(g.factors) for g in batched._groups) == len(sc.mirrors) + 3
+    assert np.isclose(batched.error(v), graph.error(v), rtol=1e-12)
+    A, b = batched.linearize(v).jacobian()
+    A0, b0 = graph.linearize(v).jacobian()
+    np.testing.assert_allclose(A, A0, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(b, b0, rtol=1e-10, atol=1e-10)
+    with batched.primed(v, jacobians=True):
+        cov = gtsam.Marginals(graph, v).marginalCovariance(X(0))
+    np.testing.assert_allclose(cov, gtsam.Marginals(graph, v).marginalCovariance(X(0)),
+                               rtol=1e-9)
+    # outside a primed block every factor evaluates itself again
+    assert all(f._primed is None for g in batched._groups for f in g.factors)
+    moved = gtsam.Values(v)
+    moved.update(X(0), v.atPose3(X(0)).retract(np.full(6, 1e-2)))
+    assert np.isclose(batched.error(moved), graph.error(moved), rtol=1e-12)
+    assert not np.isclose(graph.error(moved), graph.error(v))
