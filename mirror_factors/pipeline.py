@@ -6,7 +6,8 @@
    m-estimator applied to each observation separately (``MirrorImageFactor(point_kernel=)``,
    ``noiseModel.Robust`` for unknown-point factors);
 3. observations failing a chi-square test (99.9 %, 2 dof) at the known pixel sigma are
-   outliers; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
+   outliers, unless their image passes it whole after a plain least-squares refit of its
+   mirror; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
 4. ``gtsam.Marginals`` gives the covariance of cam_from_base and of unknown points.
 
 Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i.
@@ -35,7 +36,7 @@ from mirror_factors.geometry import (
     tangent_to_camera_frame,
     transform_points,
 )
-from mirror_factors.mirror_fit import robust_mirror
+from mirror_factors.mirror_fit import mirror_from_rays, robust_mirror
 from mirror_factors.observations import ObservationSet
 from mirror_factors.optimize import levenberg_marquardt
 from mirror_factors.reconstruction import mirror_rays_in_base, triangulate
@@ -43,6 +44,7 @@ from mirror_factors.slam import add_mirror_image
 
 FloatArray = NDArray[np.float64]
 CHI2_2DOF_999 = 13.815510557964274  # chi-square 99.9 % quantile, 2 dof
+CHI2_1DOF_999 = 10.827566170662733  # and 1 dof
 ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
 
 
@@ -163,12 +165,52 @@ def _kernel(name: str) -> VectorKernel | None:
     return None
 
 
-def _drop_weak_images(problem: _Problem, warnings: list[str]) -> None:
-    """Images left with fewer than 2 active known-point observations cannot fix a mirror."""
+def _other_pair_fits(problem: _Problem, values: gtsam.Values, j: int) -> bool:
+    """Whether image j, one of its 3 known points rejected, has another pair of points that
+    a mirror fits as well as the chosen one (chi-square, 99.9 %, 1 dof).
+
+    A mirror fits any two points of an image closely (4 residuals, 3 unknowns), so when
+    one pair holding the rejected point fits too, nothing tells which point was wrong.
+    """
+    obs = problem.obs
+    img = obs.images[j]
+    known = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
+    if len(known) != 3:
+        return True
+    kept = set(problem.known_rows(j).tolist())
+    pose = values.atPose3(X(0))
+    for pair in ((known[0], known[1]), (known[0], known[2]), (known[1], known[2])):
+        if set(pair) == kept:
+            continue
+        rows = np.array(pair, dtype=np.intp)
+        pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
+                                               for i in rows]))
+        fit = mirror_from_rays(pts, obs.camera.normalized_from_pixels(img.pixels[rows]))
+        if fit is None:
+            return True
+        r = _gaussian_mirror(problem, values, j, rows, plane_from_normal_distance(*fit))
+        if float(np.sum(r**2)) <= CHI2_1DOF_999 * obs.pixel_sigma**2:
+            return True
+    return False
+
+
+def _drop_weak_images(problem: _Problem, values: gtsam.Values, warnings: list[str],
+                      outliers: list[tuple[str, str]] = ()) -> None:
+    """Drop images whose inlier known points cannot fix a mirror (fewer than 2), and those
+    left with 2 of 3 by the outlier test where another pair fits as well
+    (:func:`_other_pair_fits`): the outlier might be one of the two kept."""
+    rejected = {name for name, _ in outliers}
     for j, img in enumerate(problem.obs.images):
-        if problem.used[j] and len(problem.known_rows(j)) < 2:
+        if not problem.used[j]:
+            continue
+        k = len(problem.known_rows(j))
+        if k < 2:
             problem.used[j] = False
             warnings.append(f"image '{img.name}' dropped: fewer than 2 inlier known points")
+        elif k == 2 and img.name in rejected and _other_pair_fits(problem, values, j):
+            problem.used[j] = False
+            warnings.append(f"image '{img.name}' dropped: its outlier cannot be told from "
+                            "its other points")
 
 
 def _initial_points(problem: _Problem, values: gtsam.Values, warnings: list[str]) -> None:
@@ -292,8 +334,8 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
                     robust_graph = _build_graph(problem, kernel, values)
                 values, its = _optimize(robust_graph, values, rel_tol=1e-4)
                 iterations += its
-            outliers = _reject_outliers(problem, values)
-            _drop_weak_images(problem, warnings)
+            outliers = _reinstate(problem, values, _reject_outliers(problem, values))
+            _drop_weak_images(problem, values, warnings, outliers)
             values = _restrict(values, problem)
         graph = _build_graph(problem, None, values)
         values, its = _optimize(graph, values, rel_tol=1e-8)
@@ -374,6 +416,67 @@ def _reject_outliers(problem: _Problem, values: gtsam.Values) -> list[tuple[str,
             problem.active[j][i] = False
             outliers.append((img.name, img.point_ids[i]))
     return outliers
+
+
+def _gaussian_mirror(problem: _Problem, values: gtsam.Values, j: int, rows: NDArray[np.intp],
+                     plane: gtsam.OrientedPlane3 | None = None, iterations: int = 10
+                     ) -> FloatArray:
+    """Residual norms (k,) of the known-point observations ``rows`` of image j after a
+    plain least-squares fit of its mirror to all of them, cam_from_base held fixed, started
+    from ``plane`` (default: its mirror in ``values``)."""
+    from mirror_factors.factors import _BatchProjector
+
+    img = problem.obs.images[j]
+    pts = np.array([problem.obs.points_in_base[img.point_ids[i]] for i in rows])
+    z = img.pixels[rows]
+    T = values.atPose3(X(0)).matrix()
+    project = _BatchProjector(problem.calibration)
+    plane = values.atOrientedPlane3(M(j)) if plane is None else plane
+    for _ in range(iterations):
+        uv, valid, H = reflected_projection(T, plane.planeCoefficients(), pts, project,
+                                            plane.normal().basis())
+        if not valid.all():
+            break
+        A, b = H["plane"].reshape(-1, 3), (uv - z).reshape(-1)
+        step = np.linalg.lstsq(A, -b, rcond=None)[0]
+        plane = plane.retract(step)
+        if np.linalg.norm(step) < 1e-12:
+            break
+    uv, valid, _ = reflected_projection(T, plane.planeCoefficients(), pts, project)
+    return np.where(valid, np.linalg.norm(uv - z, axis=1), np.inf)
+
+
+def _reinstate(problem: _Problem, values: gtsam.Values,
+               outliers: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """Give back the flagged known-point observations of images that pass the test whole.
+
+    A robust kernel prefers to explain an image's noise by one large residual (the mirror
+    fits the other points closely), so at the robust estimate an inlier can fail the
+    chi-square test. An image whose flagged observations all pass it after a plain
+    least-squares refit of its mirror on all its known points, cam_from_base fixed, had
+    none: they are active again. Returns the outliers that remain.
+    """
+    obs = problem.obs
+    threshold = math.sqrt(CHI2_2DOF_999) * obs.pixel_sigma
+    flagged: dict[str, set[str]] = {}
+    for name, pid in outliers:
+        flagged.setdefault(name, set()).add(pid)
+    back: set[tuple[str, str]] = set()
+    for j, img in enumerate(obs.images):
+        ids = flagged.get(img.name)
+        if not ids or not problem.used[j] or not values.exists(M(j)):
+            continue
+        rows = np.array([i for i, pid in enumerate(img.point_ids)
+                         if obs.points_in_base[pid] is not None
+                         and (problem.active[j][i] or pid in ids)], dtype=np.intp)
+        if len(rows) < 3 or not all(obs.points_in_base[pid] is not None for pid in ids):
+            continue
+        if np.all(_gaussian_mirror(problem, values, j, rows) <= threshold):
+            for i, pid in enumerate(img.point_ids):
+                if pid in ids:
+                    problem.active[j][i] = True
+                    back.add((img.name, pid))
+    return [o for o in outliers if o not in back]
 
 
 def mirror_entries(result: CalibrationResult, obs: ObservationSet) -> list[dict[str, Any]]:
