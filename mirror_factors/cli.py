@@ -197,18 +197,26 @@ def _cmd_detect(args: argparse.Namespace) -> int:
             bar.update(1)
         info = "ChArUco ids decoded in the flipped image"
     else:
-        points, first = _read_fiducials(args.fiducials)
-        ids = list(first)
-        tracks = det.track_points(det.frames(paths), np.array([first[i] for i in ids]),
-                                  progress=bar.update)
-        for name, path, alive, px in tracks:
-            if alive.sum() < 3:
-                warnings.append(f"{name}: fewer than 3 fiducials still tracked; dropped")
+        points, first, aruco = _read_fiducials(args.fiducials)
+        if aruco is None:
+            ids = list(first)
+            tracks = [(name, path, {i: uv for i, uv, a in zip(ids, px, alive, strict=True)
+                                    if a})
+                      for name, path, alive, px in det.track_points(
+                          det.frames(paths), np.array([first[i] for i in ids]),
+                          progress=bar.update)]
+            info = "pyramidal KLT with forward-backward check"
+        else:
+            tracks = det.track_aruco(det.frames(paths), aruco[0], aruco[1],
+                                     progress=bar.update)
+            info = ("ArUco markers decoded in the flipped image, tracked by pyramidal KLT "
+                    "and re-detected where tracking is lost")
+        for name, path, seen in tracks:
+            if len(seen) < 3:
+                warnings.append(f"{name}: fewer than 3 fiducials found or tracked; dropped")
                 continue
             images.append({"name": name, "path": det.relpath(path, folder),
-                           "observations": {i: uv.tolist() for i, uv, a in
-                                            zip(ids, px, alive, strict=True) if a}})
-        info = "pyramidal KLT with forward-backward check"
+                           "observations": {i: uv.tolist() for i, uv in seen.items()}})
     bar.close()
     if not images:
         raise InputError("no usable detection in any of the " f"{total} frame(s)")
@@ -225,13 +233,29 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_fiducials(path: str) -> tuple[dict, dict]:
+def _read_fiducials(path: str) -> tuple[dict, dict, tuple[str, dict[str, int]] | None]:
+    """Points, first-frame pixels, and (dictionary, point id -> marker id) for ArUco."""
     p = Path(path)
     data = read_json(p)
-    if not isinstance(data, dict) or not isinstance(data.get("points"), dict) or \
-            not isinstance(data.get("first_frame"), dict):
-        raise InputError(f"{p}: expected {{'points': {{id: [x, y, z] | null}}, "
-                         "'first_frame': {id: [u, v]}}")
+    usage = (f"{p}: expected {{'points': {{id: [x, y, z] | null}}, and 'first_frame': "
+             "{id: [u, v]} or 'aruco': {'dictionary': name, 'markers': {id: marker id}}}")
+    if not isinstance(data, dict) or not isinstance(data.get("points"), dict):
+        raise InputError(usage)
+    if isinstance(data.get("aruco"), dict):
+        spec = data["aruco"]
+        markers = spec.get("markers")
+        if not isinstance(markers, dict) or not isinstance(spec.get("dictionary"), str):
+            raise InputError(usage)
+        for k, mid in markers.items():
+            if k not in data["points"]:
+                raise InputError(f"{p}: aruco.markers names unknown point id '{k}'")
+            if not isinstance(mid, int) or isinstance(mid, bool) or mid < 0:
+                raise InputError(f"{p}: aruco.markers.{k}: expected a marker id >= 0")
+        if len(markers) < 3:
+            raise InputError(f"{p}: aruco.markers needs at least 3 points")
+        return data["points"], {}, (spec["dictionary"], dict(markers))
+    if not isinstance(data.get("first_frame"), dict):
+        raise InputError(usage)
     first = {}
     for k, uv in data["first_frame"].items():
         if k not in data["points"]:
@@ -242,7 +266,7 @@ def _read_fiducials(path: str) -> tuple[dict, dict]:
         first[k] = uv
     if len(first) < 3:
         raise InputError(f"{p}: first_frame needs at least 3 points")
-    return data["points"], first
+    return data["points"], first, None
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
@@ -336,7 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
     de.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
     de.add_argument("--fiducials", metavar="FIDUCIALS.json",
-                    help="points and their first-frame pixels, tracked with KLT")
+                    help="points with their first-frame pixels ('first_frame') or their "
+                         "ArUco marker ids ('aruco'), tracked with KLT")
     de.add_argument("--square", type=float, default=1.0, help="square size (point units)")
     de.add_argument("--marker", type=float, help="ChArUco marker size (point units)")
     de.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary")

@@ -370,7 +370,75 @@ def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget
     return np.asarray(ids, dtype=np.intp).ravel(), px
 
 
+def find_aruco_centres_mirrored(gray: NDArray[np.uint8], dictionary: str,
+                                marker_ids: dict[str, int]) -> dict[str, FloatArray]:
+    """Raw pixel centres of the listed ArUco markers (point id -> marker id) seen in a mirror.
+
+    Decoded in the horizontally flipped image, corners refined by line fits to the marker's
+    contour (``cornerSubPix`` is biased on a square's outer corners: 0.2-0.6 px on rendered
+    markers, against 0.02-0.15 px); a centre is the intersection of the marker's diagonals
+    (the image of its centre under any homography).
+    """
+    if not hasattr(cv2.aruco, dictionary):
+        raise InputError(f"unknown ArUco dictionary {dictionary!r}")
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
+    detector = cv2.aruco.ArucoDetector(
+        cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)), params)
+    corners, ids, _ = detector.detectMarkers(cv2.flip(gray, 1))
+    if ids is None:
+        return {}
+    by_marker = {int(i): np.asarray(c, dtype=float).reshape(4, 2)
+                 for i, c in zip(np.ravel(ids), corners, strict=True)}
+    out = {}
+    for pid, mid in marker_ids.items():
+        c = by_marker.get(int(mid))
+        if c is None:
+            continue
+        # intersection of the diagonals c0-c2 and c1-c3, in homogeneous coordinates
+        h = np.column_stack([c, np.ones(4)])
+        x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
+        if abs(x[2]) < 1e-12:
+            continue
+        u, v = x[:2] / x[2]
+        out[pid] = np.array([(gray.shape[1] - 1) - u, v])
+    return out
+
+
 # --------------------------------------------------------------------------- KLT
+class KltTracker:
+    """Pyramidal KLT of a few points with a forward-backward check; a point lost stays lost
+    until :meth:`start` is called again."""
+
+    def __init__(self, window: int = 21, levels: int = 3, max_fb_error: float = 1.0) -> None:
+        self.lk = {"winSize": (window, window), "maxLevel": levels,
+                   "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+        self.max_fb_error = max_fb_error
+        self.prev: NDArray[np.uint8] | None = None
+        self.pts = np.zeros((0, 1, 2), np.float32)
+        self.alive = np.zeros(0, dtype=bool)
+
+    def start(self, gray: NDArray[np.uint8], pixels: FloatArray) -> None:
+        self.prev = gray
+        self.pts = np.asarray(pixels, dtype=np.float32).reshape(-1, 1, 2)
+        self.alive = np.ones(len(self.pts), dtype=bool)
+
+    def step(self, gray: NDArray[np.uint8]) -> tuple[NDArray[np.bool_], FloatArray]:
+        """Track into ``gray``: alive mask (k,) and pixels (k, 2)."""
+        if self.prev is not None and self.alive.any():
+            nxt, st, _ = cv2.calcOpticalFlowPyrLK(self.prev, gray, self.pts, None, **self.lk)
+            back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, self.prev, nxt, None, **self.lk)
+            fb = np.linalg.norm((back - self.pts).reshape(-1, 2), axis=1)
+            h, w = gray.shape
+            inside = ((nxt[:, 0, 0] >= 0) & (nxt[:, 0, 0] < w) & (nxt[:, 0, 1] >= 0)
+                      & (nxt[:, 0, 1] < h))
+            self.alive &= ((st.ravel() == 1) & (st_b.ravel() == 1)
+                           & (fb < self.max_fb_error) & inside)
+            self.pts = nxt
+        self.prev = gray
+        return self.alive.copy(), self.pts.reshape(-1, 2).astype(float)
+
+
 def track_points(gray_frames: Iterable[tuple[str, str, NDArray[np.uint8]]],
                  first_pixels: FloatArray, window: int = 21, levels: int = 3,
                  max_fb_error: float = 1.0,
@@ -378,24 +446,37 @@ def track_points(gray_frames: Iterable[tuple[str, str, NDArray[np.uint8]]],
                  ) -> list[tuple[str, str, NDArray[np.bool_], FloatArray]]:
     """Pyramidal KLT of points (k, 2) from the first frame: per frame (name, path, alive
     mask (k,), pixels (k, 2)). A point lost once stays lost."""
+    tracker = KltTracker(window, levels, max_fb_error)
     out = []
-    prev = None
-    pts = np.asarray(first_pixels, dtype=np.float32).reshape(-1, 1, 2)
-    alive = np.ones(len(pts), dtype=bool)
-    lk = {"winSize": (window, window), "maxLevel": levels,
-          "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 30, 0.01)}
+    for k, (name, path, gray) in enumerate(gray_frames):
+        if k == 0:
+            tracker.start(gray, first_pixels)
+        alive, px = tracker.step(gray)
+        out.append((name, path, alive, px))
+        if progress:
+            progress(1)
+    return out
+
+
+def track_aruco(gray_frames: Iterable[tuple[str, str, NDArray[np.uint8]]], dictionary: str,
+                marker_ids: dict[str, int], min_points: int = 3,
+                progress: Callable[[int], object] | None = None
+                ) -> list[tuple[str, str, dict[str, FloatArray]]]:
+    """Fiducials that are ArUco markers: detected (in the mirror view) where tracking has
+    not started or has fewer than ``min_points`` alive, tracked by KLT in between. Per frame
+    (name, path, {point id: pixel}); frames before the first detection give no points."""
+    tracker = KltTracker()
+    ids: list[str] = []
+    out = []
     for name, path, gray in gray_frames:
-        if prev is not None and alive.any():
-            nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, gray, pts, None, **lk)
-            back, st_b, _ = cv2.calcOpticalFlowPyrLK(gray, prev, nxt, None, **lk)
-            fb = np.linalg.norm((back - pts).reshape(-1, 2), axis=1)
-            h, w = gray.shape
-            inside = ((nxt[:, 0, 0] >= 0) & (nxt[:, 0, 0] < w) & (nxt[:, 0, 1] >= 0)
-                      & (nxt[:, 0, 1] < h))
-            alive &= (st.ravel() == 1) & (st_b.ravel() == 1) & (fb < max_fb_error) & inside
-            pts = nxt
-        out.append((name, path, alive.copy(), pts.reshape(-1, 2).astype(float)))
-        prev = gray
+        alive, px = tracker.step(gray)
+        if alive.sum() < min_points:
+            found = find_aruco_centres_mirrored(gray, dictionary, marker_ids)
+            if len(found) >= min_points:
+                ids = list(found)
+                tracker.start(gray, np.array([found[i] for i in ids]))
+                alive, px = tracker.alive.copy(), np.array([found[i] for i in ids])
+        out.append((name, path, {i: p for i, p, a in zip(ids, px, alive, strict=False) if a}))
         if progress:
             progress(1)
     return out

@@ -225,3 +225,56 @@ def test_detect_cli_fiducials_in_a_video(tmp_path):
     errs = [np.linalg.norm(np.array(img["observations"][f"F{i + 1}"]) - truth[k][i])
             for k, img in enumerate(data["images"]) for i in range(3)]
     assert np.median(errs) < 0.5 and max(errs) < 1.5
+
+
+def test_detect_cli_aruco_fiducials_reacquired_after_loss(tmp_path):
+    """Three ArUco markers on the body, seen through a moving mirror in a video: detected in
+    the flipped first frame, tracked by KLT, lost over two blank frames, detected again."""
+    from types import SimpleNamespace
+
+    from mirror_factors.geometry import plane_from_normal_distance
+    from mirror_factors.simulation import mirror_normal
+
+    px_per_unit, side = 1000, 40  # texture pixels per metre, marker side (texture pixels)
+    tex = np.full((180, 200), 255, np.uint8)
+    aruco = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
+    corners = [(10, 10), (130, 10), (10, 110)]  # (column, row) of each marker's first pixel
+    for mid, (c0, r0) in zip((3, 7, 11), corners, strict=True):
+        tex[r0:r0 + side, c0:c0 + side] = cv2.aruco.generateImageMarker(aruco, mid, side)
+    # texture pixel (c, r) is centred on the board point (c, r) / px_per_unit
+    pts = np.array([[(c0 + (side - 1) / 2) / px_per_unit, (r0 + (side - 1) / 2) / px_per_unit,
+                     0.0] for c0, r0 in corners])
+    sc = facing_scene(pts, 3, seed=4, rotation_deg=8.0)
+    p_cam = transform_points(sc.cam_from_base, pts)
+    video = tmp_path / "run.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10,
+                             (CAM.width, CAM.height), False)
+    truth = []
+    for k in range(30):
+        a, b = np.radians(8.0 * np.sin(0.15 * k)), np.radians(6.0 * np.cos(0.1 * k))
+        n = mirror_normal(a, b)
+        truth.append(CAM.pixels_from_points(reflect_points(p_cam, n, 0.6)))
+        view = SimpleNamespace(cam_from_base=sc.cam_from_base,
+                               mirrors=[plane_from_normal_distance(n, 0.6)])
+        img = render_plane(tex, px_per_unit, np.zeros(2), view, 0)
+        writer.write(np.zeros_like(img) if k in (12, 13) else img)
+    writer.release()
+    (tmp_path / "fid.json").write_text(json.dumps({
+        "points": {f"F{i + 1}": p.tolist() for i, p in enumerate(pts)},
+        "aruco": {"dictionary": "DICT_4X4_50", "markers": {"F1": 3, "F2": 7, "F3": 11}}}))
+    (tmp_path / "cam.json").write_text(json.dumps({"camera": CAM.to_dict()}))
+    out = tmp_path / "obs.json"
+    assert main(["detect", str(video), "--camera", str(tmp_path / "cam.json"), "--fiducials",
+                 str(tmp_path / "fid.json"), "-o", str(out)]) == 0
+    data = json.loads(out.read_text())
+    frames = [int(img["name"].rsplit("_", 1)[1]) for img in data["images"]]
+    assert frames == [k for k in range(30) if k not in (12, 13)]  # the blank ones dropped
+    errs = [np.linalg.norm(np.array(img["observations"][f"F{i + 1}"]) - truth[k][i])
+            for k, img in zip(frames, data["images"], strict=True) for i in range(3)]
+    assert np.median(errs) < 0.5 and max(errs) < 1.5
+    (tmp_path / "bad.json").write_text(json.dumps({
+        "points": {"F1": [0, 0, 0]}, "aruco": {"dictionary": "DICT_4X4_50",
+                                               "markers": {"F9": 3}}}))
+    assert main(["detect", str(video), "--camera", str(tmp_path / "cam.json"), "--fiducials",
+                 str(tmp_path / "bad.json"), "-o", str(tmp_path / "o2.json")]) == 2
+    assert not (tmp_path / "o2.json").exists()
