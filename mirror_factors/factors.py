@@ -62,7 +62,7 @@ class VectorKernel:
         return np.where(u <= k, 1.0, k / np.maximum(u, 1e-300))
 
 
-class _BatchProjector:
+class BatchProjector:
     """``calibration.uncalibrate`` over (..., 2) intrinsic coordinates, with ``Dp``."""
 
     def __init__(self, calibration: Calibration) -> None:
@@ -94,7 +94,7 @@ def reflected_projection(
     cam_from_base: FloatArray,
     plane: FloatArray,
     points_in_base: FloatArray,
-    project: _BatchProjector,
+    project: BatchProjector,
     basis: FloatArray | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], dict[str, FloatArray]]:
     """Pixels (..., N, 2) of points (..., N, 3) through the mirror, validity (..., N), Jacobians.
@@ -220,7 +220,7 @@ class _MirrorFactor(gtsam.CustomFactor):
         self._measured = measured
         self._points = points
         self._calibration = calibration
-        self._project = _BatchProjector(calibration)
+        self._project = BatchProjector(calibration)
         self._throw = throw_cheirality
 
     def _robustify(self, error: FloatArray, H: dict[str, FloatArray] | None) -> FloatArray:

@@ -7,7 +7,8 @@
    ``noiseModel.Robust`` for unknown-point factors);
 3. observations failing a chi-square test (99.9 %, 2 dof) at the known pixel sigma are
    outliers, unless their image passes it whole after a plain least-squares refit of its
-   mirror; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
+   mirror; an image of 3 points left with 2 whose rejected point could as well have been
+   another is dropped; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
 4. ``gtsam.Marginals`` gives the covariance of cam_from_base and of unknown points.
 
 Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i.
@@ -29,7 +30,7 @@ from numpy.typing import NDArray
 from initializers import analytic_solution
 from mirror_factors.batch import BatchedGraph
 from mirror_factors.errors import DegenerateGeometryError, InputError
-from mirror_factors.factors import VectorKernel, reflected_projection
+from mirror_factors.factors import BatchProjector, VectorKernel, reflected_projection
 from mirror_factors.geometry import (
     normal_distance_from_plane,
     plane_from_normal_distance,
@@ -114,8 +115,6 @@ def _build_graph(problem: _Problem, kernel: gtsam.noiseModel.mEstimator.Base | N
 def _residuals(problem: _Problem, values: gtsam.Values) -> list[FloatArray]:
     """Per image, the pixel residual norm (k,) of every observation: inf where the point is
     behind the camera or the mirror, NaN where the image is unused or the point unplaced."""
-    from mirror_factors.factors import _BatchProjector
-
     obs = problem.obs
     out = [np.full(len(img.point_ids), np.nan) for img in obs.images]
     used = [j for j in range(len(obs.images)) if problem.used[j]]
@@ -138,7 +137,7 @@ def _residuals(problem: _Problem, values: gtsam.Values) -> list[FloatArray]:
                 pts[r, i], ok[r, i] = p, True
     planes = np.array([values.atOrientedPlane3(M(j)).planeCoefficients() for j in used])
     uv, valid, _ = reflected_projection(values.atPose3(X(0)).matrix(), planes, pts,
-                                        _BatchProjector(problem.calibration))
+                                        BatchProjector(problem.calibration))
     err = np.where(valid, np.linalg.norm(uv - pixels, axis=-1), np.inf)
     err[~ok] = np.nan
     for r, j in enumerate(used):
@@ -424,13 +423,11 @@ def _gaussian_mirror(problem: _Problem, values: gtsam.Values, j: int, rows: NDAr
     """Residual norms (k,) of the known-point observations ``rows`` of image j after a
     plain least-squares fit of its mirror to all of them, cam_from_base held fixed, started
     from ``plane`` (default: its mirror in ``values``)."""
-    from mirror_factors.factors import _BatchProjector
-
     img = problem.obs.images[j]
     pts = np.array([problem.obs.points_in_base[img.point_ids[i]] for i in rows])
     z = img.pixels[rows]
     T = values.atPose3(X(0)).matrix()
-    project = _BatchProjector(problem.calibration)
+    project = BatchProjector(problem.calibration)
     plane = values.atOrientedPlane3(M(j)) if plane is None else plane
     for _ in range(iterations):
         uv, valid, H = reflected_projection(T, plane.planeCoefficients(), pts, project,

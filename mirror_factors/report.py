@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from mirror_factors.errors import InputError
-from mirror_factors.factors import _BatchProjector, reflected_projection
+from mirror_factors.factors import BatchProjector, reflected_projection
 from mirror_factors.geometry import plane_from_normal_distance
 from mirror_factors.jsonio import read_json
 from mirror_factors.observations import ObservationSet
@@ -28,7 +28,7 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[dict[str,
     """Per image: ids, observed and predicted pixels (NaN where not predictable), outlier
     flags, and whether the image was used."""
     cal = obs.camera.calibration()
-    project = _BatchProjector(cal)
+    project = BatchProjector(cal)
     T = _pose_matrix(result["cam_from_base"])
     outliers = {tuple(o) for o in result.get("outliers", [])}
     points = {k: (np.asarray(v, dtype=float) if v is not None else None)
