@@ -308,7 +308,10 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
                         f"common plane by only {spread_deg:.2f} deg (rms); rotate the mirror "
                         "about two axes")
     if U < 10:
-        warnings.append(f"few images: {U} usable")
+        extra = ("; so few leave the problem far from linear and the reported covariance "
+                 "optimistic (normalised error squared 14 instead of 6 at 3 images in "
+                 "docs/study)" if U < 5 else "")
+        warnings.append(f"few images: {U} usable{extra}")
     mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
     residual_px: list[float | None] = [None] * len(obs.images)
     for u, j in enumerate(images.index):
