@@ -6,6 +6,8 @@ with the locally scaled width of Zelnik-Manor and Perona so that no global scale
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.cluster.vq import kmeans2
@@ -59,6 +61,10 @@ def largest_cluster(L: FloatArray, rng: np.random.Generator, max_clusters: int =
         return np.arange(K)
     Y = vecs[:, :k]
     Y = Y / np.maximum(np.linalg.norm(Y, axis=1, keepdims=True), 1e-300)
-    _, labels = kmeans2(Y, k, minit="++", seed=rng)
+    with warnings.catch_warnings():
+        # an empty cluster only means fewer groups than the eigengap said: the largest
+        # one is still the answer
+        warnings.filterwarnings("ignore", message="One of the clusters is empty")
+        _, labels = kmeans2(Y, k, minit="++", seed=rng)
     counts = np.bincount(labels, minlength=k)
     return np.flatnonzero(labels == np.argmax(counts))
