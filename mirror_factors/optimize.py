@@ -29,17 +29,19 @@ def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                         max_iterations: int = 100, relative_tol: float = 1e-10,
                         absolute_tol: float = 1e-12, lambda_initial: float = 1e-5,
-                        lambda_max: float = 1e10) -> tuple[gtsam.Values, int]:
+                        lambda_max: float = 1e10, batched: BatchedGraph | None = None
+                        ) -> tuple[gtsam.Values, int]:
     """Minimise ``graph.error``; returns the values and the number of accepted steps.
 
-    The graph's ``MirrorImageFactor``s are evaluated in bulk (:class:`BatchedGraph`).
+    The graph's mirror factors are evaluated in bulk: ``batched``, a :class:`BatchedGraph`
+    of ``graph`` already built, or one made here.
 
     Damping ``lambda * I`` on every variable's tangent (GTSAM's default, non-diagonal
     damping), lambda divided by 10 after an accepted step and multiplied by 10 after a
     rejected one or an indeterminate linear system. Stops on relative or absolute decrease
     below the tolerances; raises GTSAM's error if no step could ever be solved.
     """
-    evaluator = BatchedGraph(graph)
+    evaluator = BatchedGraph(graph) if batched is None else batched
     error = evaluator.error(values)
     dims = {int(key): int(dim) for key, dim in values.dims().items()}
     lam = lambda_initial

@@ -145,10 +145,11 @@ def _residuals(problem: _Problem, values: gtsam.Values) -> list[FloatArray]:
     return out
 
 
-def _optimize(graph, values, max_iterations: int = 100, rel_tol: float = 1e-10):
+def _optimize(graph, values, max_iterations: int = 100, rel_tol: float = 1e-10,
+              batched: BatchedGraph | None = None):
     try:
         return levenberg_marquardt(graph, values, max_iterations=max_iterations,
-                                   relative_tol=rel_tol)
+                                   relative_tol=rel_tol, batched=batched)
     except RuntimeError as e:  # e.g. gtsam's IndeterminantLinearSystemException
         lines = [ln for ln in str(e).splitlines() if ln.strip()]
         raise DegenerateGeometryError("the calibration is not determined by the data ("
@@ -325,19 +326,20 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     if not init_only:
         kernel = _kernel(robust)
         if kernel is not None:
-            robust_graph = _build_graph(problem, kernel, values)
-            values, iterations = _optimize(robust_graph, values, rel_tol=1e-4)
+            robust = BatchedGraph(_build_graph(problem, kernel, values))
+            values, iterations = _optimize(robust.graph, values, rel_tol=1e-4, batched=robust)
             used_before = sum(problem.used)
             if _refit_mirrors(problem, values, kernel, warnings):
                 if sum(problem.used) != used_before:  # images given a mirror: their factors
-                    robust_graph = _build_graph(problem, kernel, values)
-                values, its = _optimize(robust_graph, values, rel_tol=1e-4)
+                    robust = BatchedGraph(_build_graph(problem, kernel, values))
+                values, its = _optimize(robust.graph, values, rel_tol=1e-4, batched=robust)
                 iterations += its
             outliers = _reinstate(problem, values, _reject_outliers(problem, values))
             _drop_weak_images(problem, values, warnings, outliers)
             values = _restrict(values, problem)
         graph = _build_graph(problem, None, values)
-        values, its = _optimize(graph, values, rel_tol=1e-8)
+        batched = BatchedGraph(graph)
+        values, its = _optimize(graph, values, rel_tol=1e-8, batched=batched)
         iterations += its
     sigma_hat = float("nan")
     if not init_only:
@@ -346,7 +348,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
                          for i in range(len(a)))
         dof = n_meas - values.dim()
         if dof > 0:
-            chi2 = 2.0 * BatchedGraph(graph).error(values)
+            chi2 = 2.0 * batched.error(values)
             sigma_hat = obs.pixel_sigma * float(np.sqrt(chi2 / dof))
             ratio = sigma_hat / obs.pixel_sigma
             if not 0.5 <= ratio <= 2.0:
@@ -365,7 +367,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     pose = values.atPose3(X(0))
     if not init_only:
         try:
-            with BatchedGraph(graph).primed(values, jacobians=True):
+            with batched.primed(values, jacobians=True):
                 marginals = gtsam.Marginals(graph, values)
             J = tangent_to_camera_frame(pose)
             covariance = J @ marginals.marginalCovariance(X(0)) @ J.T
