@@ -99,6 +99,7 @@ def _prepare(obs: ObservationSet, warnings: list[str]) -> tuple[_Images, list[st
             "need at least 3 non-collinear points known in the base frame, have "
             f"{len(known)}" + ("" if len(known) < 3 else " (collinear)"))
     reasons: list[str] = [""] * len(obs.images)
+    spread: dict[tuple[str, ...], bool] = {}
     rows, A, b, nc, pts, xys = [], [], [], [], [], []
     all_px = [img.pixels for img in obs.images]
     offsets = np.cumsum([0] + [len(p) for p in all_px])
@@ -109,7 +110,10 @@ def _prepare(obs: ObservationSet, warnings: list[str]) -> tuple[_Images, list[st
             reasons[j] = f"sees {len(sel)} known point(s), needs 3"
             continue
         p = np.array([known[img.point_ids[i]] for i in sel])
-        if not _non_collinear(p, _probe(p)):
+        ids = tuple(img.point_ids[i] for i in sel)
+        if ids not in spread:  # images mostly see the same points: check each set once
+            spread[ids] = _non_collinear(p, _probe(p))
+        if not spread[ids]:
             reasons[j] = "its known points are collinear"
             continue
         xy = normalized[offsets[j] + np.array(sel)]
