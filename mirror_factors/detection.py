@@ -338,12 +338,10 @@ class CharucoTarget:
     dictionary: str = "DICT_5X5_100"
 
     def board(self):
-        if not hasattr(cv2.aruco, self.dictionary):
-            raise InputError(f"unknown ArUco dictionary {self.dictionary!r}")
         if not (0 < self.marker < self.square):
             raise InputError("--marker must be positive and smaller than --square")
-        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
-        return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square, self.marker, d)
+        return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square, self.marker,
+                                      aruco_dictionary(self.dictionary))
 
     def points(self) -> FloatArray:
         return np.asarray(self.board().getChessboardCorners(), dtype=float).reshape(-1, 3)
@@ -370,21 +368,30 @@ def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget
     return np.asarray(ids, dtype=np.intp).ravel(), px
 
 
-def find_aruco_centres_mirrored(gray: NDArray[np.uint8], dictionary: str,
+def aruco_dictionary(name: str):
+    """The predefined ArUco dictionary ``name`` (e.g. ``DICT_4X4_50``)."""
+    if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
+        raise InputError(f"unknown ArUco dictionary {name!r}")
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
+def aruco_detector(dictionary: str):
+    """An ArUco detector whose corners are refined by line fits to the marker's contour
+    (``cornerSubPix`` is biased on a square's outer corners: 0.2-0.6 px on rendered markers,
+    against 0.02-0.15 px)."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
+    return cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
+
+
+def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
                                 marker_ids: dict[str, int]) -> dict[str, FloatArray]:
     """Raw pixel centres of the listed ArUco markers (point id -> marker id) seen in a mirror.
 
-    Decoded in the horizontally flipped image, corners refined by line fits to the marker's
-    contour (``cornerSubPix`` is biased on a square's outer corners: 0.2-0.6 px on rendered
-    markers, against 0.02-0.15 px); a centre is the intersection of the marker's diagonals
-    (the image of its centre under any homography).
+    Decoded by ``detector`` (:func:`aruco_detector`) in the horizontally flipped image; a
+    centre is the intersection of the marker's diagonals (the image of its centre under any
+    homography).
     """
-    if not hasattr(cv2.aruco, dictionary):
-        raise InputError(f"unknown ArUco dictionary {dictionary!r}")
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
-    detector = cv2.aruco.ArucoDetector(
-        cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)), params)
     corners, ids, _ = detector.detectMarkers(cv2.flip(gray, 1))
     if ids is None:
         return {}
@@ -465,13 +472,14 @@ def track_aruco(gray_frames: Iterable[tuple[str, str, NDArray[np.uint8]]], dicti
     """Fiducials that are ArUco markers: detected (in the mirror view) where tracking has
     not started or has fewer than ``min_points`` alive, tracked by KLT in between. Per frame
     (name, path, {point id: pixel}); frames before the first detection give no points."""
+    detector = aruco_detector(dictionary)
     tracker = KltTracker()
     ids: list[str] = []
     out = []
     for name, path, gray in gray_frames:
         alive, px = tracker.step(gray)
         if alive.sum() < min_points:
-            found = find_aruco_centres_mirrored(gray, dictionary, marker_ids)
+            found = find_aruco_centres_mirrored(gray, detector, marker_ids)
             if len(found) >= min_points:
                 ids = list(found)
                 tracker.start(gray, np.array([found[i] for i in ids]))

@@ -277,4 +277,9 @@ def test_detect_cli_aruco_fiducials_reacquired_after_loss(tmp_path):
                                                "markers": {"F9": 3}}}))
     assert main(["detect", str(video), "--camera", str(tmp_path / "cam.json"), "--fiducials",
                  str(tmp_path / "bad.json"), "-o", str(tmp_path / "o2.json")]) == 2
+    spec = json.loads((tmp_path / "fid.json").read_text())
+    spec["aruco"]["dictionary"] = "DICT_NONE_SUCH"
+    (tmp_path / "bad.json").write_text(json.dumps(spec))
+    assert main(["detect", str(video), "--camera", str(tmp_path / "cam.json"), "--fiducials",
+                 str(tmp_path / "bad.json"), "-o", str(tmp_path / "o2.json")]) == 2
     assert not (tmp_path / "o2.json").exists()
