@@ -269,6 +269,37 @@ def _read_fiducials(path: str) -> tuple[dict, dict, tuple[str, dict[str, int]] |
     return data["points"], first, None
 
 
+def _cmd_pick(args: argparse.Namespace) -> int:
+    from mirror_factors import detection as det
+    from mirror_factors.picking import click_points, interactive_pyplot
+    from mirror_factors.results import write_json_atomic
+
+    out = Path(args.output)
+    if out.exists() and not args.force:
+        raise InputError(f"{out} exists; pass --force to overwrite it")
+    data = read_json(args.fiducials)
+    if not isinstance(data, dict) or not isinstance(data.get("points"), dict) \
+            or len(data["points"]) < 3:
+        raise InputError(f"{args.fiducials}: expected {{'points': {{id: [x, y, z] | null}}}} "
+                         "with at least 3 points")
+    plt = interactive_pyplot()
+    # the first frame of the input: the one detect --fiducials starts tracking from
+    name, _, gray = next(iter(det.frames(det.expand_inputs(args.inputs))))
+
+    def show(title: str) -> None:
+        plt.imshow(gray, cmap="gray")
+        plt.title(f"{name}: {title}", fontsize=9)
+
+    first = click_points(gray, list(data["points"]), lambda n: plt.ginput(n, timeout=0), show)
+    plt.close("all")
+    data = {**data, "first_frame": first}
+    data.pop("aruco", None)
+    write_json_atomic(out, data, force=args.force)
+    print(f"{len(first)} point(s) clicked in {name}; written to {out} (track them with "
+          f"detect ... --fiducials {out}, same inputs)")
+    return 0
+
+
 def _cmd_report(args: argparse.Namespace) -> int:
     from mirror_factors.observations import load_observations
 
@@ -371,6 +402,15 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("-o", "--output", required=True, metavar="OBS.json")
     de.add_argument("--force", action="store_true")
     de.set_defaults(func=_cmd_detect)
+
+    pk = sub.add_parser("pick", help="click the fiducials in a frame (needs a display)")
+    pk.add_argument("inputs", nargs="+", metavar="IMAGE",
+                    help="the inputs detect will get; their first frame is shown")
+    pk.add_argument("--fiducials", required=True, metavar="FIDUCIALS.json",
+                    help="a file with the fiducials' 'points'")
+    pk.add_argument("-o", "--output", required=True, metavar="FIDUCIALS.json")
+    pk.add_argument("--force", action="store_true")
+    pk.set_defaults(func=_cmd_pick)
 
     rp = sub.add_parser("report", help="PNG figures and a Markdown summary of a result")
     rp.add_argument("result", metavar="RESULT.json")
