@@ -469,22 +469,24 @@ def track_aruco(gray_frames: Iterable[tuple[str, str, NDArray[np.uint8]]], dicti
                 marker_ids: dict[str, int], min_points: int = 3,
                 progress: Callable[[int], object] | None = None
                 ) -> list[tuple[str, str, dict[str, FloatArray]]]:
-    """Fiducials that are ArUco markers: detected (in the mirror view) where tracking has
-    not started or has fewer than ``min_points`` alive, tracked by KLT in between. Per frame
-    (name, path, {point id: pixel}); frames before the first detection give no points."""
+    """Fiducials that are ArUco markers, tracked by KLT and detected (in the mirror view)
+    in every frame where one of them is not tracked: detections replace or add points, the
+    rest keep their tracks. Per frame (name, path, {point id: pixel}); a frame is given no
+    points until ``min_points`` of them have been detected together."""
     detector = aruco_detector(dictionary)
     tracker = KltTracker()
     ids: list[str] = []
     out = []
     for name, path, gray in gray_frames:
         alive, px = tracker.step(gray)
-        if alive.sum() < min_points:
+        seen = {i: p for i, p, a in zip(ids, px, alive, strict=True) if a}
+        if len(seen) < len(marker_ids):
             found = find_aruco_centres_mirrored(gray, detector, marker_ids)
-            if len(found) >= min_points:
-                ids = list(found)
-                tracker.start(gray, np.array([found[i] for i in ids]))
-                alive, px = tracker.alive.copy(), np.array([found[i] for i in ids])
-        out.append((name, path, {i: p for i, p, a in zip(ids, px, alive, strict=False) if a}))
+            if found and len(seen | found) >= min_points:
+                seen |= found
+                ids = list(seen)
+                tracker.start(gray, np.array([seen[i] for i in ids]))
+        out.append((name, path, seen))
         if progress:
             progress(1)
     return out

@@ -228,8 +228,9 @@ def test_detect_cli_fiducials_in_a_video(tmp_path):
 
 
 def test_detect_cli_aruco_fiducials_reacquired_after_loss(tmp_path):
-    """Three ArUco markers on the body, seen through a moving mirror in a video: detected in
-    the flipped first frame, tracked by KLT, lost over two blank frames, detected again."""
+    """Four ArUco markers on the body, seen through a moving mirror in a video: detected in
+    the flipped first frame, tracked by KLT, all lost over two blank frames and one covered
+    over two others while the rest stay tracked; each is detected again after."""
     from types import SimpleNamespace
 
     from mirror_factors.geometry import plane_from_normal_distance
@@ -238,8 +239,8 @@ def test_detect_cli_aruco_fiducials_reacquired_after_loss(tmp_path):
     px_per_unit, side = 1000, 40  # texture pixels per metre, marker side (texture pixels)
     tex = np.full((180, 200), 255, np.uint8)
     aruco = cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50)
-    corners = [(10, 10), (130, 10), (10, 110)]  # (column, row) of each marker's first pixel
-    for mid, (c0, r0) in zip((3, 7, 11), corners, strict=True):
+    corners = [(10, 10), (130, 10), (10, 110), (130, 110)]  # first pixel (column, row)
+    for mid, (c0, r0) in zip((3, 7, 11, 15), corners, strict=True):
         tex[r0:r0 + side, c0:c0 + side] = cv2.aruco.generateImageMarker(aruco, mid, side)
     # texture pixel (c, r) is centred on the board point (c, r) / px_per_unit
     pts = np.array([[(c0 + (side - 1) / 2) / px_per_unit, (r0 + (side - 1) / 2) / px_per_unit,
@@ -256,12 +257,16 @@ def test_detect_cli_aruco_fiducials_reacquired_after_loss(tmp_path):
         truth.append(CAM.pixels_from_points(reflect_points(p_cam, n, 0.6)))
         view = SimpleNamespace(cam_from_base=sc.cam_from_base,
                                mirrors=[plane_from_normal_distance(n, 0.6)])
-        img = render_plane(tex, px_per_unit, np.zeros(2), view, 0)
+        shown = tex.copy()
+        if k in (20, 21):  # F4's marker covered
+            shown[110:150, 130:170] = 255
+        img = render_plane(shown, px_per_unit, np.zeros(2), view, 0)
         writer.write(np.zeros_like(img) if k in (12, 13) else img)
     writer.release()
     (tmp_path / "fid.json").write_text(json.dumps({
         "points": {f"F{i + 1}": p.tolist() for i, p in enumerate(pts)},
-        "aruco": {"dictionary": "DICT_4X4_50", "markers": {"F1": 3, "F2": 7, "F3": 11}}}))
+        "aruco": {"dictionary": "DICT_4X4_50",
+                  "markers": {"F1": 3, "F2": 7, "F3": 11, "F4": 15}}}))
     (tmp_path / "cam.json").write_text(json.dumps({"camera": CAM.to_dict()}))
     out = tmp_path / "obs.json"
     assert main(["detect", str(video), "--camera", str(tmp_path / "cam.json"), "--fiducials",
@@ -269,8 +274,12 @@ def test_detect_cli_aruco_fiducials_reacquired_after_loss(tmp_path):
     data = json.loads(out.read_text())
     frames = [int(img["name"].rsplit("_", 1)[1]) for img in data["images"]]
     assert frames == [k for k in range(30) if k not in (12, 13)]  # the blank ones dropped
-    errs = [np.linalg.norm(np.array(img["observations"][f"F{i + 1}"]) - truth[k][i])
-            for k, img in zip(frames, data["images"], strict=True) for i in range(3)]
+    seen = {k: set(img["observations"]) for k, img in zip(frames, data["images"], strict=True)}
+    assert all(seen[k] == {"F1", "F2", "F3"} for k in (20, 21))
+    assert all(len(seen[k]) == 4 for k in frames if k not in (20, 21))  # F4 back at 22
+    errs = [np.linalg.norm(np.array(img["observations"][pid]) - truth[k][int(pid[1]) - 1])
+            for k, img in zip(frames, data["images"], strict=True)
+            for pid in img["observations"]]
     assert np.median(errs) < 0.5 and max(errs) < 1.5
     (tmp_path / "bad.json").write_text(json.dumps({
         "points": {"F1": [0, 0, 0]}, "aruco": {"dictionary": "DICT_4X4_50",
