@@ -456,9 +456,11 @@ def track_points(gray_frames: Iterable[tuple[str, str, NDArray[np.uint8]]],
     tracker = KltTracker(window, levels, max_fb_error)
     out = []
     for k, (name, path, gray) in enumerate(gray_frames):
-        if k == 0:
+        if k == 0:  # the given pixels, not tracked onto themselves
             tracker.start(gray, first_pixels)
-        alive, px = tracker.step(gray)
+            alive, px = tracker.alive.copy(), tracker.pts.reshape(-1, 2).astype(float)
+        else:
+            alive, px = tracker.step(gray)
         out.append((name, path, alive, px))
         if progress:
             progress(1)

@@ -326,13 +326,15 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     if not init_only:
         kernel = _kernel(robust)
         if kernel is not None:
-            robust = BatchedGraph(_build_graph(problem, kernel, values))
-            values, iterations = _optimize(robust.graph, values, rel_tol=1e-4, batched=robust)
+            robust_graph = BatchedGraph(_build_graph(problem, kernel, values))
+            values, iterations = _optimize(robust_graph.graph, values, rel_tol=1e-4,
+                                           batched=robust_graph)
             used_before = sum(problem.used)
             if _refit_mirrors(problem, values, kernel, warnings):
                 if sum(problem.used) != used_before:  # images given a mirror: their factors
-                    robust = BatchedGraph(_build_graph(problem, kernel, values))
-                values, its = _optimize(robust.graph, values, rel_tol=1e-4, batched=robust)
+                    robust_graph = BatchedGraph(_build_graph(problem, kernel, values))
+                values, its = _optimize(robust_graph.graph, values, rel_tol=1e-4,
+                                        batched=robust_graph)
                 iterations += its
             outliers = _reinstate(problem, values, _reject_outliers(problem, values))
             _drop_weak_images(problem, values, warnings, outliers)
