@@ -18,11 +18,11 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from mirror_factors.geometry import pose_error
-from mirror_factors.observations import parse_observations
-from mirror_factors.pipeline import calibrate
-from mirror_factors.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
-from mirror_factors.study import cramer_rao
+from mirror_factors.apps.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors.apps.study import cramer_rao
+from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.calibration.pipeline import calibrate
+from mirror_factors.core.geometry import pose_error
 
 
 def trial(job: tuple[int, argparse.Namespace]) -> dict:
@@ -34,7 +34,7 @@ def trial(job: tuple[int, argparse.Namespace]) -> dict:
     e = pose_error(res.cam_from_base, sc.cam_from_base)
     return {"init": pose_error(res.initial, sc.cam_from_base), "mle": e,
             "nees": float(e @ np.linalg.solve(res.covariance, e)),
-            "crb": cramer_rao(sc, a.sigma), "iterations": res.iterations}
+            "crb": cramer_rao(sc), "iterations": res.iterations}
 
 
 def rms(e: np.ndarray) -> tuple[float, float]:

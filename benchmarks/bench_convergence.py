@@ -22,10 +22,10 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import M, X
 
-from mirror_factors.observations import parse_observations
-from mirror_factors.pipeline import _build_graph, _optimize, _Problem, calibrate
-from mirror_factors.simulation import simulate
-from mirror_factors.study import naive_start
+from mirror_factors import calibrate, levenberg_marquardt
+from mirror_factors.apps.simulation import simulate
+from mirror_factors.apps.study import naive_start, scenario_graph
+from mirror_factors.calibration.observations import parse_observations
 
 SETTINGS = {
     "standard (200 images, 1 px, 0.5 m)": dict(n_images=200, pixel_sigma=1.0),
@@ -38,17 +38,9 @@ SETTINGS = {
 def trial(job):
     seed, kwargs = job
     sc = simulate(np.random.default_rng(seed), **kwargs)
-    obs = parse_observations(sc.observation_dict())
-    res = calibrate(obs, robust="none", seed=seed)
-    problem = _Problem(obs, obs.camera.calibration(),
-                       [np.ones(len(i.point_ids), dtype=bool) for i in obs.images],
-                       [True] * len(obs.images), {})
-    truth = gtsam.Values()
-    truth.insert(X(0), sc.cam_from_base)
-    for j, m in enumerate(sc.mirrors):
-        truth.insert(M(j), m)
-    graph = _build_graph(problem, None, truth)
-    best, _ = _optimize(graph, truth)
+    res = calibrate(parse_observations(sc.observation_dict()), robust="none", seed=seed)
+    graph, truth = scenario_graph(sc)
+    best = levenberg_marquardt(graph, truth).values
     mine = gtsam.Values()
     mine.insert(X(0), res.cam_from_base)
     for j, m in enumerate(res.mirrors):
@@ -56,11 +48,11 @@ def trial(job):
     e_best, e_mine = graph.error(best), graph.error(mine)
     ok = e_mine <= e_best * (1 + 1e-6) + 1e-12
     same_pose = best.atPose3(X(0)).equals(res.cam_from_base, 1e-6)
-    naive = naive_start(sc, seed, 0.5)
-    try:
-        naive_res, naive_its = _optimize(graph, naive)
-        naive_ok = graph.error(naive_res) <= e_best * (1 + 1e-6) + 1e-12
-    except Exception:  # e.g. every point invalid from that start
+    naive = levenberg_marquardt(graph, naive_start(sc, seed, 0.5))
+    if naive.succeeded:
+        naive_its = naive.iterations
+        naive_ok = graph.error(naive.values) <= e_best * (1 + 1e-6) + 1e-12
+    else:  # e.g. every point invalid from that start
         naive_its, naive_ok = -1, False
     return ok, res.iterations, naive_its, naive_ok, same_pose
 

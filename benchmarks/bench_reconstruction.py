@@ -15,9 +15,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from mirror_factors.observations import parse_observations
-from mirror_factors.pipeline import calibrate
-from mirror_factors.simulation import simulate
+from mirror_factors.apps.simulation import simulate
+from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.calibration.pipeline import calibrate
 
 
 def trial(job):

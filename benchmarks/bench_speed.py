@@ -41,7 +41,7 @@ def main() -> None:
     a = p.parse_args()
     if len(a.images) > 1 and len(a.points) > 1:
         p.error("vary either --images or --points")
-    cli = [sys.executable, "-m", "mirror_factors.cli"]
+    cli = [sys.executable, "-m", "mirror_factors.apps.cli"]
     sizes, rows = [], []
     with tempfile.TemporaryDirectory() as d:
         for n in a.images:

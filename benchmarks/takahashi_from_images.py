@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mirror_factors.cli import main as cli
-from mirror_factors.datasets import takahashi2012, takahashi2012_dir
-from mirror_factors.geometry import rotation_angle_deg
+from mirror_factors.apps.cli import main as cli
+from mirror_factors.apps.datasets import takahashi2012, takahashi2012_dir
+from mirror_factors.core.geometry import rotation_angle_deg
 
 
 def main() -> None:

@@ -15,10 +15,10 @@ from pathlib import Path
 
 import numpy as np
 
-from mirror_factors.observations import load_observations
-from mirror_factors.pipeline import CalibrationResult, calibrate
-from mirror_factors.results import summary
-from mirror_factors.simulation import simulate
+from mirror_factors.apps.simulation import simulate
+from mirror_factors.calibration.observations import load_observations
+from mirror_factors.calibration.pipeline import CalibrationResult, calibrate
+from mirror_factors.calibration.results import summary
 
 
 def main(argv: list[str] | None = None) -> CalibrationResult:

@@ -14,10 +14,10 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from mirror_factors.geometry import pose_error, tangent_to_camera_frame
-from mirror_factors.observations import parse_observations
-from mirror_factors.pipeline import calibrate
-from mirror_factors.simulation import TRIANGLE, simulate
+from mirror_factors.apps.simulation import TRIANGLE, simulate
+from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.calibration.pipeline import calibrate
+from mirror_factors.core.geometry import pose_error, tangent_to_camera_frame
 
 
 def relative_with_covariance(c1: gtsam.Pose3, cov1: np.ndarray, c2: gtsam.Pose3,

@@ -32,10 +32,15 @@ from numpy.typing import NDArray
 from initializers.clustering import largest_cluster, mahalanobis_distances
 from initializers.reflected_pnp import reflected_candidates
 from initializers.rotations import average_rotations, so3_exp, so3_log
-from initializers.triplets import refine_triplets, reflect_project, solve_triplets
+from initializers.triplets import (
+    TripletSolutions,
+    refine_triplets,
+    reflect_project,
+    solve_triplets,
+)
+from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.geometry import plane_from_normal_distance
 from mirror_factors.errors import DegenerateGeometryError
-from mirror_factors.geometry import plane_from_normal_distance
-from mirror_factors.observations import ObservationSet
 
 FloatArray = NDArray[np.float64]
 _MIN_CONDITIONING = 1e-3  # sine below which a triplet's normals are taken as coplanar
@@ -91,7 +96,7 @@ def _probe(points: FloatArray) -> NDArray[np.intp]:
     return np.array([i0, i1, i2])
 
 
-def _prepare(obs: ObservationSet, warnings: list[str]) -> tuple[_Images, list[str]]:
+def _prepare(obs: ObservationSet) -> tuple[_Images, list[str]]:
     known = {k: v for k, v in obs.points_in_base.items() if v is not None}
     known_pts = np.array(list(known.values())).reshape(-1, 3)
     if len(known) < 3 or not _non_collinear(known_pts, _probe(known_pts)):
@@ -160,18 +165,28 @@ def _random_triplets(U: int, K: int, rng: np.random.Generator) -> NDArray[np.int
     return T[rng.permutation(len(T))[:K]]
 
 
-def _reprojection_cost(R, t, n, d, points, xy, mask) -> FloatArray:
+def _reprojection_cost(R: FloatArray, t: FloatArray, n: FloatArray, d: FloatArray,
+                       points: FloatArray, xy: FloatArray, mask: NDArray[np.bool_]
+                       ) -> FloatArray:
     """Sum of squared normalised residuals over (..., P) points; inf where not physical."""
-    pred, z = reflect_project(R, t, n, d, points)
-    p_c = np.einsum("...ij,...pj->...pi", R, points) + t[..., None, :]
-    s = np.einsum("...pi,...i->...p", p_c, n) - d[..., None]
-    bad = ((z <= 0) | (s >= 0)) & mask
-    r2 = np.where(mask, ((pred - xy) ** 2).sum(-1), 0.0)
+    pred, valid = reflect_project(R, t, n, d, points)
+    bad = ~valid & mask
+    r2 = np.where(mask & valid, ((pred - xy) ** 2).sum(-1), 0.0)
     return np.where(bad.any(-1), np.inf, r2.sum(-1))
 
 
+@dataclass(frozen=True)
+class _Solved:
+    """The best P3P combination of each of K triplets: its solution, the candidate index
+    of each image (K, 3) and the reprojection cost (K,), inf where none is physical."""
+
+    solutions: TripletSolutions
+    candidates: NDArray[np.intp]
+    cost: FloatArray
+
+
 def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
-                        combos: NDArray[np.intp] | None) -> dict[str, FloatArray]:
+                        combos: NDArray[np.intp] | None) -> _Solved:
     """Solve triplets (K, 3); with ``combos`` None try all 64 P3P combinations and keep the
     one of least reprojection error, otherwise use candidate ``combos`` (K, 3)."""
     K = len(triplets)
@@ -187,16 +202,13 @@ def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
     tri_f, cand_f = tri.reshape(-1, 3), cand.reshape(-1, 3)
     sol = solve_triplets(images.A[tri_f, cand_f], images.b[tri_f, cand_f])
     pts, xy = images.probe_points(tri_f)
-    cost = _reprojection_cost(sol["R"][:, None], sol["t"][:, None], sol["n"], sol["d"],
+    cost = _reprojection_cost(sol.R[:, None], sol.t[:, None], sol.n, sol.d,
                               pts, xy, np.ones(pts.shape[:-1], dtype=bool)).sum(-1)
-    cost = np.where(valid.reshape(-1) & (sol["conditioning"] > _MIN_CONDITIONING)
+    cost = np.where(valid.reshape(-1) & (sol.conditioning > _MIN_CONDITIONING)
                     & np.isfinite(cost), cost, np.inf).reshape(shape)
     best = np.argmin(cost, axis=1)
     flat = np.arange(K) * shape[1] + best
-    out = {k: v[flat] for k, v in sol.items()}
-    out["cost"] = cost[np.arange(K), best]
-    out["candidates"] = cand[np.arange(K), best]
-    return out
+    return _Solved(sol.take(flat), cand[np.arange(K), best], cost[np.arange(K), best])
 
 
 def _fuse(R: FloatArray, t: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray,
@@ -213,7 +225,18 @@ def _fuse(R: FloatArray, t: FloatArray, cov: FloatArray) -> tuple[FloatArray, Fl
     return so3_exp(step[:3]) @ R0, t0 + step[3:], cov_fused
 
 
-def _resolve_images(images: _Images, R: FloatArray, t: FloatArray) -> dict[str, FloatArray]:
+@dataclass(frozen=True)
+class _Resolved:
+    """Per usable image: the chosen P3P ``candidate``, its mirror ``n`` (3,), ``d``, and
+    the RMS normalised reprojection error ``rms``."""
+
+    candidate: NDArray[np.intp]
+    n: FloatArray
+    d: FloatArray
+    rms: FloatArray
+
+
+def _resolve_images(images: _Images, R: FloatArray, t: FloatArray) -> _Resolved:
     """Each image's candidate that best fits cam_from_base (R, t), with its mirror.
 
     From eq. (11)-(12): ``A R^T = I - 2 n n^T`` gives n (eigenvector of eigenvalue -1 of its
@@ -231,8 +254,8 @@ def _resolve_images(images: _Images, R: FloatArray, t: FloatArray) -> dict[str, 
     best = np.argmin(cost, axis=1)
     rows = np.arange(len(best))
     npts = images.mask.sum(axis=1)
-    return {"candidate": best, "n": n[rows, best], "d": d[rows, best],
-            "rms": np.sqrt(cost[rows, best] / np.maximum(npts, 1))}
+    return _Resolved(best, n[rows, best], d[rows, best],
+                     np.sqrt(cost[rows, best] / np.maximum(npts, 1)))
 
 
 def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
@@ -257,20 +280,31 @@ def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
     return T[np.array(chosen, dtype=np.intp)]
 
 
-def _cluster_and_fuse(sol: dict[str, FloatArray], images: _Images, triplets, sigma_n: float,
-                      rng: np.random.Generator):
-    ok = np.isfinite(sol["cost"])
+@dataclass(frozen=True)
+class _Fused:
+    """The fused estimate of the largest cluster: ``R``, ``t``, covariance (6, 6) of
+    ``[d_theta; d_t]``, triplets that gave a solution and the cluster's size."""
+
+    R: FloatArray
+    t: FloatArray
+    covariance: FloatArray
+    solved: int
+    cluster: int
+
+
+def _cluster_and_fuse(solved: _Solved, images: _Images, triplets: NDArray[np.intp],
+                      sigma_n: float, rng: np.random.Generator) -> _Fused:
+    ok = np.isfinite(solved.cost)
     if not ok.any():
         raise DegenerateGeometryError(
             "no triplet of images gives a solution: the mirror normals do not span two "
             "rotation axes (rotate the mirror about two different axes)")
     pts, xy = images.probe_points(triplets[ok])
-    sol = refine_triplets({k: sol[k][ok] for k in ("R", "t", "n", "d")}, pts, xy)
-    R, t = sol["R"], sol["t"]
-    cov = np.linalg.pinv(sol["info"] / sigma_n**2, hermitian=True)
-    members = largest_cluster(mahalanobis_distances(R, t, cov), rng)
-    R_f, t_f, cov_f = _fuse(R[members], t[members], cov[members])
-    return R_f, t_f, cov_f, int(ok.sum()), len(members)
+    sol = refine_triplets(solved.solutions.take(ok), pts, xy)
+    cov = np.linalg.pinv(sol.info / sigma_n**2, hermitian=True)
+    members = largest_cluster(mahalanobis_distances(sol.R, sol.t, cov), rng)
+    R_f, t_f, cov_f = _fuse(sol.R[members], sol.t[members], cov[members])
+    return _Fused(R_f, t_f, cov_f, int(ok.sum()), len(members))
 
 
 def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 300,
@@ -283,7 +317,7 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
     """
     rng = np.random.default_rng(seed)
     warnings: list[str] = []
-    images, reasons = _prepare(obs, warnings)
+    images, reasons = _prepare(obs)
     U = len(images.index)
     fx, fy = obs.camera.focal_lengths
     focal = 0.5 * (fx + fy)
@@ -291,20 +325,21 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
 
     boot = _random_triplets(U, bootstrap_triplets, rng)
     sol = _solve_combinations(images, boot, None)
-    R0, t0, _, tried0, _ = _cluster_and_fuse(sol, images, boot, sigma_n, rng)
-    res = _resolve_images(images, R0, t0)
+    first = _cluster_and_fuse(sol, images, boot, sigma_n, rng)
+    res = _resolve_images(images, first.R, first.t)
 
-    tried, cluster = tried0, 0
-    R, t, cov = R0, t0, np.full((6, 6), np.nan)
+    tried, cluster = first.solved, 0
+    R, t, cov = first.R, first.t, np.full((6, 6), np.nan)
     if U >= 3:
-        trip = _well_conditioned(res["n"], max_triplets, rng)
+        trip = _well_conditioned(res.n, max_triplets, rng)
         if len(trip):
-            sol2 = _solve_combinations(images, trip, res["candidate"][trip])
-            R, t, cov, tried2, cluster = _cluster_and_fuse(sol2, images, trip, sigma_n, rng)
-            tried += tried2
+            second = _cluster_and_fuse(_solve_combinations(images, trip, res.candidate[trip]),
+                                       images, trip, sigma_n, rng)
+            R, t, cov, cluster = second.R, second.t, second.covariance, second.cluster
+            tried += second.solved
     res = _resolve_images(images, R, t)
 
-    normals = res["n"]
+    normals = res.n
     spread = np.linalg.svd(normals, compute_uv=False)[-1] / math.sqrt(U)
     spread_deg = float(np.degrees(np.arcsin(min(1.0, spread))))
     if spread_deg < _WARN_SPREAD_DEG:
@@ -319,8 +354,8 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
     mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
     residual_px: list[float | None] = [None] * len(obs.images)
     for u, j in enumerate(images.index):
-        mirrors[j] = plane_from_normal_distance(res["n"][u], float(res["d"][u]))
-        residual_px[j] = float(res["rms"][u] * focal)
+        mirrors[j] = plane_from_normal_distance(res.n[u], float(res.d[u]))
+        residual_px[j] = float(res.rms[u] * focal)
     pose = gtsam.Pose3(gtsam.Rot3(R), t)
     diagnostics = {
         "usable_images": U,

@@ -9,6 +9,7 @@ problem (eq. 9); each solution ``{R~, p~}`` is reflected back (eq. 10) to
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -30,7 +31,7 @@ class ReflectedCandidates:
         return len(self.A)
 
 
-def _to_ab(rvecs, tvecs) -> ReflectedCandidates:
+def _to_ab(rvecs: Sequence[NDArray], tvecs: Sequence[NDArray]) -> ReflectedCandidates:
     A, b = [], []
     for r, t in zip(rvecs, tvecs, strict=True):
         R, _ = cv2.Rodrigues(np.asarray(r, dtype=float))

@@ -85,12 +85,3 @@ def so3_exp(w: ArrayLike) -> FloatArray:
     sinc = np.where(half > 1e-12, np.sin(half) / np.maximum(half, 1e-300), 1.0)
     q = np.concatenate([np.cos(half)[..., None], 0.5 * sinc[..., None] * w], axis=-1)
     return matrices_from_quaternions(q)
-
-
-def skew(v: ArrayLike) -> FloatArray:
-    """Cross-product matrices (..., 3, 3) of vectors (..., 3)."""
-    v = np.asarray(v, dtype=float)
-    z = np.zeros(v.shape[:-1])
-    x, y, w = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([np.stack([z, -w, y], -1), np.stack([w, z, -x], -1),
-                     np.stack([-y, x, z], -1)], -2)

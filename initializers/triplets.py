@@ -5,12 +5,43 @@ Shapes: C triplets (or P3P combinations of triplets), 3 images each, 3 probe poi
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+
 import numpy as np
 from numpy.typing import NDArray
 
-from initializers.rotations import average_rotations, skew, so3_exp
+from initializers.rotations import average_rotations, so3_exp
+from mirror_factors.core.projection import normalized_projector, reflected_projection
 
 FloatArray = NDArray[np.float64]
+_NORMALIZED = normalized_projector()
+
+
+@dataclass(frozen=True)
+class TripletSolutions:
+    """C triplet solutions: cam_from_base ``R`` (C, 3, 3), ``t`` (C, 3), unit normals ``n``
+    (C, 3, 3) pointing from the camera to each mirror, distances ``d`` (C, 3) > 0.
+
+    ``conditioning`` (C,): the smallest sine among the cross products of eq. (14), near 0
+    when the three normals are close to coplanar. After :func:`refine_triplets`, ``fit``
+    (C,) is each triplet's sum of squared normalised residuals and ``info`` (C, 6, 6) the
+    information of its pose (mirrors marginalised, unit noise).
+    """
+
+    R: FloatArray
+    t: FloatArray
+    n: FloatArray
+    d: FloatArray
+    conditioning: FloatArray
+    fit: FloatArray | None = None
+    info: FloatArray | None = None
+
+    def take(self, index: NDArray) -> TripletSolutions:
+        """The solutions at ``index`` (an index or mask array over C)."""
+        def pick(a: FloatArray | None) -> FloatArray | None:
+            return None if a is None else a[index]
+        return TripletSolutions(self.R[index], self.t[index], self.n[index], self.d[index],
+                                self.conditioning[index], pick(self.fit), pick(self.info))
 _PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
@@ -25,13 +56,8 @@ def _rotation_axis(Q: FloatArray) -> FloatArray:
     return vecs[..., :, -1]
 
 
-def solve_triplets(A: FloatArray, b: FloatArray) -> dict[str, FloatArray]:
-    """cam_from_base and three mirrors from ``{A_j, b_j}`` (C, 3, 3, 3), (C, 3, 3).
-
-    Returns ``R`` (C, 3, 3), ``t`` (C, 3), ``n`` (C, 3, 3) unit normals (camera to mirror),
-    ``d`` (C, 3) > 0, and ``conditioning`` (C,): the smallest sine among the cross products of
-    eq. (14), near 0 when the three mirror normals are close to coplanar.
-    """
+def solve_triplets(A: FloatArray, b: FloatArray) -> TripletSolutions:
+    """cam_from_base and three mirrors from ``{A_j, b_j}`` (C, 3, 3, 3), (C, 3, 3)."""
     m = {}
     for j, k in _PAIRS:
         m[j, k] = _rotation_axis(A[:, j] @ np.swapaxes(A[:, k], -1, -2))
@@ -55,21 +81,31 @@ def solve_triplets(A: FloatArray, b: FloatArray) -> dict[str, FloatArray]:
     x = np.linalg.solve(DtD + 1e-12 * np.eye(6), Dtc[..., None])[..., 0]
     t, d = x[:, :3], x[:, 3:]
     sign = np.where(d < 0.0, -1.0, 1.0)
-    return {"R": R, "t": t, "n": n * sign[..., None], "d": d * sign,
-            "conditioning": sines.min(axis=1)}
+    return TripletSolutions(R, t, n * sign[..., None], d * sign, sines.min(axis=1))
+
+
+def pose_matrices(R: FloatArray, t: FloatArray) -> FloatArray:
+    """4x4 cam_from_base matrices (..., 4, 4) from ``R`` (..., 3, 3) and ``t`` (..., 3)."""
+    T = np.zeros(R.shape[:-2] + (4, 4))
+    T[..., :3, :3], T[..., :3, 3], T[..., 3, 3] = R, t, 1.0
+    return T
+
+
+def planes(n: FloatArray, d: FloatArray) -> FloatArray:
+    """``OrientedPlane3`` coefficients (..., 4) of the mirrors ``{x : n . x = d}``."""
+    return np.concatenate([-n, np.asarray(d)[..., None]], axis=-1)
 
 
 def reflect_project(R: FloatArray, t: FloatArray, n: FloatArray, d: FloatArray,
-                    points: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Normalised image coordinates (..., P, 2) and depths (..., P) of the reflections.
+                    points: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Normalised image coordinates (..., P, 2) of the reflections and their validity.
 
-    ``R`` (..., 3, 3), ``t`` (..., 3), ``n`` (..., 3), ``d`` (...), ``points`` (..., P, 3).
+    ``R`` (..., 3, 3), ``t`` (..., 3), ``n`` (..., 3), ``d`` (...), ``points`` (..., P, 3);
+    NaN where a point is behind the camera or the mirror (the model of
+    :func:`mirror_factors.core.projection.reflected_projection`, identity calibration).
     """
-    p_c = np.einsum("...ij,...pj->...pi", R, points) + t[..., None, :]
-    s = np.einsum("...pi,...i->...p", p_c, n) - d[..., None]
-    p_r = p_c - 2.0 * s[..., None] * n[..., None, :]
-    z = p_r[..., 2]
-    return p_r[..., :2] / np.where(np.abs(z) > 1e-12, z, 1e-12)[..., None], z
+    uv, valid, _ = reflected_projection(pose_matrices(R, t), planes(n, d), points, _NORMALIZED)
+    return uv, valid
 
 
 def _tangent_basis(n: FloatArray) -> FloatArray:
@@ -81,40 +117,29 @@ def _tangent_basis(n: FloatArray) -> FloatArray:
 
 
 def triplet_jacobians(R: FloatArray, t: FloatArray, n: FloatArray, d: FloatArray,
-                      points: FloatArray, xy: FloatArray | None = None):
+                      points: FloatArray, xy: FloatArray | None = None
+                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """Residuals and Jacobians of the normalised reflected projections of each triplet.
 
     Pose error ``[d_theta; d_t]`` (``R <- Exp(d_theta) R``, ``t <- t + d_t``); mirror j
     error ``[a (2); e]`` (``n <- normalise(n + B a)``, ``d <- d + e``). Shapes: ``R``
     (C, 3, 3), ``t`` (C, 3), ``n`` (C, J, 3), ``d`` (C, J), ``points`` (C, J, P, 3), ``xy``
     (C, J, P, 2). Returns residual (C, J, 2P) (prediction - measurement, or the prediction
-    when ``xy`` is None), H_pose (C, J, 2P, 6), H_mirror (C, J, 2P, 3) and the bases.
+    when ``xy`` is None), H_pose (C, J, 2P, 6), H_mirror (C, J, 2P, 3) and the bases B.
+
+    The model and its Jacobians are :func:`reflected_projection`'s, on GTSAM's manifolds
+    (Pose3 ``[w; v]`` on the right, the plane ``m = -n`` with tangent basis ``-B``), carried
+    to these coordinates: ``d_theta = R w`` and ``d_t = R v``.
     """
     C, J, P, _ = points.shape
-    Rp = np.einsum("cik,cjpk->cjpi", R, points)  # R p_B, (C, J, P, 3)
-    p_c = Rp + t[:, None, None, :]
-    nn = n[:, :, None, :]
-    s = np.einsum("cjpi,cji->cjp", p_c, n) - d[:, :, None]
-    p_r = p_c - 2.0 * s[..., None] * nn  # eq. (4)
-    z = p_r[..., 2]
-    x, y = p_r[..., 0] / z, p_r[..., 1] / z
-    D_proj = np.zeros((C, J, P, 2, 3))
-    D_proj[..., 0, 0] = 1.0 / z
-    D_proj[..., 1, 1] = 1.0 / z
-    D_proj[..., 0, 2] = -x / z
-    D_proj[..., 1, 2] = -y / z
-    M = np.eye(3) - 2.0 * n[..., :, None] * n[..., None, :]  # (C, J, 3, 3)
-    D_c = D_proj @ M[:, :, None]  # d xy / d p_C
-    H_pose = np.concatenate([D_c @ -skew(Rp), D_c], axis=-1)  # (C, J, P, 2, 6)
     B = _tangent_basis(n)  # (C, J, 3, 2)
-    # dp'/dn = -2 (s I + n p_C^T), dp'/dd = 2 n.
-    dpr_dn = -2.0 * (s[..., None, None] * np.eye(3) + nn[..., :, None] * p_c[..., None, :])
-    H_m = np.concatenate([D_proj @ dpr_dn @ B[:, :, None],
-                          D_proj @ (2.0 * nn[..., :, None])], axis=-1)  # (C, J, P, 2, 3)
-    pred = np.stack([x, y], axis=-1)
+    pred, _, H = reflected_projection(pose_matrices(R, t)[:, None], planes(n, d), points,
+                                      _NORMALIZED, basis=-B)
+    Rt = np.swapaxes(R, -1, -2)[:, None, None]  # (C, 1, 1, 3, 3)
+    H_pose = np.concatenate([H["pose"][..., :3] @ Rt, H["pose"][..., 3:] @ Rt], axis=-1)
     r = pred if xy is None else pred - xy
     return (r.reshape(C, J, 2 * P), H_pose.reshape(C, J, 2 * P, 6),
-            H_m.reshape(C, J, 2 * P, 3), B)
+            H["plane"].reshape(C, J, 2 * P, 3), B)
 
 
 def _normal_equations(H_pose: FloatArray, H_m: FloatArray) -> FloatArray:
@@ -128,8 +153,8 @@ def _normal_equations(H_pose: FloatArray, H_m: FloatArray) -> FloatArray:
     return H
 
 
-def refine_triplets(sol: dict[str, FloatArray], points: FloatArray, xy: FloatArray,
-                    iterations: int = 6) -> dict[str, FloatArray]:
+def refine_triplets(sol: TripletSolutions, points: FloatArray, xy: FloatArray,
+                    iterations: int = 6) -> TripletSolutions:
     """Gauss-Newton on each triplet's own 15 unknowns (18 measurements), batched.
 
     The closed form of eq. (13)-(16) ignores noise; a few Gauss-Newton steps make each
@@ -137,7 +162,7 @@ def refine_triplets(sol: dict[str, FloatArray], points: FloatArray, xy: FloatArr
     eq. (17) describes it and the information-weighted fusion of many triplets is sound.
     A step that does not lower a triplet's cost is not taken.
     """
-    R, t, n, d = sol["R"].copy(), sol["t"].copy(), sol["n"].copy(), sol["d"].copy()
+    R, t, n, d = sol.R.copy(), sol.t.copy(), sol.n.copy(), sol.d.copy()
     C, J = n.shape[:2]
     r, Hp, Hm, B = triplet_jacobians(R, t, n, d, points, xy)
     cost = (r**2).sum(axis=(1, 2))
@@ -163,8 +188,7 @@ def refine_triplets(sol: dict[str, FloatArray], points: FloatArray, xy: FloatArr
         r[better], Hp[better], Hm[better], B[better] = (r_new[better], Hp_new[better],
                                                         Hm_new[better], B_new[better])
         cost[better] = cost_new[better]
-    return {**sol, "R": R, "t": t, "n": n, "d": d, "fit": cost,
-            "info": _pose_information(Hp, Hm)}
+    return replace(sol, R=R, t=t, n=n, d=d, fit=cost, info=_pose_information(Hp, Hm))
 
 
 def _pose_information(H_pose: FloatArray, H_m: FloatArray) -> FloatArray:
@@ -174,14 +198,3 @@ def _pose_information(H_pose: FloatArray, H_m: FloatArray) -> FloatArray:
     I_mm = np.einsum("cjri,cjrk->cjik", H_m, H_m) + 1e-15 * np.eye(3)
     schur = I_pp - np.einsum("cjik,cjkl,cjml->cim", I_pm, np.linalg.inv(I_mm), I_pm)
     return 0.5 * (schur + np.swapaxes(schur, -1, -2))
-
-
-def pose_covariances(R: FloatArray, t: FloatArray, n: FloatArray, d: FloatArray,
-                     points: FloatArray, sigma: float) -> FloatArray:
-    """Cramer-Rao covariance (C, 6, 6) of each triplet's cam_from_base, mirrors marginalised.
-
-    The ``(H_k^T Q^-1 H_k)^-1`` of eq. (17) in normalised image coordinates (``sigma`` =
-    pixel sigma / focal length), in the error convention of :func:`triplet_jacobians`.
-    """
-    _, Hp, Hm, _ = triplet_jacobians(R, t, n, d, points)
-    return np.linalg.pinv(_pose_information(Hp, Hm) / sigma**2, hermitian=True)

@@ -4,30 +4,74 @@ Hesch, Mourikis and Roumeliotis, "Mirror-Based Extrinsic Camera Calibration". Th
 factors take a ``gtsam.Pose3`` cam_from_base (maps base coordinates into the camera frame),
 one ``gtsam.OrientedPlane3`` mirror per image (camera frame) and, optionally, ``gtsam.Point3``
 landmarks in the base frame.
+
+Layers (each imports only the ones above it):
+
+* ``mirror_factors.core``: factors, measurement model, kernels, geometry, cameras, batched
+  linearisation, optimizer, SLAM helpers (gtsam, numpy, pycolmap only);
+* ``initializers`` (top-level package): the analytical solution of the paper;
+* ``mirror_factors.io``: reading the user's files, writing outputs safely;
+* ``mirror_factors.calibration``: observations, the standalone pipeline, results;
+* ``mirror_factors.frontend``: detection and tracking of targets in images (OpenCV);
+* ``mirror_factors.apps``: command line, report, simulation study, simulator, datasets.
+
+The names below are the public API; they are imported on first use, so that
+``import mirror_factors`` stays cheap.
 """
 
-from importlib.metadata import PackageNotFoundError, version
+from __future__ import annotations
 
-from mirror_factors.cameras import Camera, read_colmap_cameras, read_opencv_yaml
-from mirror_factors.factors import (
-    CheiralityError,
-    MirrorImageFactor,
-    MirrorLandmarkFactor,
-    MirrorProjectionFactor,
-)
+from importlib import import_module
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
 
 try:
     __version__ = version("mirror-calib")
 except PackageNotFoundError:  # running from a source tree that was not installed
     __version__ = "0.0.0+unknown"
 
-__all__ = [
-    "Camera",
-    "CheiralityError",
-    "MirrorImageFactor",
-    "MirrorLandmarkFactor",
-    "MirrorProjectionFactor",
-    "__version__",
-    "read_colmap_cameras",
-    "read_opencv_yaml",
-]
+_EXPORTS = {
+    "Camera": "mirror_factors.core.cameras",
+    "CheiralityError": "mirror_factors.core.factors",
+    "MirrorImageFactor": "mirror_factors.core.factors",
+    "MirrorLandmarkFactor": "mirror_factors.core.factors",
+    "MirrorProjectionFactor": "mirror_factors.core.factors",
+    "VectorKernel": "mirror_factors.core.kernels",
+    "reflected_projection": "mirror_factors.core.projection",
+    "BatchedGraph": "mirror_factors.core.batch",
+    "levenberg_marquardt": "mirror_factors.core.optimize",
+    "default_params": "mirror_factors.core.optimize",
+    "OptimizerResult": "mirror_factors.core.optimize",
+    "Status": "mirror_factors.core.optimize",
+    "add_mirror_image": "mirror_factors.core.slam",
+    "initial_mirror": "mirror_factors.core.slam",
+    "ExtrinsicProjectionFactor": "mirror_factors.core.slam",
+    "plane_from_normal_distance": "mirror_factors.core.geometry",
+    "normal_distance_from_plane": "mirror_factors.core.geometry",
+    "pose_error": "mirror_factors.core.geometry",
+    "read_camera": "mirror_factors.io.camera_files",
+    "read_colmap_cameras": "mirror_factors.io.camera_files",
+    "read_opencv_yaml": "mirror_factors.io.camera_files",
+    "ObservationSet": "mirror_factors.calibration.observations",
+    "load_observations": "mirror_factors.calibration.observations",
+    "parse_observations": "mirror_factors.calibration.observations",
+    "calibrate": "mirror_factors.calibration.pipeline",
+    "CalibrationResult": "mirror_factors.calibration.pipeline",
+    "InputError": "mirror_factors.errors",
+    "DegenerateGeometryError": "mirror_factors.errors",
+}
+
+__all__ = sorted([*_EXPORTS, "__version__"])
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'mirror_factors' has no attribute {name!r}")
+    value = getattr(import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -7,3 +7,7 @@ class InputError(ValueError):
 
 class DegenerateGeometryError(InputError):
     """The data cannot determine the calibration (too few points or images, one mirror axis)."""
+
+
+class OutputExistsError(InputError):
+    """An output file exists and the caller did not allow replacing it."""

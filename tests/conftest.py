@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mirror_factors.cameras import Camera
+from mirror_factors.core.cameras import Camera
 
 CAMERAS = [
     Camera("SIMPLE_PINHOLE", 1024, 768, (600.0, 512.0, 384.0)),

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import gtsam
 
-from mirror_factors.cli import build_parser
+from mirror_factors.apps.cli import build_parser
 
 README = (Path(__file__).resolve().parent.parent / "README.md").read_text()
 

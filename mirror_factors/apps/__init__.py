@@ -1,0 +1,1 @@
+"""Applications on the library: command line, report, simulation study, simulator, data."""

@@ -1,0 +1,366 @@
+"""``mirror-calib``: calibrate, simulate, demo, detect, pick, report, study.
+
+A thin layer over the library: it parses the arguments, checks the outputs can be written,
+calls one library function per command and prints what it returns.
+
+Every bad input ends with one line ``error: ...`` on stderr and exit status 2, and no output
+file is written (results go to a temporary name and are renamed at the end). Existing files
+are never replaced without ``--force``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from mirror_factors.errors import InputError, OutputExistsError
+from mirror_factors.io.jsonio import read_json
+from mirror_factors.io.output import check_output, write_json_atomic
+
+
+def _version() -> str:
+    from mirror_factors import __version__
+
+    return __version__
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from mirror_factors.calibration.observations import load_observations
+    from mirror_factors.calibration.pipeline import calibrate
+    from mirror_factors.calibration.results import result_dict, summary
+
+    out = check_output(args.output, args.force)
+    if Path(args.observations).resolve() == out.resolve():
+        raise InputError("the result would overwrite the observation file")
+    obs = load_observations(args.observations)
+    result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only)
+    write_json_atomic(out, result_dict(result, obs), force=args.force)
+    print(summary(result, obs, init_only=args.init_only))
+    print(f"result written to {out}")
+    return 0
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from mirror_factors.apps.simulation import (
+        DEFAULT_CAMERA,
+        STRONG_DISTORTION_CAMERA,
+        TRIANGLE,
+        simulate,
+    )
+
+    if args.images < 3:
+        raise InputError(f"--images must be at least 3, got {args.images}")
+    if not (args.sigma >= 0 and np.isfinite(args.sigma)):
+        raise InputError(f"--sigma must be a non-negative number, got {args.sigma}")
+    if not (args.mirror_distance > 0 and np.isfinite(args.mirror_distance)):
+        raise InputError(f"--mirror-distance must be positive, got {args.mirror_distance}")
+    if not (0 < args.rotation_deg < 80):
+        raise InputError(f"--rotation-deg must be in (0, 80), got {args.rotation_deg}")
+    if not (0 <= args.unknown <= 100):
+        raise InputError(f"--unknown must be between 0 and 100, got {args.unknown}")
+    if not (0 <= args.outliers < 0.5):
+        raise InputError(f"--outliers must be a fraction in [0, 0.5), got {args.outliers}")
+    if not (0 <= args.extra_points <= 1000):
+        raise InputError(f"--extra-points must be between 0 and 1000, got {args.extra_points}")
+    for path in (args.output, args.truth):
+        check_output(path, args.force)
+    camera = STRONG_DISTORTION_CAMERA if args.distortion else DEFAULT_CAMERA
+    points = None
+    if args.extra_points:
+        rng = np.random.default_rng([args.seed, 1])
+        ball = rng.normal(size=(args.extra_points, 3))
+        ball *= 0.2 * rng.uniform(0, 1, (args.extra_points, 1)) ** (1 / 3) / np.linalg.norm(
+            ball, axis=1, keepdims=True)
+        points = np.vstack([TRIANGLE, TRIANGLE.mean(axis=0) + ball])
+    try:
+        scenario = simulate(np.random.default_rng(args.seed), n_images=args.images,
+                            points_in_base=points,
+                            pixel_sigma=args.sigma, mirror_distance=args.mirror_distance,
+                            rotation_deg=args.rotation_deg, camera=camera,
+                            outlier_fraction=args.outliers, n_unknown=args.unknown)
+    except RuntimeError as e:
+        raise InputError(str(e)) from None
+    write_json_atomic(args.truth, scenario.truth_dict(), force=args.force)
+    write_json_atomic(args.output, scenario.observation_dict(), force=args.force)
+    print(f"{args.images} images of {len(scenario.points_in_base)} points written to "
+          f"{args.output}; ground truth in {args.truth}")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from mirror_factors.apps.datasets import takahashi2012
+    from mirror_factors.calibration.observations import parse_observations
+    from mirror_factors.calibration.pipeline import calibrate
+    from mirror_factors.calibration.results import result_dict, summary
+
+    root = Path(args.output)
+    names = ("observations_70.json", "result_70.json", "observations_3.json",
+             "result_3.json", "summary.txt")
+    if root.exists() and not root.is_dir():
+        raise InputError(f"{root} exists and is not a directory")
+    for n in names:
+        check_output(root / n, args.force)
+    root.mkdir(parents=True, exist_ok=True)
+    text = ["Takahashi, Nobuhara, Matsuyama (CVPR 2012): chessboard through a mirror, "
+            "5 mirror poses, units mm"]
+    for n in (70, 3):
+        data = takahashi2012(n)
+        obs = parse_observations(data, source=f"takahashi2012 ({n} points)")
+        result = calibrate(obs, robust=args.robust, seed=args.seed)
+        write_json_atomic(root / f"observations_{n}.json", data, force=True)
+        write_json_atomic(root / f"result_{n}.json", result_dict(result, obs), force=True)
+        text += ["", f"== {n} points per image ==", summary(result, obs)]
+    (root / "summary.txt").write_text("\n".join(text) + "\n")
+    print("\n".join(text))
+    print(f"\nresults written to {root}/")
+    return 0
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in the project's one-line form."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"error: {self.prog}: {message} (see --help)\n")
+
+
+def _parse_grid(text: str, flag: str) -> tuple[int, int]:
+    try:
+        cols, rows = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise InputError(f"{flag} takes COLSxROWS, e.g. 10x7; got {text!r}") from None
+    return cols, rows
+
+
+def _cmd_detect(args: argparse.Namespace) -> int:
+    from mirror_factors.frontend import detect, frames
+    from mirror_factors.frontend.fiducials import read_fiducials
+    from mirror_factors.frontend.targets import CharucoTarget, ChessboardTarget
+    from mirror_factors.io.camera_files import read_camera
+
+    out = check_output(args.output, args.force)
+    targets = [args.chessboard is not None, args.charuco is not None,
+               args.fiducials is not None]
+    if sum(targets) != 1:
+        raise InputError("give exactly one target: --chessboard, --charuco or --fiducials")
+    if not (args.pixel_sigma > 0):
+        raise InputError(f"--pixel-sigma must be positive, got {args.pixel_sigma}")
+    if not (args.square > 0 and np.isfinite(args.square)):
+        raise InputError(f"--square must be a positive length, got {args.square}")
+    camera = read_camera(args.camera)
+    paths = frames.expand_inputs(args.inputs)
+    total = frames.count_frames(paths)
+    bar = _progress(total, "frames")
+    if args.chessboard is not None:
+        cols, rows = _parse_grid(args.chessboard, "--chessboard")
+        target = ChessboardTarget(cols, rows, args.square, args.first_square)
+        found = detect.detect_chessboard(frames.frames(paths), target, camera, bar.update)
+    elif args.charuco is not None:
+        cols, rows = _parse_grid(args.charuco, "--charuco")
+        if args.marker is None:
+            raise InputError("--charuco needs --marker (the marker side length)")
+        target = CharucoTarget(cols, rows, args.square, args.marker, args.dictionary)
+        found = detect.detect_charuco(frames.frames(paths), target, bar.update)
+    else:
+        fiducials = read_fiducials(args.fiducials)
+        found = detect.detect_fiducials(frames.frames(paths), fiducials, bar.update)
+    bar.close()
+    if not found.frames:
+        raise InputError(f"no usable detection in any of the {total} frame(s)")
+    folder = out.parent if str(out.parent) else Path(".")
+    data = detect.observation_dict(found, camera, args.pixel_sigma, folder)
+    write_json_atomic(out, data, force=args.force)
+    for w in found.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(f"{len(data['images'])} of {total} frame(s) detected ({found.method}); written to "
+          f"{out}")
+    return 0
+
+
+def _cmd_pick(args: argparse.Namespace) -> int:
+    from mirror_factors.calibration.observations import parse_points
+    from mirror_factors.frontend import frames
+    from mirror_factors.frontend.picking import click_points, interactive_pyplot
+
+    out = check_output(args.output, args.force)
+    data = read_json(args.fiducials)
+    if not isinstance(data, dict) or len(
+            parse_points(data.get("points"), f"{args.fiducials}: points")) < 3:
+        raise InputError(f"{args.fiducials}: expected {{'points': {{id: [x, y, z] | null}}}} "
+                         "with at least 3 points")
+    plt = interactive_pyplot()
+    # the first frame of the input: the one detect --fiducials starts tracking from
+    name, _, gray = next(iter(frames.frames(frames.expand_inputs(args.inputs))))
+
+    def show(title: str) -> None:
+        plt.imshow(gray, cmap="gray")
+        plt.title(f"{name}: {title}", fontsize=9)
+
+    first = click_points(gray, list(data["points"]), lambda n: plt.ginput(n, timeout=0), show)
+    plt.close("all")
+    data = {**data, "first_frame": first}
+    data.pop("aruco", None)
+    write_json_atomic(out, data, force=args.force)
+    print(f"{len(first)} point(s) clicked in {name}; written to {out} (track them with "
+          f"detect ... --fiducials {out}, same inputs)")
+    return 0
+
+
+def _cmd_report(args: argparse.Namespace) -> int:
+    from mirror_factors.calibration.observations import load_observations
+
+    try:
+        from mirror_factors.apps.report import make_report
+    except ImportError:  # pragma: no cover - matplotlib is the 'plot' extra
+        raise InputError("report needs matplotlib: pip install 'mirror-calib[plot]'") from None
+    out = Path(args.output)
+    check_output(out / "report.md", args.force)
+    obs = load_observations(args.observations)
+    written = make_report(Path(args.result), obs, Path(args.observations), out,
+                          max_images=args.max_images)
+    print(f"report written to {out / 'report.md'} ({len(written)} files)")
+    return 0
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from mirror_factors.apps.study import SWEEPS, run_study, write_study
+
+    sweeps = [s.strip() for s in args.sweeps.split(",") if s.strip()]
+    unknown = [s for s in sweeps if s not in SWEEPS]
+    if unknown or not sweeps:
+        raise InputError(f"--sweeps takes a comma list of {', '.join(SWEEPS)}; got "
+                         f"{args.sweeps!r}")
+    if args.trials < 1 or args.workers < 0:
+        raise InputError("--trials must be >= 1 and --workers >= 0")
+    out = Path(args.output)
+    check_output(out / "study.json", args.force)
+    total = args.trials * sum(len(SWEEPS[s].values) for s in sweeps)
+    bar = _progress(total, "trials")
+    study = run_study(args.trials, sweeps, workers=args.workers or None, progress=bar.update)
+    bar.close()
+    written = write_study(study, out)
+    print((out / "study.md").read_text())
+    print("written: " + ", ".join(str(p) for p in written))
+    if not any(p.suffix == ".png" for p in written):
+        print("no plots: install the 'plot' extra (matplotlib)")
+    return 0
+
+
+def _progress(total: int, unit: str):
+    """A tqdm bar on a terminal, silent otherwise."""
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit=unit, disable=not sys.stderr.isatty(), leave=False)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="mirror-calib",
+        description="Mirror-based extrinsic camera calibration (Hesch, Mourikis, Roumeliotis)"
+                    " with GTSAM.")
+    p.add_argument("--version", action="version", version=f"mirror-calib {_version()}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    c = sub.add_parser("calibrate", help="calibrate cam_from_base from an observation file")
+    c.add_argument("observations", metavar="OBS.json")
+    c.add_argument("-o", "--output", required=True, metavar="RESULT.json")
+    c.add_argument("--init-only", action="store_true",
+                   help="write the analytical solution only, no refinement")
+    c.add_argument("--robust", choices=["auto", "huber", "cauchy", "none"], default="auto")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--force", action="store_true", help="overwrite an existing result")
+    c.set_defaults(func=_cmd_calibrate)
+
+    s = sub.add_parser("simulate", help="simulate the paper's standard case")
+    s.add_argument("-o", "--output", required=True, metavar="OBS.json")
+    s.add_argument("--truth", required=True, metavar="TRUTH.json")
+    s.add_argument("--images", type=int, default=200)
+    s.add_argument("--sigma", type=float, default=1.0, help="pixel noise (px)")
+    s.add_argument("--mirror-distance", type=float, default=0.5, help="metres")
+    s.add_argument("--rotation-deg", type=float, default=30.0)
+    s.add_argument("--outliers", type=float, default=0.0, help="fraction of gross outliers")
+    s.add_argument("--distortion", action="store_true", help="strongly distorted OPENCV camera")
+    s.add_argument("--extra-points", type=int, default=0,
+                   help="known body points added within 20 cm of the triangle")
+    s.add_argument("--unknown", type=int, default=0,
+                   help="extra body points within 20 cm, written as null (to reconstruct)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--force", action="store_true")
+    s.set_defaults(func=_cmd_simulate)
+
+    de = sub.add_parser("detect", help="images or a video -> observation file")
+    de.add_argument("inputs", nargs="+", metavar="IMAGE", help="images, folders, globs, videos")
+    de.add_argument("--camera", required=True, metavar="CAMERA",
+                    help="camera JSON block, COLMAP cameras.txt, or OpenCV YAML")
+    de.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
+    de.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
+    de.add_argument("--fiducials", metavar="FIDUCIALS.json",
+                    help="points with their first-frame pixels ('first_frame') or their "
+                         "ArUco marker ids ('aruco'), tracked with KLT")
+    de.add_argument("--square", type=float, default=1.0, help="square size (point units)")
+    de.add_argument("--marker", type=float, help="ChArUco marker size (point units)")
+    de.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary")
+    de.add_argument("--first-square", choices=["black", "white"], default="black",
+                    help="colour of the chessboard square between P1, P2, P(cols+1)")
+    de.add_argument("--pixel-sigma", type=float, default=0.5)
+    de.add_argument("-o", "--output", required=True, metavar="OBS.json")
+    de.add_argument("--force", action="store_true")
+    de.set_defaults(func=_cmd_detect)
+
+    pk = sub.add_parser("pick", help="click the fiducials in a frame (needs a display)")
+    pk.add_argument("inputs", nargs="+", metavar="IMAGE",
+                    help="the inputs detect will get; their first frame is shown")
+    pk.add_argument("--fiducials", required=True, metavar="FIDUCIALS.json",
+                    help="a file with the fiducials' 'points'")
+    pk.add_argument("-o", "--output", required=True, metavar="FIDUCIALS.json")
+    pk.add_argument("--force", action="store_true")
+    pk.set_defaults(func=_cmd_pick)
+
+    rp = sub.add_parser("report", help="PNG figures and a Markdown summary of a result")
+    rp.add_argument("result", metavar="RESULT.json")
+    rp.add_argument("observations", metavar="OBS.json")
+    rp.add_argument("-o", "--output", required=True, metavar="DIR")
+    rp.add_argument("--max-images", type=int, default=12, help="image overlays at most")
+    rp.add_argument("--force", action="store_true")
+    rp.set_defaults(func=_cmd_report)
+
+    st = sub.add_parser("study", help="the paper's simulation study: sweeps, CRB, plots")
+    st.add_argument("-o", "--output", default="study", metavar="DIR")
+    st.add_argument("--trials", type=int, default=10, help="trials per sweep point")
+    st.add_argument("--sweeps", default="noise,images,distance,rotation")
+    st.add_argument("--workers", type=int, default=0, help="processes (0: one per core)")
+    st.add_argument("--force", action="store_true")
+    st.set_defaults(func=_cmd_study)
+
+    d = sub.add_parser("demo", help="calibrate the bundled real data set")
+    d.add_argument("-o", "--output", default="mirror-calib-demo", metavar="DIR")
+    d.add_argument("--robust", choices=["auto", "huber", "cauchy", "none"], default="auto")
+    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--force", action="store_true")
+    d.set_defaults(func=_cmd_demo)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args))
+    except OutputExistsError as e:
+        print(f"error: {e}; pass --force to overwrite it", file=sys.stderr)
+        return 2
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("error: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,247 @@
+"""A visual report of a calibration: residuals, per-image RMS, 3D scene, image overlays.
+
+Needs matplotlib (the ``plot`` extra). Figures are PNG; ``report.md`` embeds them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.geometry import plane_from_normal_distance
+from mirror_factors.core.projection import BatchProjector, reproject_images
+from mirror_factors.errors import InputError
+from mirror_factors.io.jsonio import read_json
+
+
+def _pose_matrix(entry: dict[str, Any]) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(entry["rotation"], dtype=float)
+    T[:3, 3] = np.asarray(entry["translation"], dtype=float)
+    return T
+
+
+@dataclass(frozen=True)
+class ImageReprojection:
+    """One image of a result: point ``ids`` (k,), ``observed`` and ``predicted`` pixels
+    (k, 2) (NaN where not predictable), ``outlier`` flags (k,), whether it was ``used``."""
+
+    name: str
+    ids: list[str]
+    observed: np.ndarray
+    predicted: np.ndarray
+    outlier: np.ndarray
+    used: bool
+    path: str | None
+
+
+def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageReprojection]:
+    """Per image, the observed and predicted pixels of a result file's solution."""
+    project = BatchProjector(obs.camera.calibration())
+    T = _pose_matrix(result["cam_from_base"])
+    outliers = {tuple(o) for o in result.get("outliers", [])}
+    points = {k: (np.asarray(v, dtype=float) if v is not None else None)
+              for k, v in obs.points_in_base.items()}
+    for pid, entry in (result.get("points") or {}).items():
+        points[pid] = np.asarray(entry["position"], dtype=float)
+    mirrors = result.get("mirrors", [])
+    if len(mirrors) != len(obs.images):
+        raise InputError(f"the result has {len(mirrors)} mirrors, the observation file "
+                         f"{len(obs.images)} images: not the same calibration")
+    for img, mirror in zip(obs.images, mirrors, strict=True):
+        if mirror.get("image") != img.name:
+            raise InputError(f"result mirror '{mirror.get('image')}' does not match image "
+                             f"'{img.name}'")
+    shown = [j for j, m in enumerate(mirrors) if m.get("used") and m.get("normal") is not None]
+    rows = {j: [i for i, pid in enumerate(obs.images[j].point_ids)
+                if points.get(pid) is not None] for j in shown}
+    planes = np.array([plane_from_normal_distance(mirrors[j]["normal"],
+                                                  mirrors[j]["distance"]).planeCoefficients()
+                       for j in shown]).reshape(-1, 4)
+    predicted = reproject_images(T, planes, [
+        np.array([points[obs.images[j].point_ids[i]] for i in rows[j]]).reshape(-1, 3)
+        for j in shown], project)
+    by_image = dict(zip(shown, predicted, strict=True))
+    out = []
+    for j, (img, mirror) in enumerate(zip(obs.images, mirrors, strict=True)):
+        pred = np.full((len(img.point_ids), 2), np.nan)
+        if j in by_image:
+            pred[rows[j]] = by_image[j]
+        flags = np.array([(img.name, pid) in outliers for pid in img.point_ids])
+        out.append(ImageReprojection(img.name, img.point_ids, img.pixels, pred, flags,
+                                     bool(mirror.get("used")), img.path))
+    return out
+
+
+def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: Path,
+                max_images: int = 12) -> list[Path]:
+    """Write the figures and ``report.md`` into ``folder``; returns the files written."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    result = read_json(result_path)
+    if not isinstance(result, dict) or "cam_from_base" not in result:
+        raise InputError(f"{result_path}: not a mirror-calib result (no cam_from_base)")
+    reps = reprojections(result, obs)
+    folder.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+
+    res_in, res_out, per_image = [], [], []
+    for r in reps:
+        e = np.linalg.norm(r.predicted - r.observed, axis=1)
+        ok = np.isfinite(e)
+        res_in += e[ok & ~r.outlier].tolist()
+        res_out += e[ok & r.outlier].tolist()
+        inl = e[ok & ~r.outlier]
+        per_image.append(float(np.sqrt(np.mean(inl**2))) if inl.size else np.nan)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    top = max(res_in + [1.0])
+    ax.hist(res_in, bins=40, range=(0, top), color="tab:blue", label="inliers")
+    if res_out:
+        ax.hist(np.minimum(res_out, top), bins=40, range=(0, top), color="tab:red",
+                label=f"outliers ({len(res_out)}, clipped at {top:.2f} px)")
+    ax.set_xlabel("reprojection error (px)")
+    ax.set_ylabel("observations")
+    ax.legend()
+    ax.set_title("residuals of the calibration")
+    fig.tight_layout()
+    written.append(folder / "residual_histogram.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(max(6, min(16, 0.25 * len(reps))), 4))
+    x = np.arange(len(reps))
+    ax.bar(x, np.nan_to_num(per_image), color=["tab:blue" if r.used else "tab:gray"
+                                              for r in reps])
+    if len(reps) <= 40:
+        ax.set_xticks(x, [r.name for r in reps], rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("RMS reprojection error (px)")
+    ax.set_title("per-image RMS (inliers; grey: image not used)")
+    fig.tight_layout()
+    written.append(folder / "per_image_rms.png")
+    fig.savefig(written[-1], dpi=110)
+    plt.close(fig)
+
+    written.append(_scene_3d(result, obs, folder / "scene_3d.png", plt))
+
+    overlays = _overlays(reps, obs_path.parent, folder, max_images, plt)
+    written += overlays
+    md = _markdown(result, obs, reps, per_image, res_in, written, overlays)
+    (folder / "report.md").write_text(md)
+    written.append(folder / "report.md")
+    return written
+
+
+def _scene_3d(result, obs, path: Path, plt) -> Path:
+    T = _pose_matrix(result["cam_from_base"])
+    pts = [np.asarray(v, dtype=float) for v in obs.points_in_base.values() if v is not None]
+    pts += [np.asarray(e["position"], dtype=float) for e in (result.get("points") or {}).values()]
+    P = np.array(pts) @ T[:3, :3].T + T[:3, 3]  # in the camera frame
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ax.scatter(P[:, 0], P[:, 2], -P[:, 1], c="k", s=8, label="base points")
+    scale = float(np.ptp(P, axis=0).max() or 0.1)
+    for axis, colour in zip(np.eye(3), ("r", "g", "b"), strict=True):
+        a = axis * scale * 0.5
+        ax.plot([0, a[0]], [0, a[2]], [0, -a[1]], colour)
+    ax.text(0, 0, 0, "camera")
+    for m in result.get("mirrors", []):
+        if not m.get("used") or m.get("normal") is None:
+            continue
+        n = np.asarray(m["normal"], dtype=float)
+        c = n * float(m["distance"])
+        u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        s = 0.6 * scale
+        quad = np.array([c + s * (a * u + b * v) for a, b in ((-1, -1), (1, -1), (1, 1),
+                                                               (-1, 1), (-1, -1))])
+        ax.plot(quad[:, 0], quad[:, 2], -quad[:, 1], color="tab:cyan", alpha=0.5, lw=0.8)
+    ax.set_xlabel("x (right)")
+    ax.set_ylabel("z (forward)")
+    ax.set_zlabel("-y (up)")
+    ax.set_title("camera frame: base points and mirror planes")
+    ax.set_box_aspect((1, 1, 1))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> list[Path]:
+    import cv2
+
+    with_path = [r for r in reps if r.path]
+    if not with_path or max_images <= 0:
+        return []
+    pick = np.unique(np.linspace(0, len(with_path) - 1, min(max_images, len(with_path)))
+                     .round().astype(int))
+    out = []
+    for k in pick:
+        r = with_path[k]
+        p = Path(r.path)
+        p = p if p.is_absolute() else obs_folder / p
+        img = cv2.imread(str(p))
+        if img is None:
+            continue
+        fig, ax = plt.subplots(figsize=(8, 8 * img.shape[0] / img.shape[1]))
+        ax.imshow(cv2.cvtColor(img, cv2.COLOR_BGR2RGB))
+        o, q, bad = r.observed, r.predicted, r.outlier
+        ax.scatter(o[~bad, 0], o[~bad, 1], s=30, facecolors="none", edgecolors="lime",
+                   label="observed")
+        if bad.any():
+            ax.scatter(o[bad, 0], o[bad, 1], s=40, marker="s", facecolors="none",
+                       edgecolors="orange", label="outlier")
+        ax.scatter(q[:, 0], q[:, 1], s=20, marker="x", c="red", label="reprojected")
+        ax.set_axis_off()
+        ax.legend(loc="lower right", fontsize=8)
+        ax.set_title(r.name)
+        fig.tight_layout()
+        path = folder / f"overlay_{k:04d}_{r.name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        out.append(path)
+    return out
+
+
+def _markdown(result, obs, reps, per_image, res_in, written, overlays) -> str:
+    t = result["cam_from_base"]["translation"]
+    q = result["cam_from_base"]["quaternion_xyzw"]
+    lines = ["# Mirror calibration report", "",
+             f"- cam_from_base translation: [{t[0]:.6g}, {t[1]:.6g}, {t[2]:.6g}]",
+             f"- quaternion (x, y, z, w): [{', '.join(f'{v:.6f}' for v in q)}]"]
+    s3 = result.get("sigma3")
+    if s3:
+        lines.append("- 3-sigma rotation (deg): [" + ", ".join(
+            f"{v:.4f}" for v in s3["rotation_deg"]) + "], translation: [" + ", ".join(
+            f"{v:.4g}" for v in s3["translation"]) + "]")
+    used = sum(r.used for r in reps)
+    lines += [f"- images used: {used} of {len(reps)}; observations: {len(res_in)} inliers, "
+              f"{len(result.get('outliers', []))} outliers",
+              f"- reprojection RMS {result.get('reprojection_rms_px', float('nan')):.3f} px, "
+              f"mean {result.get('reprojection_mean_px', float('nan')):.3f} px"]
+    if result.get("transforms", {}).get("urdf_origin"):
+        lines.append(f"- URDF (base -> camera optical frame): "
+                     f"`{result['transforms']['urdf_origin']}`")
+    for w in result.get("warnings", []):
+        lines.append(f"- warning: {w}")
+    lines += ["", "## Figures", ""]
+    for p in written:
+        if p.suffix == ".png" and p not in overlays:
+            lines += [f"![{p.stem}]({p.name})", ""]
+    if overlays:
+        lines += ["## Observed (green) and reprojected (red) points", ""]
+        lines += [f"![{p.stem}]({p.name})" for p in overlays]
+        lines.append("")
+    lines += ["## Per image", "", "| image | used | RMS px |", "|---|---|---|"]
+    for r, rms in zip(reps, per_image, strict=True):
+        lines.append(f"| {r.name} | {'yes' if r.used else 'no'} | "
+                     f"{'-' if not np.isfinite(rms) else f'{rms:.3f}'} |")
+    return "\n".join(lines) + "\n"

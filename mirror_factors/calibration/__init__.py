@@ -1,0 +1,1 @@
+"""Standalone calibration: observations, the problem as a graph, the pipeline, results."""

@@ -1,0 +1,212 @@
+"""The robust stage of the pipeline: mirror refits, the chi-square outlier test, the
+re-admission of inliers and the images that cannot be trusted.
+
+Private to :mod:`mirror_factors.calibration.pipeline`; thresholds at 99.9 %.
+"""
+
+from __future__ import annotations
+
+import math
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import M, X
+from numpy.typing import NDArray
+
+from mirror_factors.calibration.problem import Problem, image_residuals
+from mirror_factors.core.geometry import (
+    normal_distance_from_plane,
+    plane_from_normal_distance,
+    transform_points,
+)
+from mirror_factors.core.kernels import VectorKernel
+from mirror_factors.core.mirror_fit import mirror_from_rays, robust_mirror
+from mirror_factors.core.projection import BatchProjector, reflected_projection
+
+FloatArray = NDArray[np.float64]
+CHI2_2DOF_999 = 13.815510557964274  # chi-square 99.9 % quantile, 2 dof
+CHI2_1DOF_999 = 10.827566170662733  # and 1 dof
+
+
+def robust_kernel(name: str) -> VectorKernel | None:
+    """The robust kernel (tuning constants of 95 % efficiency under Gaussian noise)."""
+    if name in ("auto", "cauchy"):
+        return VectorKernel("cauchy", 2.3849)
+    if name == "huber":
+        return VectorKernel("huber", 1.345)
+    return None
+
+
+def _other_pair_fits(problem: Problem, values: gtsam.Values, j: int) -> bool:
+    """Whether image j, one of its 3 known points rejected, has another pair of points that
+    a mirror fits as well as the chosen one (chi-square, 99.9 %, 1 dof).
+
+    A mirror fits any two points of an image closely (4 residuals, 3 unknowns), so when
+    one pair holding the rejected point fits too, nothing tells which point was wrong.
+    """
+    obs = problem.obs
+    img = obs.images[j]
+    known = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
+    if len(known) != 3:
+        return True
+    kept = set(problem.known_rows(j).tolist())
+    pose = values.atPose3(X(0))
+    for pair in ((known[0], known[1]), (known[0], known[2]), (known[1], known[2])):
+        if set(pair) == kept:
+            continue
+        rows = np.array(pair, dtype=np.intp)
+        pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
+                                               for i in rows]))
+        fit = mirror_from_rays(pts, obs.camera.normalized_from_pixels(img.pixels[rows]))
+        if fit is None:
+            return True
+        r = _gaussian_mirror(problem, values, j, rows, plane_from_normal_distance(*fit))
+        if float(np.sum(r**2)) <= CHI2_1DOF_999 * obs.pixel_sigma**2:
+            return True
+    return False
+
+
+def drop_weak_images(problem: Problem, values: gtsam.Values, warnings: list[str],
+                      outliers: list[tuple[str, str]] = ()) -> None:
+    """Drop images whose inlier known points cannot fix a mirror (fewer than 2), and those
+    left with 2 of 3 by the outlier test where another pair fits as well
+    (:func:`_other_pair_fits`): the outlier might be one of the two kept."""
+    rejected = {name for name, _ in outliers}
+    for j, img in enumerate(problem.obs.images):
+        if not problem.used[j]:
+            continue
+        k = len(problem.known_rows(j))
+        if k < 2:
+            problem.used[j] = False
+            warnings.append(f"image '{img.name}' dropped: fewer than 2 inlier known points")
+        elif k == 2 and img.name in rejected and _other_pair_fits(problem, values, j):
+            problem.used[j] = False
+            warnings.append(f"image '{img.name}' dropped: its outlier cannot be told from "
+                            "its other points")
+
+
+def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel | None
+                  ) -> int:
+    """Mirrors of suspicious images re-chosen robustly given the current cam_from_base.
+
+    An image's analytical mirror comes from its own P3P, which an outlier among its few
+    points corrupts, and a robust solve started there can stay in that basin. For every image
+    with a residual failing the chi-square test, :func:`robust_mirror` also tries the mirror
+    of every pair of its points. Images the initializer could not use (2 known points) get a
+    mirror here too. Returns the number of mirrors changed or added.
+    """
+    obs = problem.obs
+    threshold = math.sqrt(CHI2_2DOF_999) * obs.pixel_sigma
+    residuals = image_residuals(problem, values)
+    changed = 0
+    pose = values.atPose3(X(0))
+    focal = 0.5 * sum(obs.camera.focal_lengths)
+    scale = focal / obs.pixel_sigma
+    if kernel is None:
+        def cost(r):
+            return float(np.sum(np.where(np.isfinite(r), (scale * r) ** 2, 1e30)))
+    else:
+        def cost(r):
+            finite = np.isfinite(r)
+            return float(np.sum(np.where(finite, kernel.loss(scale * np.where(finite, r, 0.0)),
+                                         1e30)))
+    for j, img in enumerate(obs.images):
+        rows = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
+        if len(rows) < 2:
+            continue
+        if not problem.used[j] and len(rows) >= 3:
+            continue  # the initializer had a reason (collinear, no solution)
+        if problem.used[j] and not np.any(~(residuals[j] <= threshold) & problem.active[j]):
+            continue
+        pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
+                                               for i in rows]))
+        xy = obs.camera.normalized_from_pixels(img.pixels[rows])
+        if not np.all(np.isfinite(xy)):
+            continue
+        initial = (normal_distance_from_plane(values.atOrientedPlane3(M(j)))
+                   if values.exists(M(j)) else None)
+        best = robust_mirror(pts, xy, cost, initial)
+        if best is None or (initial is not None and best is initial):
+            continue
+        changed += 1
+        plane = plane_from_normal_distance(*best)
+        if values.exists(M(j)):
+            values.update(M(j), plane)
+        else:
+            values.insert(M(j), plane)
+            problem.used[j] = True
+            problem.not_used.pop(j, None)
+    return changed
+
+
+def reject_outliers(problem: Problem, values: gtsam.Values) -> list[tuple[str, str]]:
+    """Deactivate observations whose whitened squared residual fails the chi-square test."""
+    threshold = CHI2_2DOF_999 * problem.obs.pixel_sigma**2
+    outliers = []
+    for j, r in enumerate(image_residuals(problem, values)):
+        img = problem.obs.images[j]
+        with np.errstate(invalid="ignore"):
+            bad = np.isinf(r) | (np.isfinite(r) & (r**2 > threshold))
+        for i in np.flatnonzero(bad & problem.active[j]):
+            problem.active[j][i] = False
+            outliers.append((img.name, img.point_ids[i]))
+    return outliers
+
+
+def _gaussian_mirror(problem: Problem, values: gtsam.Values, j: int, rows: NDArray[np.intp],
+                     plane: gtsam.OrientedPlane3 | None = None, iterations: int = 10
+                     ) -> FloatArray:
+    """Residual norms (k,) of the known-point observations ``rows`` of image j after a
+    plain least-squares fit of its mirror to all of them, cam_from_base held fixed, started
+    from ``plane`` (default: its mirror in ``values``)."""
+    img = problem.obs.images[j]
+    pts = np.array([problem.obs.points_in_base[img.point_ids[i]] for i in rows])
+    z = img.pixels[rows]
+    T = values.atPose3(X(0)).matrix()
+    project = BatchProjector(problem.calibration)
+    plane = values.atOrientedPlane3(M(j)) if plane is None else plane
+    for _ in range(iterations):
+        uv, valid, H = reflected_projection(T, plane.planeCoefficients(), pts, project,
+                                            plane.normal().basis())
+        if not valid.all():
+            break
+        A, b = H["plane"].reshape(-1, 3), (uv - z).reshape(-1)
+        step = np.linalg.lstsq(A, -b, rcond=None)[0]
+        plane = plane.retract(step)
+        if np.linalg.norm(step) < 1e-12:
+            break
+    uv, valid, _ = reflected_projection(T, plane.planeCoefficients(), pts, project)
+    return np.where(valid, np.linalg.norm(uv - z, axis=1), np.inf)
+
+
+def reinstate(problem: Problem, values: gtsam.Values,
+               outliers: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """Give back the flagged known-point observations of images that pass the test whole.
+
+    A robust kernel prefers to explain an image's noise by one large residual (the mirror
+    fits the other points closely), so at the robust estimate an inlier can fail the
+    chi-square test. An image whose flagged observations all pass it after a plain
+    least-squares refit of its mirror on all its known points, cam_from_base fixed, had
+    none: they are active again. Returns the outliers that remain.
+    """
+    obs = problem.obs
+    threshold = math.sqrt(CHI2_2DOF_999) * obs.pixel_sigma
+    flagged: dict[str, set[str]] = {}
+    for name, pid in outliers:
+        flagged.setdefault(name, set()).add(pid)
+    back: set[tuple[str, str]] = set()
+    for j, img in enumerate(obs.images):
+        ids = flagged.get(img.name)
+        if not ids or not problem.used[j] or not values.exists(M(j)):
+            continue
+        rows = np.array([i for i, pid in enumerate(img.point_ids)
+                         if obs.points_in_base[pid] is not None
+                         and (problem.active[j][i] or pid in ids)], dtype=np.intp)
+        if len(rows) < 3 or not all(obs.points_in_base[pid] is not None for pid in ids):
+            continue
+        if np.all(_gaussian_mirror(problem, values, j, rows) <= threshold):
+            for i, pid in enumerate(img.point_ids):
+                if pid in ids:
+                    problem.active[j][i] = True
+                    back.add((img.name, pid))
+    return [o for o in outliers if o not in back]

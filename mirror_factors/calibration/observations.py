@@ -1,0 +1,107 @@
+"""The observation file: intrinsics, base-frame points, and the pixels of every image.
+
+```json
+{"camera": {"model": "OPENCV", "width": 1024, "height": 768, "params": [...]},
+ "points": {"P1": [0, 0, 0], "U1": null},
+ "pixel_sigma": 1.0,
+ "images": [{"name": "frame_0001", "observations": {"P1": [u, v], "U1": [u, v]}}]}
+```
+
+``points`` are base-frame coordinates in any unit; ``null`` marks a point unknown in the base
+frame. Pixels are raw (distorted) image coordinates. Every error names where it is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mirror_factors.core.cameras import Camera
+from mirror_factors.errors import InputError
+from mirror_factors.io.jsonio import is_number, read_json, vector
+
+
+@dataclass
+class ImageObservations:
+    """The pixels of one image: ``point_ids`` (k,) and raw ``pixels`` (k, 2)."""
+
+    name: str
+    point_ids: list[str]
+    pixels: NDArray[np.float64]
+    path: str | None = None  # the image file, relative to the observation file's folder
+
+
+@dataclass
+class ObservationSet:
+    camera: Camera
+    points_in_base: dict[str, NDArray[np.float64] | None]
+    pixel_sigma: float
+    images: list[ImageObservations]
+
+    @property
+    def known_ids(self) -> list[str]:
+        return [k for k, v in self.points_in_base.items() if v is not None]
+
+    @property
+    def unknown_ids(self) -> list[str]:
+        return [k for k, v in self.points_in_base.items() if v is None]
+
+
+def parse_points(data: Any, where: str) -> dict[str, NDArray[np.float64] | None]:
+    """A ``points`` object: id -> base-frame [x, y, z], or null for a point to reconstruct."""
+    if not isinstance(data, dict) or not data:
+        raise InputError(f"{where}: expected a non-empty object of id -> [x, y, z]")
+    return {pid: None if xyz is None else vector(xyz, 3, f"{where}.{pid}")
+            for pid, xyz in data.items()}
+
+
+def parse_observations(data: Any, source: str = "observations") -> ObservationSet:
+    """Validate a decoded observation file; raises :class:`InputError` naming the place."""
+    if not isinstance(data, dict):
+        raise InputError(f"{source}: the top level must be a JSON object")
+    for key in ("camera", "points", "images"):
+        if key not in data:
+            raise InputError(f"{source}: missing field '{key}'")
+    camera = Camera.from_dict(data["camera"], where=f"{source}: camera")
+    points = parse_points(data["points"], f"{source}: points")
+    sigma = data.get("pixel_sigma", 1.0)
+    if not is_number(sigma) or sigma <= 0:
+        raise InputError(f"{source}: pixel_sigma must be a positive number, got {sigma!r}")
+    if not isinstance(data["images"], list):
+        raise InputError(f"{source}: images: expected a list")
+    images: list[ImageObservations] = []
+    seen: set[str] = set()
+    for j, img in enumerate(data["images"]):
+        where = f"{source}: images[{j}]"
+        if not isinstance(img, dict) or not isinstance(img.get("name"), str):
+            raise InputError(f"{where}: expected an object with a string 'name'")
+        name = img["name"]
+        where = f"{source}: image '{name}'"
+        if name in seen:
+            raise InputError(f"{where}: duplicate image name")
+        seen.add(name)
+        obs = img.get("observations")
+        if not isinstance(obs, dict):
+            raise InputError(f"{where}: observations: expected an object of id -> [u, v]")
+        ids, pix = [], []
+        for pid, uv in obs.items():
+            if pid not in points:
+                raise InputError(f"{where}: observes unknown point id '{pid}'")
+            pix.append(vector(uv, 2, f"{where}: observations.{pid}"))
+            ids.append(pid)
+        path = img.get("path")
+        if path is not None and not isinstance(path, str):
+            raise InputError(f"{where}: path must be a string")
+        images.append(ImageObservations(name, ids, np.array(pix).reshape(-1, 2), path))
+    if not images:
+        raise InputError(f"{source}: images: the list is empty")
+    return ObservationSet(camera, points, float(sigma), images)
+
+
+def load_observations(path: str | Path) -> ObservationSet:
+    """Read and validate an observation file."""
+    return parse_observations(read_json(path), source=str(path))

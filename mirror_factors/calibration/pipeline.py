@@ -1,0 +1,204 @@
+"""Standalone calibration: analytical start, robust maximum likelihood, honest uncertainty.
+
+1. :func:`initializers.analytic_solution` gives cam_from_base and every mirror;
+   unknown points are triangulated from their mirror views (Appendix 2);
+2. robust stage (``auto`` = Cauchy): Levenberg-Marquardt on the robust cost, GTSAM's
+   m-estimator applied to each observation separately (``MirrorImageFactor(point_kernel=)``,
+   ``noiseModel.Robust`` for unknown-point factors);
+3. observations failing a chi-square test (99.9 %, 2 dof) at the known pixel sigma are
+   outliers, unless their image passes it whole after a plain least-squares refit of its
+   mirror; an image of 3 points left with 2 whose rejected point could as well have been
+   another is dropped; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
+4. ``gtsam.Marginals`` gives the covariance of cam_from_base and of unknown points.
+
+Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i
+(:mod:`mirror_factors.calibration.problem`); the robust stage is in ``_robust``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, M, X
+from numpy.typing import NDArray
+
+from initializers import analytic_solution
+from mirror_factors.calibration import _robust
+from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.calibration.problem import Problem, build_graph, image_residuals, restrict
+from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
+from mirror_factors.core.batch import BatchedGraph
+from mirror_factors.core.geometry import tangent_to_camera_frame
+from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
+from mirror_factors.errors import DegenerateGeometryError, InputError
+
+FloatArray = NDArray[np.float64]
+ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
+
+
+@dataclass
+class CalibrationResult:
+    cam_from_base: gtsam.Pose3
+    covariance: FloatArray | None
+    initial: gtsam.Pose3
+    mirrors: list[gtsam.OrientedPlane3 | None]
+    used: list[bool]
+    points: dict[str, tuple[FloatArray, FloatArray]]
+    outliers: list[tuple[str, str]]
+    warnings: list[str]
+    reprojection_rms_px: float
+    reprojection_mean_px: float
+    pixel_sigma_estimated: float
+    iterations: int
+    seconds: float
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+             relative_tol: float = 1e-10, batched: BatchedGraph | None = None
+             ) -> OptimizerResult:
+    """Levenberg-Marquardt; an indeterminate system is a :class:`DegenerateGeometryError`."""
+    result = levenberg_marquardt(graph, values, default_params(relative_tol=relative_tol),
+                                 batched=batched)
+    if not result.succeeded:
+        raise DegenerateGeometryError("the calibration is not determined by the data ("
+                                      f"{result.message})")
+    return result
+
+
+def _initial_points(problem: Problem, values: gtsam.Values, warnings: list[str]) -> None:
+    """Triangulate every unknown point (Appendix 2); drop those that cannot be placed."""
+    obs = problem.obs
+    pose = values.atPose3(X(0))
+    rays: dict[str, tuple[list[FloatArray], list[FloatArray]]] = {
+        pid: ([], []) for pid in problem.unknown_index}
+    for j, img in enumerate(obs.images):
+        if not problem.used[j]:
+            continue
+        rows = problem.unknown_rows(j)
+        if not rows:
+            continue
+        xy = obs.camera.normalized_from_pixels(img.pixels[rows])
+        origin, dirs = mirror_rays_in_base(pose, values.atOrientedPlane3(M(j)), xy)
+        for r, i in enumerate(rows):
+            if np.all(np.isfinite(dirs[r])):
+                rays[img.point_ids[i]][0].append(origin)
+                rays[img.point_ids[i]][1].append(dirs[r])
+    known = np.array([p for p in obs.points_in_base.values() if p is not None])
+    scale = float(np.linalg.norm(known - known.mean(axis=0), axis=1).max())
+    for pid in list(problem.unknown_index):
+        origins, dirs = rays[pid]
+        p, reason = triangulate(np.array(origins).reshape(-1, 3),
+                                np.array(dirs).reshape(-1, 3), min_baseline=1e-3 * scale)
+        if p is None:
+            warnings.append(f"point '{pid}' not reconstructed: {reason}")
+            del problem.unknown_index[pid]
+        else:
+            values.insert(L(problem.unknown_index[pid]), p)
+
+
+def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
+              init_only: bool = False) -> CalibrationResult:
+    """Calibrate cam_from_base from an observation set (see the module docstring).
+
+    ``robust``: the per-observation kernel of the robust stage (``auto`` = Cauchy, or
+    ``huber``, ``cauchy``, ``none``); ``seed`` fixes the initializer's random triplets;
+    ``init_only`` stops after the analytical solution (no covariance).
+    """
+    if robust not in ROBUST_KERNELS:
+        raise InputError(f"robust kernel must be one of {', '.join(ROBUST_KERNELS)}, got "
+                         f"{robust!r}")
+    start = time.perf_counter()
+    init = analytic_solution(obs, seed=seed)
+    t_init = time.perf_counter() - start
+    problem = Problem.of(obs, used=[m is not None for m in init.mirrors])
+    for j, img in enumerate(obs.images):
+        if init.mirrors[j] is None:
+            problem.not_used[j] = init.diagnostics["rejected"].get(
+                img.name, "rejected by the initializer")
+    values = gtsam.Values()
+    values.insert(X(0), init.cam_from_base)
+    for j, plane in enumerate(init.mirrors):
+        if plane is not None:
+            values.insert(M(j), plane)
+    warnings: list[str] = []  # this stage's; the initializer's and unused images' go first
+    _initial_points(problem, values, warnings)
+    iterations = 0
+    outliers: list[tuple[str, str]] = []
+    if not init_only:
+        kernel = _robust.robust_kernel(robust)
+        if kernel is not None:
+            robust_graph = BatchedGraph(build_graph(problem, kernel, values))
+            step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph)
+            values, iterations = step.values, step.iterations
+            used_before = sum(problem.used)
+            if _robust.refit_mirrors(problem, values, kernel):
+                if sum(problem.used) != used_before:  # images given a mirror: their factors
+                    robust_graph = BatchedGraph(build_graph(problem, kernel, values))
+                step = optimize(robust_graph.graph, values, relative_tol=1e-4,
+                                batched=robust_graph)
+                values, iterations = step.values, iterations + step.iterations
+            outliers = _robust.reinstate(problem, values,
+                                         _robust.reject_outliers(problem, values))
+            _robust.drop_weak_images(problem, values, warnings, outliers)
+            values = restrict(values, problem)
+        graph = build_graph(problem, None, values)
+        batched = BatchedGraph(graph)
+        step = optimize(graph, values, relative_tol=1e-8, batched=batched)
+        values, iterations = step.values, iterations + step.iterations
+    warnings = (list(init.warnings)
+                + [f"image '{obs.images[j].name}' not used: {reason}"
+                   for j, reason in sorted(problem.not_used.items())]
+                + warnings)
+    sigma_hat = float("nan")
+    if not init_only:
+        # a posteriori pixel sigma: chi-square of the MLE over its degrees of freedom
+        dof = problem.measurement_count() - values.dim()
+        if dof > 0:
+            chi2 = 2.0 * step.error
+            sigma_hat = obs.pixel_sigma * float(np.sqrt(chi2 / dof))
+            ratio = sigma_hat / obs.pixel_sigma
+            if not 0.5 <= ratio <= 2.0:
+                warnings.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, "
+                                f"not the stated {obs.pixel_sigma:g} px: the covariance "
+                                f"scales with it")
+    residuals = image_residuals(problem, values)
+    flat = np.concatenate([r[np.isfinite(r) & a] for r, a in zip(residuals, problem.active,
+                                                                  strict=True)])
+    rms = float(np.sqrt(np.mean(flat**2))) if flat.size else float("nan")
+    mean = float(np.mean(flat)) if flat.size else float("nan")
+    if np.isfinite(rms) and rms > 3.0 * obs.pixel_sigma:
+        warnings.append(f"large residuals: reprojection RMS {rms:.2f} px is over 3x the stated "
+                        f"pixel_sigma {obs.pixel_sigma:g}")
+    covariance, points = None, {}
+    pose = values.atPose3(X(0))
+    if not init_only:
+        try:
+            marginals = batched.marginals(values)
+            J = tangent_to_camera_frame(pose)
+            covariance = J @ marginals.marginalCovariance(X(0)) @ J.T
+            for pid, i in problem.unknown_index.items():
+                points[pid] = (values.atPoint3(L(i)), marginals.marginalCovariance(L(i)))
+        except RuntimeError as e:
+            first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
+            raise DegenerateGeometryError(f"the calibration is not determined by the data "
+                                          f"(singular information matrix: {first})") from None
+    else:
+        for pid, i in problem.unknown_index.items():
+            points[pid] = (values.atPoint3(L(i)), np.full((3, 3), np.nan))
+    mirrors = [values.atOrientedPlane3(M(j)) if problem.used[j] else None
+               for j in range(len(obs.images))]
+    return CalibrationResult(
+        cam_from_base=pose, covariance=covariance, initial=init.cam_from_base,
+        mirrors=mirrors, used=list(problem.used), points=points, outliers=outliers,
+        warnings=warnings, reprojection_rms_px=rms, reprojection_mean_px=mean,
+        pixel_sigma_estimated=sigma_hat,
+        iterations=int(iterations), seconds=time.perf_counter() - start,
+        diagnostics={"seconds_initializer": t_init,
+                     "seconds_refinement": time.perf_counter() - start - t_init,
+                     "initializer": {k: v for k, v in init.diagnostics.items()
+                                     if k != "per_image_residual_px"}})

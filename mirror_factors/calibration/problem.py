@@ -1,0 +1,123 @@
+"""One calibration problem as a factor graph: which observations are active, the graph, and
+the per-observation residuals.
+
+Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import L, M, X
+from numpy.typing import NDArray
+
+from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.kernels import Kernel, VectorKernel
+from mirror_factors.core.projection import BatchProjector, reproject_images
+from mirror_factors.core.slam import add_mirror_image
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class Problem:
+    """The inputs of one solve: which observations of which image are active.
+
+    ``active[j]`` masks image j's observations, ``used[j]`` says whether image j (its mirror)
+    takes part, ``unknown_index`` numbers the unknown points still to be placed, and
+    ``not_used`` holds the reason of each image left out so far (image index -> reason).
+    """
+
+    obs: ObservationSet
+    calibration: Any
+    active: list[NDArray[np.bool_]]
+    used: list[bool]
+    unknown_index: dict[str, int]
+    not_used: dict[int, str] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, obs: ObservationSet, used: list[bool] | None = None) -> Problem:
+        """Every observation active; every image used unless ``used`` says otherwise."""
+        return cls(obs, obs.camera.calibration(),
+                   [np.ones(len(img.point_ids), dtype=bool) for img in obs.images],
+                   [True] * len(obs.images) if used is None else list(used),
+                   {pid: i for i, pid in enumerate(obs.unknown_ids)})
+
+    def known_rows(self, j: int) -> NDArray[np.intp]:
+        img = self.obs.images[j]
+        return np.array([i for i, pid in enumerate(img.point_ids)
+                         if self.active[j][i] and self.obs.points_in_base[pid] is not None],
+                        dtype=np.intp)
+
+    def unknown_rows(self, j: int) -> list[int]:
+        img = self.obs.images[j]
+        return [i for i, pid in enumerate(img.point_ids)
+                if self.active[j][i] and pid in self.unknown_index]
+
+    def measurement_count(self) -> int:
+        """Scalar measurements (2 per active observation) of the used images."""
+        return 2 * sum(int(a.sum()) for j, a in enumerate(self.active) if self.used[j])
+
+
+def build_graph(problem: Problem, kernel: Kernel | VectorKernel | None,
+                values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+    """Factor graph over the active observations, robust per observation with ``kernel``.
+
+    ``values`` must already hold every used mirror (nothing is inserted).
+    """
+    obs = problem.obs
+    graph = gtsam.NonlinearFactorGraph()
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, obs.pixel_sigma)
+    for j, img in enumerate(obs.images):
+        if not problem.used[j]:
+            continue
+        rows = problem.known_rows(j)
+        unknown = problem.unknown_rows(j)
+        add_mirror_image(
+            graph, values, img.pixels[rows],
+            [obs.points_in_base[img.point_ids[i]] for i in rows], problem.calibration, noise,
+            X(0), M(j), unknown_pixels=[img.pixels[i] for i in unknown],
+            point_keys=[L(problem.unknown_index[img.point_ids[i]]) for i in unknown],
+            point_kernel=kernel)
+    return graph
+
+
+def image_residuals(problem: Problem, values: gtsam.Values) -> list[FloatArray]:
+    """Per image, the pixel residual norm (k,) of every observation: inf where the point is
+    behind the camera or the mirror, NaN where the image is unused or the point unplaced."""
+    obs = problem.obs
+    out = [np.full(len(img.point_ids), np.nan) for img in obs.images]
+    used = [j for j in range(len(obs.images)) if problem.used[j]]
+    if not used:
+        return out
+    placed = {pid: values.atPoint3(L(i)) for pid, i in problem.unknown_index.items()
+              if values.exists(L(i))}
+    rows, points = [], []
+    for j in used:
+        img = obs.images[j]
+        pts = [obs.points_in_base[pid] if obs.points_in_base[pid] is not None
+               else placed.get(pid) for pid in img.point_ids]
+        rows.append([i for i, p in enumerate(pts) if p is not None])
+        points.append(np.array([pts[i] for i in rows[-1]]).reshape(-1, 3))
+    planes = np.array([values.atOrientedPlane3(M(j)).planeCoefficients() for j in used])
+    predicted = reproject_images(values.atPose3(X(0)).matrix(), planes, points,
+                                 BatchProjector(problem.calibration))
+    for j, r, uv in zip(used, rows, predicted, strict=True):
+        err = np.linalg.norm(uv - obs.images[j].pixels[r], axis=-1)
+        out[j][r] = np.where(np.isfinite(err), err, np.inf)
+    return out
+
+
+def restrict(values: gtsam.Values, problem: Problem) -> gtsam.Values:
+    """Values without the mirrors of dropped images."""
+    out = gtsam.Values()
+    out.insert(X(0), values.atPose3(X(0)))
+    for j in range(len(problem.obs.images)):
+        if problem.used[j]:
+            out.insert(M(j), values.atOrientedPlane3(M(j)))
+    for i in problem.unknown_index.values():
+        out.insert(L(i), values.atPoint3(L(i)))
+    return out

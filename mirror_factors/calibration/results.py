@@ -1,0 +1,121 @@
+"""The result file (as a dict) and the human summary of a calibration."""
+
+from __future__ import annotations
+
+from importlib.metadata import version
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.calibration.pipeline import CalibrationResult
+from mirror_factors.core.geometry import normal_distance_from_plane
+
+
+def pose_entry(pose: gtsam.Pose3) -> dict[str, Any]:
+    """``rotation`` (3x3), ``quaternion_xyzw``, ``translation``: p_C = R p_B + t."""
+    q = pose.rotation().toQuaternion()
+    return {"rotation": pose.rotation().matrix().tolist(),
+            "quaternion_xyzw": [q.x(), q.y(), q.z(), q.w()],
+            "translation": pose.translation().tolist()}
+
+
+def robotics_entries(cam_from_base: gtsam.Pose3, parent: str = "base",
+                     child: str = "camera_optical_frame") -> dict[str, Any]:
+    """The 4x4 matrix, and base -> camera as ROS and URDF want it.
+
+    ROS and URDF give the child's pose in the parent frame, i.e. ``base_from_cam`` (the
+    inverse of cam_from_base); the child is the optical frame (z forward, x right, y down).
+    """
+    base_from_cam = cam_from_base.inverse()
+    xyz = base_from_cam.translation()
+    roll, pitch, yaw = base_from_cam.rotation().rpy()
+    q = base_from_cam.rotation().toQuaternion()
+    x, y, z = (f"{v:.9g}" for v in xyz)
+    return {
+        "cam_from_base_matrix": cam_from_base.matrix().tolist(),
+        "base_from_cam_matrix": base_from_cam.matrix().tolist(),
+        "ros1_static_transform_publisher": (
+            f"rosrun tf2_ros static_transform_publisher {x} {y} {z} {yaw:.9g} {pitch:.9g} "
+            f"{roll:.9g} {parent} {child}"),
+        "ros2_static_transform_publisher": (
+            f"ros2 run tf2_ros static_transform_publisher --x {x} --y {y} --z {z} "
+            f"--qx {q.x():.9g} --qy {q.y():.9g} --qz {q.z():.9g} --qw {q.w():.9g} "
+            f"--frame-id {parent} --child-frame-id {child}"),
+        "urdf_origin": f'<origin xyz="{x} {y} {z}" rpy="{roll:.9g} {pitch:.9g} {yaw:.9g}"/>',
+    }
+
+
+def mirror_entries(result: CalibrationResult, obs: ObservationSet) -> list[dict[str, Any]]:
+    """One entry per image: its mirror ``{x : normal . x = distance}`` (camera frame), used."""
+    out = []
+    for img, plane, used in zip(obs.images, result.mirrors, result.used, strict=True):
+        if plane is None:
+            out.append({"image": img.name, "normal": None, "distance": None, "used": False})
+            continue
+        n, d = normal_distance_from_plane(plane)
+        out.append({"image": img.name, "normal": n.tolist(), "distance": d, "used": used})
+    return out
+
+
+def versions() -> dict[str, str]:
+    """The versions of this package and of GTSAM, recorded in every result."""
+    from mirror_factors import __version__
+
+    return {"mirror_calib": __version__, "gtsam": version("gtsam")}
+def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any]:
+    cov = result.covariance
+    out: dict[str, Any] = {"cam_from_base": pose_entry(result.cam_from_base)}
+    if cov is not None:
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        out["covariance"] = cov.tolist()
+        out["sigma3"] = {"rotation_deg": np.degrees(3 * sd[:3]).tolist(),
+                         "translation": (3 * sd[3:]).tolist()}
+    else:
+        out["covariance"] = None
+        out["sigma3"] = None
+    out["initial"] = pose_entry(result.initial)
+    out["mirrors"] = mirror_entries(result, obs)
+    out["points"] = {pid: {"position": p.tolist(), "covariance": c.tolist()}
+                     for pid, (p, c) in result.points.items()}
+    out["outliers"] = [[img, pid] for img, pid in result.outliers]
+    out["warnings"] = list(result.warnings)
+    out["reprojection_rms_px"] = result.reprojection_rms_px
+    out["reprojection_mean_px"] = result.reprojection_mean_px
+    out["pixel_sigma"] = obs.pixel_sigma
+    out["pixel_sigma_estimated"] = result.pixel_sigma_estimated
+    out["iterations"] = result.iterations
+    out["seconds"] = result.seconds
+    out["transforms"] = robotics_entries(result.cam_from_base)
+    out["versions"] = versions()
+    out["initializer"] = result.diagnostics.get("initializer", {})
+    out["timing_s"] = {k.removeprefix("seconds_"): v for k, v in result.diagnostics.items()
+                       if k.startswith("seconds_")}
+    return out
+
+
+def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = False) -> str:
+    pose = result.cam_from_base
+    q = pose.rotation().toQuaternion()
+    t = pose.translation()
+    lines = [
+        "cam_from_base (p_C = R p_B + t)" + ("  [analytical only]" if init_only else ""),
+        f"  translation      [{t[0]: .6g}, {t[1]: .6g}, {t[2]: .6g}]",
+        f"  quaternion xyzw  [{q.x(): .6f}, {q.y(): .6f}, {q.z(): .6f}, {q.w(): .6f}]",
+    ]
+    if result.covariance is not None:
+        sd = np.sqrt(np.maximum(np.diag(result.covariance), 0.0))
+        r3, t3 = np.degrees(3 * sd[:3]), 3 * sd[3:]
+        lines.append(f"  3-sigma rotation [{r3[0]:.4f}, {r3[1]:.4f}, {r3[2]:.4f}] deg")
+        lines.append(f"  3-sigma transl.  [{t3[0]:.4g}, {t3[1]:.4g}, {t3[2]:.4g}]")
+    used = sum(result.used)
+    lines.append(f"images used {used}/{len(obs.images)}, outliers {len(result.outliers)}, "
+                 f"reprojection RMS {result.reprojection_rms_px:.3f} px "
+                 f"(mean {result.reprojection_mean_px:.3f} px; a posteriori sigma "
+                 f"{result.pixel_sigma_estimated:.3f} px), LM iterations "
+                 f"{result.iterations}, {result.seconds:.2f} s")
+    for pid, (p, _) in result.points.items():
+        lines.append(f"point {pid} reconstructed at [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
+    lines.extend(f"warning: {w}" for w in result.warnings)
+    return "\n".join(lines)

@@ -1,0 +1,196 @@
+"""GTSAM factors for pixels of base-frame points seen through a planar mirror.
+
+Measurement model (Hesch et al., eq. 3-6), for a point ``point_in_base`` (3,):
+
+    p_C  = R p_B + t                          cam_from_base: gtsam.Pose3
+    p'   = p_C - 2 (m . p_C + delta) m         mirror_in_cam: gtsam.OrientedPlane3 (m, delta)
+    z    = K(p'_xy / p'_z)                     calibration.uncalibrate (Cal3_S2, Cal3DS2, ...)
+
+The model itself is :func:`mirror_factors.core.projection.reflected_projection`.
+The error is ``z - measured`` in pixels (GTSAM's prediction - measurement). Jacobians are
+analytic, on each variable's manifold: Pose3 ``[w; v]`` (retract ``T * Exp(xi)``),
+OrientedPlane3 ``[Unit3 tangent (2); delta]``, Point3. The calibration's own ``Dp`` is used.
+
+Invalid configurations are never silent NaNs. A point whose reflection lies behind the camera
+(``p'_z <= 1e-9``, in the units of the points) or that lies behind the mirror (on the side
+away from the camera) is handled as GTSAM's ``GenericProjectionFactor`` does with
+``throwCheirality=False``: its two residuals are the constant ``2 fx`` and its Jacobian rows
+are zero. With ``throw_cheirality=True`` a :class:`CheiralityError` is raised instead.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mirror_factors.core.cameras import Calibration
+from mirror_factors.core.kernels import Kernel, VectorKernel, mirror_residuals
+from mirror_factors.core.projection import BatchProjector, reflected_projection
+
+FloatArray = NDArray[np.float64]
+
+
+class CheiralityError(RuntimeError):
+    """A point is behind the camera or behind the mirror (``throw_cheirality=True``)."""
+
+
+def _as_points(points: ArrayLike, name: str) -> FloatArray:
+    p = np.atleast_2d(np.asarray(points, dtype=float))
+    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} must be finite points of shape (N, 3), got {p.shape}")
+    return np.ascontiguousarray(p)
+
+
+def _as_pixels(measured: ArrayLike, n: int) -> FloatArray:
+    z = np.asarray(measured, dtype=float).reshape(-1, 2) if np.size(measured) else None
+    if z is None or z.shape != (n, 2) or not np.all(np.isfinite(z)):
+        raise ValueError(f"measured must be {n} finite pixel pairs, got {np.shape(measured)}")
+    return z
+
+
+def _check_noise(noise_model: gtsam.noiseModel.Base, dim: int) -> None:
+    if noise_model.dim() != dim:
+        raise ValueError(f"noise model has dimension {noise_model.dim()}, factor needs {dim}")
+
+
+class _MirrorFactor(gtsam.CustomFactor):
+    """Shared evaluation and accessors of the three public factors."""
+
+    _kernel: Kernel | VectorKernel | None = None  # per-point m-estimator (image factor only)
+    _sigma = 1.0
+
+    def _setup(self, measured: FloatArray, points: FloatArray, calibration: Calibration,
+               throw_cheirality: bool) -> None:
+        self._measured = measured
+        self._points = points
+        self._calibration = calibration
+        self._project = BatchProjector(calibration)
+        self._throw = throw_cheirality
+
+    def measured(self) -> FloatArray:
+        """The measured pixels, (2,) for one point or (N, 2) for an image."""
+        return self._measured.copy()
+
+    def calibration(self) -> Calibration:
+        return self._calibration
+
+    def projector(self) -> BatchProjector:
+        """The calibration's vectorised ``uncalibrate`` (shared, not copied)."""
+        return self._project
+
+    def throw_cheirality(self) -> bool:
+        return self._throw
+
+    def point_kernel(self) -> Kernel | VectorKernel | None:
+        """The per-point robust kernel (``MirrorImageFactor`` only), or None."""
+        return self._kernel
+
+    def pixel_sigma(self) -> float:
+        """The per-pixel sigma the kernel whitens with (1 without a kernel: the noise model
+        whitens instead)."""
+        return self._sigma
+
+    def _evaluate(self, values: gtsam.Values, jacobians: gtsam.JacobianVector | None,
+                  with_point: bool) -> FloatArray:
+        keys = self.keys()
+        points = values.atPoint3(keys[2]).reshape(1, 3) if with_point else self._points
+        T = values.atPose3(keys[0]).matrix()
+        plane = values.atOrientedPlane3(keys[1])
+        basis = plane.normal().basis() if jacobians is not None else None
+        uv, valid, H = reflected_projection(T, plane.planeCoefficients(), points,
+                                            self._project, basis)
+        if self._throw and not valid.all():
+            raise CheiralityError(f"point(s) {np.flatnonzero(~valid).tolist()} behind the "
+                                  "camera or the mirror")
+        error = mirror_residuals(uv, valid, self._measured.reshape(-1, 2), self._project.fx,
+                                 self._kernel, self._sigma, H if jacobians is not None else None)
+        if jacobians is not None:
+            jacobians[0] = H["pose"].reshape(-1, 6)
+            jacobians[1] = H["plane"].reshape(-1, 3)
+            if with_point:
+                jacobians[2] = H["point"].reshape(-1, 3)
+        return error.reshape(-1)
+
+
+class MirrorProjectionFactor(_MirrorFactor):
+    """One pixel of a known base-frame point seen through the mirror of one image.
+
+    Keys: ``cam_from_base_key`` (gtsam.Pose3, maps base to camera coordinates) and
+    ``mirror_key`` (gtsam.OrientedPlane3, the mirror in the camera frame). ``measured`` (2,)
+    raw pixel; ``noise_model`` of dimension 2 (robust models welcome); ``point_in_base`` (3,).
+    """
+
+    def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
+                 cam_from_base_key: int, mirror_key: int, point_in_base: ArrayLike,
+                 calibration: Calibration, throw_cheirality: bool = False) -> None:
+        _check_noise(noise_model, 2)
+        self._setup(_as_pixels(measured, 1)[0], _as_points(point_in_base, "point_in_base"),
+                    calibration, throw_cheirality)
+        super().__init__(noise_model, [cam_from_base_key, mirror_key], self._error)
+
+    def point_in_base(self) -> FloatArray:
+        return self._points[0].copy()
+
+    def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
+               jacobians: gtsam.JacobianVector | None) -> FloatArray:
+        return self._evaluate(values, jacobians, with_point=False)
+
+
+class MirrorImageFactor(_MirrorFactor):
+    """All pixels of one image (one mirror) in one factor: one Python call per linearisation.
+
+    ``measured`` (N, 2) and ``points_in_base`` (N, 3) in the same order; ``noise_model`` of
+    dimension 2N, residuals ordered ``[u_1, v_1, u_2, v_2, ...]`` (a diagonal model lets each
+    point carry its own weight). Keys as :class:`MirrorProjectionFactor`. Equivalent to N
+    of those factors sharing a Gaussian noise model, and about N times cheaper to evaluate.
+
+    ``point_kernel`` (a ``gtsam.noiseModel.mEstimator``) applies a robust kernel to each
+    point separately, as N factors with ``noiseModel.Robust`` would (a robust noise model on
+    this factor would weight the whole image at once). It needs an isotropic
+    ``noise_model``; the factor's error vector is then the whitened, kernel-rescaled
+    residual, whose half squared norm is the sum of the kernel's losses.
+    """
+
+    def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
+                 cam_from_base_key: int, mirror_key: int, points_in_base: ArrayLike,
+                 calibration: Calibration, throw_cheirality: bool = False,
+                 point_kernel: Kernel | VectorKernel | None = None
+                 ) -> None:
+        points = _as_points(points_in_base, "points_in_base")
+        _check_noise(noise_model, 2 * len(points))
+        self._setup(_as_pixels(measured, len(points)), points, calibration, throw_cheirality)
+        if point_kernel is not None:
+            sigmas = np.asarray(noise_model.sigmas())
+            if not np.allclose(sigmas, sigmas[0]):
+                raise ValueError("point_kernel needs an isotropic noise model")
+            self._kernel, self._sigma = point_kernel, float(sigmas[0])
+            noise_model = gtsam.noiseModel.Unit.Create(2 * len(points))
+        super().__init__(noise_model, [cam_from_base_key, mirror_key], self._error)
+
+    def points_in_base(self) -> FloatArray:
+        return self._points.copy()
+
+    def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
+               jacobians: gtsam.JacobianVector | None) -> FloatArray:
+        return self._evaluate(values, jacobians, with_point=False)
+
+
+class MirrorLandmarkFactor(_MirrorFactor):
+    """One pixel of an *unknown* base-frame point (a ``gtsam.Point3`` variable).
+
+    Keys: ``cam_from_base_key`` (Pose3), ``mirror_key`` (OrientedPlane3), ``point_key``
+    (Point3 in the base frame). Used to reconstruct body points (paper, Appendix 2).
+    """
+
+    def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
+                 cam_from_base_key: int, mirror_key: int, point_key: int,
+                 calibration: Calibration, throw_cheirality: bool = False) -> None:
+        _check_noise(noise_model, 2)
+        self._setup(_as_pixels(measured, 1)[0], np.zeros((1, 3)), calibration,
+                    throw_cheirality)
+        super().__init__(noise_model, [cam_from_base_key, mirror_key, point_key], self._error)
+
+    def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
+               jacobians: gtsam.JacobianVector | None) -> FloatArray:
+        return self._evaluate(values, jacobians, with_point=True)

@@ -1,0 +1,130 @@
+"""Levenberg-Marquardt driven from Python over GTSAM's own linearise / solve / retract.
+
+Why not ``gtsam.LevenbergMarquardtOptimizer``: it works with these factors, but inside it
+every Python factor callback receives the optimizer's internal ``Values``, which the bindings
+copy on each call (the argument is not a Python-owned object), so one iteration costs
+O(factors x variables): 0.4 s per iteration at 1000 images, 1.5 s at 2000. Here the Values
+are Python-owned, nothing is copied, and an iteration is linear in the number of images.
+The linear algebra (elimination, ordering) is still GTSAM's; the mirror factors are
+linearised for all images at once (:class:`~mirror_factors.core.batch.BatchedGraph`).
+
+Parameters are GTSAM's own ``gtsam.LevenbergMarquardtParams`` (max iterations, relative
+and absolute error tolerances, initial lambda, lambda factor and bounds); the result says
+why the optimizer stopped instead of raising or stopping silently.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from mirror_factors.core.batch import BatchedGraph
+
+
+class Status(enum.Enum):
+    """Why :func:`levenberg_marquardt` stopped."""
+
+    CONVERGED = "converged"  # the decrease fell below a tolerance
+    MAX_ITERATIONS = "max_iterations"
+    NO_DECREASE = "no_decrease"  # no damping up to lambda's upper bound lowered the error
+    INDETERMINATE = "indeterminate"  # the linear system could not be solved at any damping
+
+
+@dataclass(frozen=True)
+class OptimizerResult:
+    """The optimized ``values``, accepted ``iterations``, ``error`` (``graph.error``) before
+    and after, the ``status`` and, for an indeterminate system, GTSAM's first message line."""
+
+    values: gtsam.Values
+    iterations: int
+    initial_error: float
+    error: float
+    status: Status
+    message: str = ""
+
+    @property
+    def succeeded(self) -> bool:
+        return self.status is not Status.INDETERMINATE
+
+
+def default_params(max_iterations: int = 100, relative_tol: float = 1e-10
+                   ) -> gtsam.LevenbergMarquardtParams:
+    """GTSAM's parameters with this module's defaults: lambda 1e-5 (x10 / /10, at most
+    1e10), absolute tolerance 1e-12."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(relative_tol)
+    params.setAbsoluteErrorTol(1e-12)
+    params.setlambdaInitial(1e-5)
+    params.setlambdaFactor(10.0)
+    params.setlambdaUpperBound(1e10)
+    params.setlambdaLowerBound(1e-12)
+    return params
+
+
+def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
+            lam: float) -> gtsam.GaussianFactorGraph:
+    damped = linear.clone()
+    for key, dim in dims.items():
+        damped.add(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
+                                        gtsam.noiseModel.Unit.Create(dim)))
+    return damped
+
+
+def _first_line(error: RuntimeError) -> str:
+    lines = [ln.strip() for ln in str(error).splitlines() if ln.strip()]
+    return lines[0] if lines else type(error).__name__
+
+
+def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                        params: gtsam.LevenbergMarquardtParams | None = None,
+                        batched: BatchedGraph | None = None) -> OptimizerResult:
+    """Minimise ``graph.error`` from ``values``.
+
+    ``params``: GTSAM's LM parameters (:func:`default_params` when None); the damping is
+    ``lambda * I`` on every variable's tangent (GTSAM's default, non-diagonal damping),
+    divided by ``lambdaFactor`` after an accepted step and multiplied by it after a rejected
+    one or an indeterminate linear system. ``batched``: a :class:`BatchedGraph` of ``graph``
+    already built, or one is made here.
+    """
+    params = default_params() if params is None else params
+    evaluator = BatchedGraph(graph) if batched is None else batched
+    error = initial_error = evaluator.error(values)
+    dims = {int(key): int(dim) for key, dim in values.dims().items()}
+    lam, factor = params.getlambdaInitial(), params.getlambdaFactor()
+    iterations = 0
+    status = Status.MAX_ITERATIONS
+    message = ""
+    for _ in range(params.getMaxIterations()):
+        linear = evaluator.linearize(values)
+        accepted = False
+        while lam <= params.getlambdaUpperBound():
+            try:
+                delta = _damped(linear, dims, lam).optimize()
+            except RuntimeError as e:  # indeterminate at this damping: damp more, as GTSAM
+                message = message or _first_line(e)
+                lam *= factor
+                continue
+            candidate = values.retract(delta)
+            new_error = evaluator.error(candidate)
+            if np.isfinite(new_error) and new_error <= error:
+                accepted = True
+                break
+            lam *= factor
+        if not accepted:
+            status = (Status.INDETERMINATE if message and iterations == 0
+                      else Status.NO_DECREASE)
+            break
+        decrease = error - new_error
+        values, error = candidate, new_error
+        iterations += 1
+        lam = max(lam / factor, params.getlambdaLowerBound())
+        if (error <= params.getAbsoluteErrorTol()
+                or decrease <= params.getRelativeErrorTol() * max(error, 1e-300)):
+            status = Status.CONVERGED
+            break
+    return OptimizerResult(values, iterations, float(initial_error), float(error), status,
+                           message if status is Status.INDETERMINATE else "")

@@ -1,0 +1,1 @@
+"""From images to observations: frames, targets seen through a mirror, tracking, picking."""

@@ -1,0 +1,136 @@
+"""From frames to observations: one function per kind of target.
+
+Each takes an iterable of grey frames (:func:`mirror_factors.frontend.frames.frames`) and
+returns a :class:`Detection`: the base-frame points, one entry per frame with a usable
+detection, the warnings, and a line saying how the correspondences were found.
+:func:`observation_dict` turns it into an observation file.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mirror_factors.core.cameras import Camera
+from mirror_factors.errors import InputError
+from mirror_factors.frontend.fiducials import Fiducials
+from mirror_factors.frontend.frames import Frame, relpath
+from mirror_factors.frontend.targets import (
+    CharucoTarget,
+    ChessboardTarget,
+    board_view,
+    find_charuco_mirrored,
+    settle_orderings,
+)
+from mirror_factors.frontend.tracking import track_aruco, track_points
+
+Progress = Callable[[int], object] | None
+
+
+@dataclass
+class FrameDetection:
+    """One frame's pixels: ``observations`` maps point id to raw pixel (2,)."""
+
+    name: str
+    path: str
+    observations: dict[str, np.ndarray]
+
+
+@dataclass
+class Detection:
+    """``points`` (id -> base-frame [x, y, z] or None), the frames kept, warnings, method."""
+
+    points: dict[str, list[float] | None]
+    frames: list[FrameDetection]
+    warnings: list[str] = field(default_factory=list)
+    method: str = ""
+
+
+def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget, camera: Camera,
+                      progress: Progress = None) -> Detection:
+    """Chessboard corners in every frame, ordered onto ``P1..`` (see ``targets``)."""
+    warnings: list[str] = []
+    views = []
+    for name, path, gray in frames:
+        view = board_view(name, path, gray, target, camera)
+        if view is None:
+            warnings.append(f"{name}: no mirror view of the {target.cols}x{target.rows} "
+                            "chessboard found")
+        else:
+            views.append(view)
+        if progress:
+            progress(1)
+    kept = settle_orderings(views, target, camera, warnings) if views else []
+    points = {pid: p.tolist() for pid, p in zip(target.ids, target.points(), strict=True)}
+    found = [FrameDetection(v.name, v.path, dict(zip(target.ids, v.corners[order],
+                                                     strict=True)))
+             for v, order in kept]
+    how = ("colour of the first square" if target.colour_breaks_symmetry
+           else "agreement across images")
+    return Detection(points, found, warnings,
+                     f"orderings by reflected PnP handedness, 180 deg symmetry by {how}")
+
+
+def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
+                   progress: Progress = None) -> Detection:
+    """ChArUco corners, their ids decoded in the flipped image."""
+    warnings: list[str] = []
+    points = {f"C{i}": p.tolist() for i, p in enumerate(target.points())}
+    found = []
+    for name, path, gray in frames:
+        hit = find_charuco_mirrored(gray, target)
+        if hit is None:
+            warnings.append(f"{name}: no mirrored ChArUco board found")
+        else:
+            ids, px = hit
+            found.append(FrameDetection(name, path, {f"C{i}": uv for i, uv in
+                                                     zip(ids, px, strict=True)}))
+        if progress:
+            progress(1)
+    return Detection(points, found, warnings, "ChArUco ids decoded in the flipped image")
+
+
+def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
+                     progress: Progress = None, min_points: int = 3) -> Detection:
+    """Fiducials tracked from their first-frame pixels, or ArUco markers tracked and
+    re-detected; frames with fewer than ``min_points`` are left out."""
+    if fiducials.aruco is None:
+        ids = list(fiducials.first_frame)
+        first = np.array([fiducials.first_frame[i] for i in ids])
+        tracks = [(name, path, {i: uv for i, uv, a in zip(ids, px, alive, strict=True) if a})
+                  for name, path, alive, px in track_points(frames, first, progress=progress)]
+        method = "pyramidal KLT with forward-backward check"
+    else:
+        dictionary, markers = fiducials.aruco
+        tracks = track_aruco(frames, dictionary, markers, progress=progress)
+        method = ("ArUco markers decoded in the flipped image, tracked by pyramidal KLT "
+                  "and re-detected where tracking is lost")
+    warnings, found = [], []
+    for name, path, seen in tracks:
+        if len(seen) < min_points:
+            warnings.append(f"{name}: fewer than {min_points} fiducials found or tracked; "
+                            "dropped")
+        else:
+            found.append(FrameDetection(name, path, seen))
+    return Detection(dict(fiducials.points), found, warnings, method)
+
+
+def observation_dict(detection: Detection, camera: Camera, pixel_sigma: float,
+                     folder: Path) -> dict[str, Any]:
+    """The observation file of a detection; image paths relative to ``folder`` (where the
+    file goes), names made unique (a stem seen in two folders gets its index in front)."""
+    if not detection.frames:
+        raise InputError("no usable detection in any frame")
+    names = [f.name for f in detection.frames]
+    unique = len(set(names)) == len(names)
+    images = [{"name": f.name if unique else f"{k:05d}_{f.name}",
+               "path": relpath(f.path, folder),
+               "observations": {pid: np.asarray(uv, dtype=float).tolist()
+                                for pid, uv in f.observations.items()}}
+              for k, f in enumerate(detection.frames)]
+    return {"camera": camera.to_dict(), "points": detection.points,
+            "pixel_sigma": pixel_sigma, "images": images}

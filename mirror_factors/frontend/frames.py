@@ -1,0 +1,95 @@
+"""Input files to grey frames: image files, folders, globs and every frame of videos."""
+
+from __future__ import annotations
+
+import glob
+import os
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from mirror_factors.errors import InputError
+
+Frame = tuple[str, str, NDArray[np.uint8]]  # (name, path, grey image)
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
+VIDEO_SUFFIXES = {".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v"}
+
+
+def expand_inputs(specs: Iterable[str]) -> list[Path]:
+    """Files from folders (their images, sorted), globs and plain paths, in order given."""
+    out: list[Path] = []
+    for spec in specs:
+        p = Path(spec)
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                raise InputError(f"{p}: no images in this folder")
+            out += files
+        elif any(ch in spec for ch in "*?["):
+            files = sorted(Path(f) for f in glob.glob(spec))
+            if not files:
+                raise InputError(f"{spec}: the pattern matches no file")
+            out += files
+        elif p.is_file():
+            out.append(p)
+        else:
+            raise InputError(f"{p}: no such file or folder")
+    return out
+
+
+def frames(paths: list[Path]) -> Iterator[Frame]:
+    """``(name, path, gray image)`` for image files and every frame of video files."""
+    for path in paths:
+        if path.suffix.lower() in VIDEO_SUFFIXES:
+            cap = cv2.VideoCapture(str(path))
+            if not cap.isOpened():
+                raise InputError(f"{path}: cannot open the video")
+            k = 0
+            try:
+                while True:
+                    ok, frame = cap.read()
+                    if not ok:
+                        break
+                    yield f"{path.stem}_{k:06d}", str(path), _gray(frame)
+                    k += 1
+            finally:
+                cap.release()
+            if k == 0:
+                raise InputError(f"{path}: the video has no readable frame")
+        else:
+            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise InputError(f"{path}: not an image OpenCV can read")
+            yield path.stem, str(path), _gray(img)
+
+
+def count_frames(paths: list[Path]) -> int:
+    """Frames in ``paths`` (a video's frame count as its container states it)."""
+    n = 0
+    for path in paths:
+        if path.suffix.lower() in VIDEO_SUFFIXES:
+            cap = cv2.VideoCapture(str(path))
+            n += max(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), 0)
+            cap.release()
+        else:
+            n += 1
+    return n
+
+
+def _gray(img: NDArray) -> NDArray[np.uint8]:
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return img
+
+
+def relpath(path: str, start: Path) -> str:
+    """``path`` relative to ``start`` where it can be (for the observation file)."""
+    try:
+        return os.path.relpath(path, start)
+    except ValueError:  # another drive on Windows
+        return path

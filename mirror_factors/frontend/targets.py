@@ -1,0 +1,331 @@
+"""Calibration targets seen through a mirror: chessboard, ChArUco and ArUco (OpenCV).
+
+A mirror flips handedness, which breaks the usual detectors in two ways, handled here:
+
+* chessboard corners come back in an order that may be mirrored or rotated with respect to
+  the board. Every ordering the grid allows (4, or 8 for a square grid) is tried; the
+  reflected PnP of the paper (negated image y, ``initializers.reflected_pnp``) has a
+  solution with a small reprojection error only for orderings of the right handedness, which
+  leaves the board's rotational symmetry (180 deg, or 90 deg for a square grid). The 180 deg
+  one is settled by the colour of the first interior square when the board's colours break
+  it (``cols + rows`` odd, not square), else across images (one ordering for the first
+  image, the others chosen to agree with it), and the base frame is then defined up to that
+  rotation (a warning says so);
+* mirrored ArUco markers do not decode, so ChArUco boards are detected in the horizontally
+  flipped image and the corners mapped back; their ids give the correspondences.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from initializers.reflected_pnp import reflected_candidates
+from mirror_factors.core.cameras import Camera
+from mirror_factors.errors import InputError
+
+FloatArray = NDArray[np.float64]
+
+
+def reflected_fit_px(points: FloatArray, pixels: FloatArray,
+                     camera: Camera) -> tuple[float, FloatArray | None]:
+    """RMS pixel error of the best reflected PnP fit (inf when there is none), and the
+    virtual camera centre ``-A^T b`` in the base frame.
+
+    The fit is a pose followed by a reflection, ``p' = A p + b`` with det A = -1: for a
+    non-planar target only a correspondence of mirror handedness reaches a small error. A
+    planar target's mirrored correspondence also fits, seen from behind the plane, which
+    the virtual centre tells.
+    """
+    xy = camera.normalized_from_pixels(pixels)
+    if not np.all(np.isfinite(xy)):
+        return float("inf"), None
+    cand = reflected_candidates(points, xy)
+    best, centre = float("inf"), None
+    for A, b in zip(cand.A, cand.b, strict=True):
+        uv = camera.pixels_from_points(points @ A.T + b)
+        if np.all(np.isfinite(uv)):
+            err = float(np.sqrt(np.mean(np.sum((uv - pixels) ** 2, axis=1))))
+            if err < best:
+                best, centre = err, -A.T @ b
+    return best, centre
+
+
+@dataclass(frozen=True)
+class ChessboardTarget:
+    """A chessboard of ``cols`` x ``rows`` inner corners, spacing ``square`` (any unit).
+
+    Points ``P1..`` in row-major order (``cols`` per row), ``z = 0``: ``P1`` at the origin,
+    ``P2`` along +x, ``P(cols+1)`` along +y. ``first_square`` is the colour of the interior
+    square between P1, P2, P(cols+1) and P(cols+2) on the physical board; it fixes the
+    board's 180 degree symmetry when ``cols + rows`` is odd.
+    """
+
+    cols: int
+    rows: int
+    square: float
+    first_square: str = "black"
+
+    def __post_init__(self) -> None:
+        if self.cols < 2 or self.rows < 2:
+            raise InputError(f"a chessboard needs at least 2x2 inner corners, got "
+                             f"{self.cols}x{self.rows}")
+        if not (self.square > 0 and np.isfinite(self.square)):
+            raise InputError(f"the square size must be a positive length, got {self.square}")
+        if self.first_square not in ("black", "white"):
+            raise InputError(f"the first square is black or white, not {self.first_square!r}")
+
+    @property
+    def ids(self) -> list[str]:
+        return [f"P{i + 1}" for i in range(self.cols * self.rows)]
+
+    def points(self) -> FloatArray:
+        j, i = np.mgrid[0: self.rows, 0: self.cols]
+        return np.column_stack([i.ravel() * self.square, j.ravel() * self.square,
+                                np.zeros(i.size)])
+
+    @property
+    def colour_breaks_symmetry(self) -> bool:
+        return (self.cols + self.rows) % 2 == 1 and self.cols != self.rows
+
+    def orderings(self) -> list[NDArray[np.intp]]:
+        """Index permutations of a detection onto P1.. that the grid's symmetry allows."""
+        grid = np.arange(self.cols * self.rows).reshape(self.rows, self.cols)
+        perms = [grid, grid[::-1], grid[:, ::-1], grid[::-1, ::-1]]
+        if self.cols == self.rows:
+            perms += [p.T for p in perms]
+        return [p.ravel() for p in perms]
+
+    def rotate180(self, order: NDArray[np.intp]) -> NDArray[np.intp]:
+        return order.reshape(self.rows, self.cols)[::-1, ::-1].ravel()
+
+
+def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget) -> FloatArray | None:
+    """Inner corners (N, 2) in OpenCV's order, sub-pixel, or None."""
+    size = (target.cols, target.rows)
+    ok, corners = cv2.findChessboardCornersSB(
+        gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+    if not ok:
+        ok, corners = cv2.findChessboardCorners(
+            gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+        if not ok:
+            return None
+        corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), (
+            cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3))
+    return np.asarray(corners, dtype=float).reshape(-1, 2)
+
+
+def first_square_colour(gray: NDArray[np.uint8], ordered: FloatArray,
+                        target: ChessboardTarget) -> str:
+    """Colour of the interior square at P1, against its neighbour along the row."""
+    g = ordered.reshape(target.rows, target.cols, 2)
+
+    def mean_in(quad: FloatArray) -> float:
+        centre = quad.mean(axis=0)
+        shrunk = (centre + 0.5 * (quad - centre)).astype(np.float32)
+        mask = np.zeros(gray.shape, np.uint8)
+        cv2.fillConvexPoly(mask, np.round(shrunk[[0, 1, 3, 2]]).astype(np.int32), 1)
+        return float(cv2.mean(gray, mask)[0])
+
+    first = mean_in(np.array([g[0, 0], g[0, 1], g[1, 0], g[1, 1]]))
+    second = mean_in(np.array([g[0, 1], g[0, 2], g[1, 1], g[1, 2]]))
+    return "black" if first < second else "white"
+
+
+@dataclass
+class BoardView:
+    """One image's chessboard: corners (N, 2) and the mirror-consistent orderings."""
+
+    name: str
+    path: str
+    corners: FloatArray
+    orderings: list[NDArray[np.intp]]
+    errors: list[float]
+    colours: list[str] = field(default_factory=list)
+
+
+def board_view(name: str, path: str, gray: NDArray[np.uint8], target: ChessboardTarget,
+               camera: Camera) -> BoardView | None:
+    """Detect; keep the orderings whose reflected PnP fits (within 3x the best + 1 px) with
+    the (virtual) camera in front of the board, on its -z side (P1 -> P2 to the right and
+    P1 -> P(cols+1) downwards as seen from the front)."""
+    corners = find_chessboard(gray, target)
+    if corners is None:
+        return None
+    pts = target.points()
+    scored = []
+    for order in target.orderings():
+        # order[k] is the detection index of board point k
+        err, centre = reflected_fit_px(pts, corners[order], camera)
+        if centre is not None and centre[2] < 0:
+            scored.append((err, order))
+    if not scored:
+        return None
+    best = min(s for s, _ in scored)
+    if not np.isfinite(best):
+        return None
+    keep = [(s, o) for s, o in scored if s <= 3.0 * best + 1.0]
+    colours = [first_square_colour(gray, corners[o], target) for _, o in keep]
+    return BoardView(name, path, corners, [o for _, o in keep], [s for s, _ in keep], colours)
+
+
+def settle_orderings(views: list[BoardView], target: ChessboardTarget, camera: Camera,
+                     warnings: list[str]) -> list[tuple[BoardView, NDArray[np.intp]]]:
+    """The views kept, each with one ordering: by colour when the board allows it (a view
+    with no ordering of the right colour is left out, with a warning), else across images."""
+    if target.colour_breaks_symmetry:
+        kept = []
+        for v in views:
+            match = [o for o, c in zip(v.orderings, v.colours, strict=True)
+                     if c == target.first_square]
+            if match:
+                kept.append((v, match[0]))
+            else:
+                warnings.append(f"image '{v.name}': no ordering puts a {target.first_square} "
+                                "square at P1; skipped")
+        return kept
+    turn = "a 90" if target.cols == target.rows else "a 180"
+    warnings.append(f"the board is symmetric under {turn} deg rotation (its colours do not "
+                    "break it): the base frame is defined up to that rotation, fixed by the "
+                    "first image")
+    return list(zip(views, _settle_across_images(views, target, camera), strict=True))
+
+
+def _settle_across_images(views: list[BoardView], target: ChessboardTarget,
+                          camera: Camera) -> list[NDArray[np.intp]]:
+    """Fix the first view's ordering; pick the others that agree with it.
+
+    The first three views are solved together (analytical solution) for each combination of
+    the second and third views' orderings, keeping the one of least residual; every further
+    view takes the ordering whose mirror, fitted in closed form to that cam_from_base, has the
+    least reprojection error.
+    """
+    from initializers import analytic_solution
+    from mirror_factors.calibration.observations import ImageObservations, ObservationSet
+    from mirror_factors.core.geometry import transform_points
+    from mirror_factors.core.mirror_fit import mirror_from_rays, ray_residuals
+
+    pts = target.points()
+    ids = target.ids
+    base = {pid: p for pid, p in zip(ids, pts, strict=True)}
+
+    def obs_for(sel: list[tuple[BoardView, NDArray[np.intp]]]) -> ObservationSet:
+        return ObservationSet(camera, base, 1.0, [
+            ImageObservations(v.name, ids, v.corners[o]) for v, o in sel])
+
+    chosen = [views[0].orderings[0]]
+    if len(views) < 3:
+        return chosen + [v.orderings[0] for v in views[1:]]
+    best, best_pose = None, None
+    for o1 in views[1].orderings:
+        for o2 in views[2].orderings:
+            try:
+                sol = analytic_solution(obs_for([(views[0], chosen[0]), (views[1], o1),
+                                                 (views[2], o2)]))
+            except InputError:
+                continue
+            r = np.nanmean([x for x in sol.diagnostics["per_image_residual_px"]
+                            if x is not None])
+            if best is None or r < best[0]:
+                best, best_pose = (r, o1, o2), sol.cam_from_base
+    if best is None:
+        return chosen + [v.orderings[0] for v in views[1:]]
+    chosen += [best[1], best[2]]
+    p_cam = transform_points(best_pose, pts)
+    for v in views[3:]:
+        scores = []
+        for o in v.orderings:
+            xy = camera.normalized_from_pixels(v.corners[o])
+            fit = mirror_from_rays(p_cam, xy)
+            scores.append(np.inf if fit is None else
+                          float(np.mean(ray_residuals(p_cam, xy, *fit) ** 2)))
+        chosen.append(v.orderings[int(np.argmin(scores))])
+    return chosen
+
+
+@dataclass(frozen=True)
+class CharucoTarget:
+    """A ChArUco board: ``cols`` x ``rows`` squares of ``square``, markers of ``marker``."""
+
+    cols: int
+    rows: int
+    square: float
+    marker: float
+    dictionary: str = "DICT_5X5_100"
+
+    def board(self):
+        if not (0 < self.marker < self.square):
+            raise InputError("the marker size must be positive and smaller than the square size")
+        return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square, self.marker,
+                                      aruco_dictionary(self.dictionary))
+
+    def points(self) -> FloatArray:
+        return np.asarray(self.board().getChessboardCorners(), dtype=float).reshape(-1, 3)
+
+    @property
+    def ids(self) -> list[str]:
+        return [f"C{i}" for i in range(len(self.points()))]
+
+
+def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget
+                          ) -> tuple[NDArray[np.intp], FloatArray] | None:
+    """ChArUco corner ids (k,) and raw pixels (k, 2) of a board seen in a mirror.
+
+    The markers are decoded in the horizontally flipped image (a mirror view flipped is a
+    direct view); pixel columns are mapped back with ``u -> (width - 1) - u``.
+    """
+    detector = cv2.aruco.CharucoDetector(target.board())
+    flipped = cv2.flip(gray, 1)
+    corners, ids, _, _ = detector.detectBoard(flipped)
+    if ids is None or len(ids) < 4:
+        return None
+    px = np.asarray(corners, dtype=float).reshape(-1, 2)
+    px[:, 0] = (gray.shape[1] - 1) - px[:, 0]
+    return np.asarray(ids, dtype=np.intp).ravel(), px
+
+
+def aruco_dictionary(name: str):
+    """The predefined ArUco dictionary ``name`` (e.g. ``DICT_4X4_50``)."""
+    if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
+        raise InputError(f"unknown ArUco dictionary {name!r}")
+    return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
+def aruco_detector(dictionary: str):
+    """An ArUco detector whose corners are refined by line fits to the marker's contour
+    (``cornerSubPix`` is biased on a square's outer corners: 0.2-0.6 px on rendered markers,
+    against 0.02-0.15 px)."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
+    return cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
+
+
+def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
+                                marker_ids: dict[str, int]) -> dict[str, FloatArray]:
+    """Raw pixel centres of the listed ArUco markers (point id -> marker id) seen in a mirror.
+
+    Decoded by ``detector`` (:func:`aruco_detector`) in the horizontally flipped image; a
+    centre is the intersection of the marker's diagonals (the image of its centre under any
+    homography).
+    """
+    corners, ids, _ = detector.detectMarkers(cv2.flip(gray, 1))
+    if ids is None:
+        return {}
+    by_marker = {int(i): np.asarray(c, dtype=float).reshape(4, 2)
+                 for i, c in zip(np.ravel(ids), corners, strict=True)}
+    out = {}
+    for pid, mid in marker_ids.items():
+        c = by_marker.get(int(mid))
+        if c is None:
+            continue
+        # intersection of the diagonals c0-c2 and c1-c3, in homogeneous coordinates
+        h = np.column_stack([c, np.ones(4)])
+        x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
+        if abs(x[2]) < 1e-12:
+            continue
+        u, v = x[:2] / x[2]
+        out[pid] = np.array([(gray.shape[1] - 1) - u, v])
+    return out

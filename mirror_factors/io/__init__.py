@@ -1,0 +1,1 @@
+"""Reading the user's files (JSON, camera files) and writing outputs safely."""

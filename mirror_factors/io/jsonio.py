@@ -1,0 +1,41 @@
+"""Reading the user's JSON files with one-line errors that say which file and where."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mirror_factors.errors import InputError
+
+
+def read_json(path: str | Path) -> Any:
+    """The parsed content of ``path``; ``InputError`` naming the file (and line:column of a
+    syntax error) when it is missing, unreadable or not JSON."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: cannot read ({e})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}:{e.lineno}:{e.colno}: invalid JSON ({e.msg})") from None
+
+
+def is_number(v: Any) -> bool:
+    """A finite JSON number (not a boolean)."""
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def vector(v: Any, n: int, where: str) -> NDArray[np.float64]:
+    """``v`` as ``n`` finite numbers, or an :class:`InputError` naming ``where``."""
+    if not isinstance(v, list) or len(v) != n or not all(is_number(x) for x in v):
+        raise InputError(f"{where}: expected {n} finite numbers, got {json.dumps(v)[:60]}")
+    return np.array(v, dtype=float)

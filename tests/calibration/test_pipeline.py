@@ -1,0 +1,34 @@
+"""The robust stage: no false alarms on clean data, no gross outlier left in the estimate."""
+
+import numpy as np
+import pytest
+
+from mirror_factors.apps.simulation import simulate
+from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.calibration.pipeline import calibrate
+from mirror_factors.core.geometry import pose_error
+
+
+@pytest.mark.parametrize("seed", [0, 2, 5])
+def test_clean_data_flags_nothing(seed):
+    # At the Cauchy estimate these seeds each had 1-2 inliers failing the chi-square test
+    # (the kernel puts an image's noise on one point); the least-squares re-check gives
+    # them back.
+    sc = simulate(np.random.default_rng(seed), n_images=200)
+    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    assert res.outliers == [] and all(res.used)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_no_gross_outlier_stays_in_the_estimate(seed):
+    sc = simulate(np.random.default_rng(seed), n_images=200, outlier_fraction=0.02)
+    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    names = [f"sim_{j:04d}" for j in range(200)]
+    kept = {(names[j], k) for j, k in sc.outliers if res.used[j]}
+    assert kept <= set(res.outliers)  # flagged, or its whole image dropped
+    dropped = [n for n, u in zip(names, res.used, strict=True) if not u]
+    planted_images = {names[j] for j, _ in sc.outliers}
+    assert set(dropped) <= planted_images  # only images that held an outlier
+    assert len(dropped) < len(planted_images)  # and not all of them: most are identified
+    e = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert e @ np.linalg.solve(res.covariance, e) < 22.5  # chi-square 6 dof, 99.9 %

@@ -1,0 +1,54 @@
+import gtsam
+import numpy as np
+
+from mirror_factors.core.geometry import (
+    mirror_matrix,
+    normal_distance_from_plane,
+    plane_from_normal_distance,
+    pose_error,
+    reflect_points,
+    reflection_matrix,
+    tangent_to_camera_frame,
+)
+
+
+def test_reflection_is_involutive_and_fixes_the_plane(rng):
+    for _ in range(20):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        d = rng.uniform(0.1, 2.0)
+        p = rng.normal(size=(10, 3))
+        np.testing.assert_allclose(reflect_points(reflect_points(p, n, d), n, d), p, atol=1e-12)
+        on_plane = p - (p @ n - d)[:, None] * n
+        np.testing.assert_allclose(reflect_points(on_plane, n, d), on_plane, atol=1e-12)
+        assert np.isclose(np.linalg.det(reflection_matrix(n)), -1.0)
+        T = mirror_matrix(n, d)
+        np.testing.assert_allclose(p @ T[:3, :3].T + T[:3, 3], reflect_points(p, n, d))
+
+
+def test_plane_conversion_round_trip_and_orientation(rng):
+    for _ in range(20):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        d = rng.uniform(0.1, 2.0)
+        plane = plane_from_normal_distance(n, d)
+        assert plane.distance() > 0  # camera on the positive side of the GTSAM plane
+        n2, d2 = normal_distance_from_plane(plane)
+        np.testing.assert_allclose(n2, n, atol=1e-12)
+        assert np.isclose(d2, d)
+        # The same plane given with the opposite orientation comes back the same way.
+        n3, d3 = normal_distance_from_plane(plane_from_normal_distance(-n, -d))
+        np.testing.assert_allclose(n3, n, atol=1e-12)
+        assert np.isclose(d3, d)
+        x = rng.normal(size=3)
+        x = x - (x @ n - d) * n  # a point on the plane
+        a, b, c, delta = plane.planeCoefficients()
+        assert abs(np.dot([a, b, c], x) + delta) < 1e-12
+
+
+def test_pose_error_matches_tangent_convention(rng):
+    pose = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+    xi = 1e-6 * rng.normal(size=6)
+    truth = pose.retract(xi)
+    np.testing.assert_allclose(pose_error(pose, truth), tangent_to_camera_frame(pose) @ xi,
+                               atol=1e-11)

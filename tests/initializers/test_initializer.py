@@ -1,0 +1,83 @@
+import numpy as np
+import pytest
+
+from initializers import analytic_solution
+from initializers.rotations import average_rotations, quaternions_from_matrices, so3_exp
+from mirror_factors.apps.simulation import simulate
+from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.core.geometry import normal_distance_from_plane, rotation_angle_deg
+from mirror_factors.errors import DegenerateGeometryError
+
+
+def test_quaternion_average_of_one_rotation_is_itself(rng):
+    R = so3_exp(rng.normal(size=(50, 3)))
+    for Ri in R:
+        np.testing.assert_allclose(average_rotations(Ri[None]), Ri, atol=1e-12)
+    q = quaternions_from_matrices(R)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0)
+
+
+def test_exact_on_noiseless_minimal_data():
+    """3 points, 3 images, many random geometries: exact to 1e-6."""
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        sc = simulate(rng, n_images=3, pixel_sigma=0.0)
+        sol = analytic_solution(parse_observations(sc.observation_dict()), seed=seed)
+        assert rotation_angle_deg(sol.cam_from_base.rotation().matrix(),
+                                  sc.cam_from_base.rotation().matrix()) < 1e-6
+        np.testing.assert_allclose(sol.cam_from_base.translation(),
+                                   sc.cam_from_base.translation(), atol=1e-6)
+        for est, true in zip(sol.mirrors, sc.mirrors, strict=True):
+            n1, d1 = normal_distance_from_plane(est)
+            n2, d2 = normal_distance_from_plane(true)
+            np.testing.assert_allclose(n1, n2, atol=1e-6)
+            assert abs(d1 - d2) < 1e-6
+        assert any("few images: 3 usable" in w and "optimistic" in w for w in sol.warnings)
+
+
+def test_many_images_with_noise_is_close():
+    sc = simulate(np.random.default_rng(5), n_images=200, pixel_sigma=1.0)
+    sol = analytic_solution(parse_observations(sc.observation_dict()))
+    assert rotation_angle_deg(sol.cam_from_base.rotation().matrix(),
+                              sc.cam_from_base.rotation().matrix()) < 1.5
+    assert np.linalg.norm(sol.cam_from_base.translation() - sc.cam_from_base.translation()) < 0.05
+    assert sol.diagnostics["cluster_size"] > 50
+    assert all(m is not None for m in sol.mirrors)
+
+
+def _data(points, n_images=5, rotation_deg=30.0, one_axis=False, seed=0):
+    rng = np.random.default_rng(seed)
+    sc = simulate(rng, n_images=n_images, pixel_sigma=0.0, points_in_base=points,
+                  rotation_deg=rotation_deg)
+    data = sc.observation_dict()
+    return data, sc
+
+
+def test_collinear_points_are_rejected():
+    data, _ = _data(np.array([[0, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.05, 0.1, 0]]))
+    data["points"]["P4"] = None  # leaves three collinear known points
+    with pytest.raises(DegenerateGeometryError, match="non-collinear"):
+        analytic_solution(parse_observations(data))
+
+
+def test_too_few_images_are_rejected():
+    data, _ = _data(None, n_images=3)
+    data["images"] = data["images"][:2]
+    with pytest.raises(DegenerateGeometryError, match="at least 3 usable images"):
+        analytic_solution(parse_observations(data))
+
+
+def test_mirror_rotating_about_one_axis_is_degenerate():
+    from mirror_factors.apps.simulation import DEFAULT_CAMERA, TRIANGLE
+    from mirror_factors.core.geometry import plane_from_normal_distance, reflect_points
+
+    data, sc = _data(None, n_images=6)
+    pts = np.array([sc.cam_from_base.transformFrom(p) for p in TRIANGLE])
+    for j, a in enumerate(np.radians([-20, -10, 0, 8, 15, 25])):  # all about the x axis
+        n = np.array([0.0, -np.sin(a), np.cos(a)])
+        plane = plane_from_normal_distance(n, 0.5)
+        uv = DEFAULT_CAMERA.pixels_from_points(reflect_points(pts, n, 0.5))
+        assert plane is not None
+        data["images"][j]["observations"] = {f"P{i + 1}": uv[i].tolist() for i in range(3)}
+    with pytest.raises(DegenerateGeometryError, match="two"):
+        analytic_solution(parse_observations(data))
