@@ -18,11 +18,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from mirror_factors import calibrate, parse_observations, pose_error
 from mirror_factors.apps.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.apps.study import cramer_rao
-from mirror_factors.calibration.observations import parse_observations
-from mirror_factors.calibration.pipeline import calibrate
-from mirror_factors.core.geometry import pose_error
 
 
 def trial(job: tuple[int, argparse.Namespace]) -> dict:

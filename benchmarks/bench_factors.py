@@ -15,9 +15,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import M, X
 
-from mirror_factors import MirrorImageFactor, MirrorProjectionFactor
+from mirror_factors import BatchedGraph, MirrorImageFactor, MirrorProjectionFactor
 from mirror_factors.apps.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
-from mirror_factors.core.batch import BatchedGraph
 
 
 def best_of(f, repeat: int = 5) -> float:

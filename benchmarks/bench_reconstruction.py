@@ -15,9 +15,8 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from mirror_factors import calibrate, parse_observations
 from mirror_factors.apps.simulation import simulate
-from mirror_factors.calibration.observations import parse_observations
-from mirror_factors.calibration.pipeline import calibrate
 
 
 def trial(job):

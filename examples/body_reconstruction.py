@@ -11,9 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mirror_factors import calibrate, parse_observations
 from mirror_factors.apps.simulation import simulate
-from mirror_factors.calibration.observations import parse_observations
-from mirror_factors.calibration.pipeline import calibrate
 
 
 def main(n_images: int = 100, seed: int = 3, verbose: bool = True) -> dict[str, float]:

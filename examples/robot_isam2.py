@@ -17,10 +17,9 @@ import numpy as np
 from gtsam.symbol_shorthand import B, L, M, X
 
 from initializers import analytic_solution
+from mirror_factors import ExtrinsicProjectionFactor, add_mirror_image, pose_error
 from mirror_factors.apps.simulation import DEFAULT_CAMERA, TRIANGLE, simulate
 from mirror_factors.calibration.observations import parse_observations
-from mirror_factors.core.geometry import pose_error
-from mirror_factors.core.slam import ExtrinsicProjectionFactor, add_mirror_image
 
 
 def main(steps: int = 20, seed: int = 0, verbose: bool = True) -> dict[str, float]:

@@ -15,9 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mirror_factors import CalibrationResult, calibrate, load_observations
 from mirror_factors.apps.simulation import simulate
-from mirror_factors.calibration.observations import load_observations
-from mirror_factors.calibration.pipeline import CalibrationResult, calibrate
 from mirror_factors.calibration.results import summary
 
 

@@ -14,9 +14,8 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from mirror_factors import calibrate, parse_observations
 from mirror_factors.apps.simulation import TRIANGLE, simulate
-from mirror_factors.calibration.observations import parse_observations
-from mirror_factors.calibration.pipeline import calibrate
 from mirror_factors.core.geometry import pose_error, tangent_to_camera_frame
 
 

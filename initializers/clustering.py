@@ -6,11 +6,9 @@ with the locally scaled width of Zelnik-Manor and Perona so that no global scale
 
 from __future__ import annotations
 
-import warnings
-
+import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.cluster.vq import kmeans2
 
 from initializers.rotations import so3_log
 
@@ -61,10 +59,12 @@ def largest_cluster(L: FloatArray, rng: np.random.Generator, max_clusters: int =
         return np.arange(K)
     Y = vecs[:, :k]
     Y = Y / np.maximum(np.linalg.norm(Y, axis=1, keepdims=True), 1e-300)
-    with warnings.catch_warnings():
-        # an empty cluster only means fewer groups than the eigengap said: the largest
-        # one is still the answer
-        warnings.filterwarnings("ignore", message="One of the clusters is empty")
-        _, labels = kmeans2(Y, k, minit="++", seed=rng)
+    # k-means++ on the embedding (OpenCV's; its generator seeded from ``rng``); an empty
+    # cluster only means fewer groups than the eigengap said: the largest is the answer
+    cv2.setRNGSeed(int(rng.integers(2**31 - 1)))
+    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-9)
+    _, labels, _ = cv2.kmeans(Y.astype(np.float32), k, None, criteria, 3,
+                              cv2.KMEANS_PP_CENTERS)
+    labels = labels.ravel()
     counts = np.bincount(labels, minlength=k)
     return np.flatnonzero(labels == np.argmax(counts))

@@ -213,8 +213,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     try:
         from mirror_factors.apps.report import make_report
-    except ImportError:  # pragma: no cover - matplotlib is the 'plot' extra
-        raise InputError("report needs matplotlib: pip install 'mirror-calib[plot]'") from None
+    except ImportError:  # pragma: no cover - matplotlib is a dependency; a broken install
+        raise InputError("report needs matplotlib: pip install matplotlib") from None
     out = Path(args.output)
     check_output(out / "report.md", args.force)
     obs = load_observations(args.observations)
@@ -244,7 +244,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
     print((out / "study.md").read_text())
     print("written: " + ", ".join(str(p) for p in written))
     if not any(p.suffix == ".png" for p in written):
-        print("no plots: install the 'plot' extra (matplotlib)")
+        print("no plots: matplotlib could not be imported")
     return 0
 
 

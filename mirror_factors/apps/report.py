@@ -1,6 +1,6 @@
 """A visual report of a calibration: residuals, per-image RMS, 3D scene, image overlays.
 
-Needs matplotlib (the ``plot`` extra). Figures are PNG; ``report.md`` embeds them.
+Figures are PNG; ``report.md`` embeds them.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from mirror_factors.apps.plotting import pyplot, save
 from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.core.geometry import plane_from_normal_distance
 from mirror_factors.core.projection import BatchProjector, reproject_images
@@ -80,10 +81,7 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
 def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: Path,
                 max_images: int = 12) -> list[Path]:
     """Write the figures and ``report.md`` into ``folder``; returns the files written."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     result = read_json(result_path)
     if not isinstance(result, dict) or "cam_from_base" not in result:
@@ -111,10 +109,7 @@ def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: 
     ax.set_ylabel("observations")
     ax.legend()
     ax.set_title("residuals of the calibration")
-    fig.tight_layout()
-    written.append(folder / "residual_histogram.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    written.append(save(fig, folder / "residual_histogram.png"))
 
     fig, ax = plt.subplots(figsize=(max(6, min(16, 0.25 * len(reps))), 4))
     x = np.arange(len(reps))
@@ -124,10 +119,7 @@ def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: 
         ax.set_xticks(x, [r.name for r in reps], rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("RMS reprojection error (px)")
     ax.set_title("per-image RMS (inliers; grey: image not used)")
-    fig.tight_layout()
-    written.append(folder / "per_image_rms.png")
-    fig.savefig(written[-1], dpi=110)
-    plt.close(fig)
+    written.append(save(fig, folder / "per_image_rms.png"))
 
     written.append(_scene_3d(result, obs, folder / "scene_3d.png", plt))
 
@@ -169,10 +161,7 @@ def _scene_3d(result, obs, path: Path, plt) -> Path:
     ax.set_zlabel("-y (up)")
     ax.set_title("camera frame: base points and mirror planes")
     ax.set_box_aspect((1, 1, 1))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save(fig, path)
 
 
 def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> list[Path]:
@@ -203,11 +192,7 @@ def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> lis
         ax.set_axis_off()
         ax.legend(loc="lower right", fontsize=8)
         ax.set_title(r.name)
-        fig.tight_layout()
-        path = folder / f"overlay_{k:04d}_{r.name}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        out.append(path)
+        out.append(save(fig, folder / f"overlay_{k:04d}_{r.name}.png", dpi=100))
     return out
 
 

@@ -29,6 +29,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import M, X
 
+from mirror_factors.apps.plotting import pyplot, save
 from mirror_factors.apps.simulation import Scenario, simulate
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.problem import Problem, build_graph
@@ -231,11 +232,8 @@ def markdown_tables(study: dict[str, Any]) -> str:
 
 
 def plot(study: dict[str, Any], folder: Path) -> list[Path]:
-    """One PNG per sweep (matplotlib, the ``plot`` extra): attitude and position errors."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """One PNG per sweep (matplotlib): attitude and position errors."""
+    plt = pyplot()
 
     paths = []
     for name, sw in study["sweeps"].items():
@@ -254,11 +252,7 @@ def plot(study: dict[str, Any], folder: Path) -> list[Path]:
             ax.grid(True, which="both", alpha=0.3)
             ax.legend()
         fig.suptitle(f"sweep: {sw['label']} ({study['trials']} trials per point)")
-        fig.tight_layout()
-        path = folder / f"study_{name}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(save(fig, folder / f"study_{name}.png"))
     return paths
 
 

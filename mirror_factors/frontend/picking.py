@@ -1,7 +1,7 @@
 """Clicking the fiducials in the first frame, for ``detect --fiducials`` (needs a display).
 
 ``mirror-calib pick VIDEO --fiducials F.json -o F_clicked.json`` shows the first frame
-(matplotlib, the ``plot`` extra) and asks for the point ids in order; left click places one,
+(matplotlib) and asks for the point ids in order; left click places one,
 right click takes the last back, Enter ends early (the remaining ids are left out). The
 clicked pixels go to ``first_frame`` beside the file's ``points``.
 """
@@ -24,8 +24,8 @@ def interactive_pyplot():
     try:
         import matplotlib
         import matplotlib.pyplot as plt
-    except ImportError:  # pragma: no cover - matplotlib is the 'plot' extra
-        raise InputError("pick needs matplotlib: pip install 'mirror-calib[plot]'") from None
+    except ImportError:  # pragma: no cover - matplotlib is a dependency; a broken install
+        raise InputError("pick needs matplotlib: pip install matplotlib") from None
     if matplotlib.get_backend().lower() in _HEADLESS:
         raise InputError("pick needs a display (matplotlib has no window backend here); "
                          "write the first_frame pixels by hand from any image viewer instead")
