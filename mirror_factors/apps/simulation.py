@@ -30,6 +30,33 @@ DEFAULT_CAMERA = Camera("PINHOLE", 1024, 768, (600.0, 600.0, 512.0, 384.0))
 STRONG_DISTORTION_CAMERA = Camera(
     "OPENCV", 1024, 768, (600.0, 600.0, 512.0, 384.0, -0.28, 0.07, 0.0008, -0.0006))
 
+# One camera of every supported COLMAP model, with typical parameters (tests, benchmarks).
+_EXAMPLES = [
+    Camera("SIMPLE_PINHOLE", 1024, 768, (600.0, 512.0, 384.0)),
+    Camera("PINHOLE", 1024, 768, (610.0, 590.0, 500.0, 390.0)),
+    Camera("SIMPLE_RADIAL", 1024, 768, (600.0, 512.0, 384.0, -0.1)),
+    Camera("RADIAL", 1024, 768, (600.0, 512.0, 384.0, -0.2, 0.05)),
+    Camera("OPENCV", 1024, 768, (600.0, 590.0, 512.0, 384.0, -0.28, 0.07, 0.0008, -0.0006)),
+    Camera("OPENCV_FISHEYE", 1024, 768, (400.0, 410.0, 512.0, 384.0, 0.05, -0.01, 0.002, 0.0)),
+    Camera("SIMPLE_RADIAL_FISHEYE", 1024, 768, (400.0, 512.0, 384.0, 0.04)),
+    Camera("RADIAL_FISHEYE", 1024, 768, (400.0, 512.0, 384.0, 0.04, -0.01)),
+    # models GTSAM has no calibration for: projected by pycolmap
+    Camera("FULL_OPENCV", 1024, 768, (600.0, 590.0, 512.0, 384.0, -0.3, 0.1, 0.0008, -0.0006,
+                                      0.77, 0.05, 0.01, 0.6)),
+    Camera("FOV", 1024, 768, (600.0, 590.0, 512.0, 384.0, 0.9)),
+    Camera("SIMPLE_DIVISION", 1024, 768, (600.0, 512.0, 384.0, -0.1)),
+    Camera("DIVISION", 1024, 768, (600.0, 590.0, 512.0, 384.0, -0.15)),
+    Camera("SIMPLE_FISHEYE", 1024, 768, (400.0, 512.0, 384.0)),
+    Camera("FISHEYE", 1024, 768, (400.0, 410.0, 512.0, 384.0)),
+    Camera("EUCM", 1024, 768, (400.0, 410.0, 512.0, 384.0, 0.6, 1.1)),
+    Camera("THIN_PRISM_FISHEYE", 1024, 768, (400.0, 410.0, 512.0, 384.0, 0.05, -0.01, 0.001,
+                                             0.0005, 0.002, 0.0, 0.0005, -0.0003)),
+    Camera("RAD_TAN_THIN_PRISM_FISHEYE", 1024, 768, (400.0, 410.0, 512.0, 384.0, 0.05, -0.01,
+                                                     0.002, 0.0, 0.0, 0.0, 0.0005, -0.0003,
+                                                     0.0002, 0.0001, -0.0001, 0.0002)),
+]
+MODEL_EXAMPLES: dict[str, Camera] = {c.model: c for c in _EXAMPLES}
+
 
 @dataclass
 class Scenario:

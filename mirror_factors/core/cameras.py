@@ -1,9 +1,12 @@
-"""Camera models by COLMAP name and parameter order, mapped to GTSAM calibrations.
+"""Camera models by COLMAP name and parameter order: every perspective and fisheye model.
 
 Pixel coordinates follow whatever convention the intrinsics were estimated in (no half-pixel
-shift is applied anywhere). ``pycolmap`` validates the parameters and provides the
-undistortion used by the initializer; GTSAM's ``Cal3*`` objects provide the projection and
-its derivative inside the factors. The two agree (``tests/test_cameras.py``).
+shift is applied anywhere). ``pycolmap`` validates the parameters and undistorts. Inside the
+factors a model is projected by GTSAM's own calibration where GTSAM has one (``Cal3_S2``,
+``Cal3DS2``, ``Cal3Fisheye``: analytic derivatives), and by pycolmap's vectorised
+``img_from_cam`` otherwise (:class:`ColmapCalibration`, derivatives by central differences,
+measured against GTSAM's analytic ones in ``tests/core/test_cameras.py``). So one source of
+truth defines each model: COLMAP's, and GTSAM's where they are the same model.
 """
 
 from __future__ import annotations
@@ -20,13 +23,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from mirror_factors.errors import InputError
 
-Calibration = gtsam.Cal3_S2 | gtsam.Cal3DS2 | gtsam.Cal3Fisheye
-
+FloatArray = NDArray[np.float64]
 
 # COLMAP name -> (number of params, GTSAM class, builder from params to constructor args).
 # GTSAM constructors: Cal3_S2(fx, fy, s, u0, v0), Cal3DS2(fx, fy, s, u0, v0, k1, k2, p1, p2),
 # Cal3Fisheye(fx, fy, s, u0, v0, k1, k2, k3, k4).
-_MODELS: dict[str, tuple[int, type, Callable[[Sequence[float]], tuple[float, ...]]]] = {
+_GTSAM_MODELS: dict[str, tuple[int, type, Callable[[Sequence[float]], tuple[float, ...]]]] = {
     "SIMPLE_PINHOLE": (3, gtsam.Cal3_S2, lambda p: (p[0], p[0], 0.0, p[1], p[2])),
     "PINHOLE": (4, gtsam.Cal3_S2, lambda p: (p[0], p[1], 0.0, p[2], p[3])),
     "SIMPLE_RADIAL": (
@@ -40,8 +42,63 @@ _MODELS: dict[str, tuple[int, type, Callable[[Sequence[float]], tuple[float, ...
         5, gtsam.Cal3Fisheye, lambda p: (p[0], p[0], 0.0, p[1], p[2], p[3], p[4], 0.0, 0.0)),
     "OPENCV_FISHEYE": (8, gtsam.Cal3Fisheye, lambda p: (p[0], p[1], 0.0, *p[2:8])),
 }
+# Models GTSAM has no calibration for: projected by pycolmap. Name -> number of params.
+_COLMAP_MODELS: dict[str, int] = {
+    "FULL_OPENCV": 12, "FOV": 5, "SIMPLE_DIVISION": 4, "DIVISION": 5, "SIMPLE_FISHEYE": 3,
+    "FISHEYE": 4, "EUCM": 6, "THIN_PRISM_FISHEYE": 12, "RAD_TAN_THIN_PRISM_FISHEYE": 16,
+}
 
-SUPPORTED_MODELS: tuple[str, ...] = tuple(_MODELS)
+SUPPORTED_MODELS: tuple[str, ...] = (*_GTSAM_MODELS, *_COLMAP_MODELS)
+
+
+def _param_count(model: str) -> int:
+    return _GTSAM_MODELS[model][0] if model in _GTSAM_MODELS else _COLMAP_MODELS[model]
+
+
+class ColmapCalibration:
+    """A COLMAP camera model used like a GTSAM calibration: ``uncalibrate`` (normalised
+    image coordinates to pixels, with its 2x2 derivative), ``calibrate`` and ``fx``, plus
+    ``uncalibrate_batch`` on arrays. Projection is pycolmap's ``img_from_cam``.
+
+    The derivative is a central difference with step ``step`` in normalised coordinates
+    (truncation ~ step^2, rounding ~ 1e-16 / step relative): about 1e-9 relative.
+    """
+
+    def __init__(self, colmap_camera: Any, step: float = 1e-5) -> None:
+        self.camera = colmap_camera
+        self.step = step
+        self._fx = float(colmap_camera.focal_length_x)
+
+    def fx(self) -> float:
+        return self._fx
+
+    def uncalibrate_batch(self, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Pixels (n, 2) of normalised coordinates (n, 2) and their derivatives (n, 2, 2)."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        n, h = len(xy), self.step
+        offsets = np.array([[0.0, 0.0], [h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
+        rays = np.ones((5, n, 3))
+        rays[..., :2] = xy[None] + offsets[:, None, :]
+        uv = np.asarray(self.camera.img_from_cam(rays.reshape(-1, 3)),
+                        dtype=float).reshape(5, n, 2)
+        Dp = np.empty((n, 2, 2))
+        Dp[..., 0] = (uv[1] - uv[2]) / (2 * h)
+        Dp[..., 1] = (uv[3] - uv[4]) / (2 * h)
+        return uv[0], Dp
+
+    def uncalibrate(self, p: ArrayLike, Dcal: Any = None, Dp: FloatArray | None = None
+                    ) -> FloatArray:
+        uv, D = self.uncalibrate_batch(np.asarray(p, dtype=float).reshape(1, 2))
+        if Dp is not None:
+            Dp[...] = D[0]
+        return uv[0]
+
+    def calibrate(self, uv: ArrayLike) -> FloatArray:
+        px = np.ascontiguousarray(np.asarray(uv, dtype=float).reshape(1, 2))
+        return np.asarray(self.camera.cam_from_img(px), dtype=float)[0]
+
+
+Calibration = gtsam.Cal3_S2 | gtsam.Cal3DS2 | gtsam.Cal3Fisheye | ColmapCalibration
 
 
 @dataclass(frozen=True)
@@ -55,11 +112,11 @@ class Camera:
     _cache: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if self.model not in _MODELS:
+        if self.model not in SUPPORTED_MODELS:
             raise InputError(
                 f"camera model {self.model!r} is not supported; use one of "
                 + ", ".join(SUPPORTED_MODELS))
-        n = _MODELS[self.model][0]
+        n = _param_count(self.model)
         if len(self.params) != n:
             raise InputError(
                 f"camera model {self.model} takes {n} params "
@@ -104,9 +161,11 @@ class Camera:
                     width: int, height: int, fisheye: bool = False) -> Camera:
         """From an OpenCV 3x3 camera matrix and distortion vector.
 
-        Pinhole distortion ``(k1, k2, p1, p2[, k3[, k4, k5, k6]])`` maps to ``OPENCV`` (or
-        ``PINHOLE`` when all zero); terms beyond ``p2`` must be zero, since GTSAM's Cal3DS2
-        has none. ``fisheye=True`` takes ``(k1, k2, k3, k4)`` of ``cv2.fisheye``.
+        Pinhole distortion ``(k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3, s4[, tx, ty]]]])``
+        maps to the smallest COLMAP model that represents it exactly: ``PINHOLE`` (all zero),
+        ``OPENCV`` (k1, k2, p1, p2), ``FULL_OPENCV`` (k3-k6 too). OpenCV's thin-prism and
+        tilt terms (s1-s4, tx, ty) have no COLMAP perspective model and must be zero.
+        ``fisheye=True`` takes ``(k1, k2, k3, k4)`` of ``cv2.fisheye`` (``OPENCV_FISHEYE``).
         """
         K = np.asarray(camera_matrix, dtype=float)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)):
@@ -114,6 +173,8 @@ class Camera:
         if abs(K[0, 1]) > 1e-9 * abs(K[0, 0]):
             raise InputError("camera matrix has skew, which COLMAP models cannot represent")
         d = np.zeros(0) if dist_coeffs is None else np.asarray(dist_coeffs, dtype=float).ravel()
+        if not np.all(np.isfinite(d)):
+            raise InputError("distortion coefficients must be finite numbers")
         fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
         if fisheye:
             k = np.zeros(4)
@@ -122,18 +183,25 @@ class Camera:
             k[: d.size] = d
             return cls("OPENCV_FISHEYE", width, height, (fx, fy, cx, cy, *map(float, k)))
         if d.size not in (0, 4, 5, 8, 12, 14):
-            raise InputError(f"OpenCV distortion vector of length {d.size} is not valid")
-        if d.size > 4 and np.any(d[4:] != 0.0):
-            raise InputError("distortion terms beyond (k1, k2, p1, p2) are not supported by "
-                             "GTSAM's Cal3DS2; recalibrate with k3 = 0")
-        if d.size == 0 or not np.any(d[:4]):
+            raise InputError(f"OpenCV distortion vector of length {d.size} is not valid "
+                             "(4, 5, 8, 12 or 14 coefficients)")
+        full = np.zeros(14)
+        full[: d.size] = d
+        if np.any(full[8:] != 0.0):
+            raise InputError("OpenCV's thin-prism / tilt distortion (s1-s4, tauX, tauY) has no "
+                             "COLMAP perspective model (THIN_PRISM_FISHEYE is a fisheye "
+                             "model); recalibrate without CALIB_THIN_PRISM_MODEL / "
+                             "CALIB_TILTED_MODEL")
+        if np.any(full[4:8] != 0.0):
+            return cls("FULL_OPENCV", width, height, (fx, fy, cx, cy, *map(float, full[:8])))
+        if not np.any(full[:4]):
             return cls("PINHOLE", width, height, (fx, fy, cx, cy))
-        return cls("OPENCV", width, height, (fx, fy, cx, cy, *map(float, d[:4])))
+        return cls("OPENCV", width, height, (fx, fy, cx, cy, *map(float, full[:4])))
 
     # ------------------------------------------------------------------ properties
     @property
     def params_info(self) -> str:
-        return str(self.colmap.params_info) if self.model in _MODELS else ""
+        return str(self.colmap.params_info) if self.model in SUPPORTED_MODELS else ""
 
     @property
     def colmap(self):  # -> pycolmap.Camera (imported lazily: it costs start-up time)
@@ -147,17 +215,25 @@ class Camera:
         return cam
 
     @cached_property
-    def _gtsam_args(self) -> tuple[float, ...]:
-        return tuple(float(v) for v in _MODELS[self.model][2](self.params))
+    def focal_lengths(self) -> tuple[float, float]:
+        cam = self.colmap
+        return float(cam.focal_length_x), float(cam.focal_length_y)
 
     @property
-    def focal_lengths(self) -> tuple[float, float]:
-        a = self._gtsam_args
-        return a[0], a[1]
+    def has_gtsam_calibration(self) -> bool:
+        """Whether GTSAM has this model (else pycolmap projects it)."""
+        return self.model in _GTSAM_MODELS
 
     def calibration(self) -> Calibration:
-        """The matching GTSAM calibration object (a new one each call)."""
-        return _MODELS[self.model][1](*self._gtsam_args)
+        """The GTSAM calibration of this model, or a :class:`ColmapCalibration` where GTSAM
+        has none (a new object each call)."""
+        if self.model in _GTSAM_MODELS:
+            _, cls, args = _GTSAM_MODELS[self.model]
+            return cls(*(float(v) for v in args(self.params)))
+        import pycolmap
+
+        return ColmapCalibration(pycolmap.Camera(model=self.model, width=self.width,
+                                                 height=self.height, params=list(self.params)))
 
     def to_dict(self) -> dict[str, Any]:
         return {"model": self.model, "width": self.width, "height": self.height,

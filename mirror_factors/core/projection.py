@@ -20,7 +20,7 @@ import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mirror_factors.core.cameras import Calibration
+from mirror_factors.core.cameras import Calibration, ColmapCalibration
 
 FloatArray = NDArray[np.float64]
 _MIN_DEPTH = 1e-9
@@ -33,6 +33,7 @@ class BatchProjector:
         self.calibration = calibration
         self.fx = float(calibration.fx())
         self._linear = isinstance(calibration, gtsam.Cal3_S2)
+        self._batch = isinstance(calibration, ColmapCalibration)
         if self._linear:
             Dp = np.zeros((2, 2), order="F")
             c = calibration.uncalibrate(np.zeros(2), None, Dp)
@@ -44,6 +45,9 @@ class BatchProjector:
         if self._linear:
             return xy @ self._Dp.T + self._c, self._Dp
         flat = xy.reshape(-1, 2)
+        if self._batch:
+            uv_b, Dp_b = self.calibration.uncalibrate_batch(flat)
+            return uv_b.reshape(xy.shape), Dp_b.reshape(xy.shape + (2,))
         n = flat.shape[0]
         uv = np.empty((n, 2))
         Dp_all = np.empty((n, 2, 2))

@@ -4,6 +4,7 @@ YAML/XML, and the observation file's JSON camera block."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -59,63 +60,206 @@ def read_colmap_cameras(path: str | Path, camera_id: int | None = None) -> Camer
     return cameras[camera_id]
 
 
-def read_opencv_yaml(path: str | Path) -> Camera:
-    """From an OpenCV YAML/XML file with ``camera_matrix`` (or ``K``), ``distortion_coefficients``
-    (or ``D``), ``image_width`` and ``image_height``; a ``fisheye`` flag or ``distortion_model:
-    equidistant`` selects the fisheye model."""
+def _matrix(value: Any, shape: tuple[int, ...] | None, where: str) -> np.ndarray:
+    """A list, nested list, ``{rows, cols, data}`` (ROS, OpenCV) as a float array."""
+    if isinstance(value, dict) and "data" in value:
+        value = value["data"]
+    try:
+        m = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: expected numbers") from None
+    if shape is not None:
+        if m.size != int(np.prod(shape)):
+            raise InputError(f"{where}: expected {int(np.prod(shape))} numbers, got {m.size}")
+        m = m.reshape(shape)
+    if not np.all(np.isfinite(m)):
+        raise InputError(f"{where}: expected finite numbers")
+    return m.ravel() if shape is None else m
+
+
+def _size(data: dict[str, Any], keys: tuple[str, str], where: str) -> tuple[int, int]:
+    w, h = data.get(keys[0]), data.get(keys[1])
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in (w, h)):
+        raise InputError(f"{where}: needs positive integers {keys[0]} and {keys[1]}")
+    return int(w), int(h)
+
+
+# Kalibr camera_model + distortion_model -> how its numbers map to a COLMAP model.
+def _kalibr(cam: dict[str, Any], where: str) -> Camera:
+    model, dist = cam.get("camera_model"), cam.get("distortion_model", "none")
+    intr = _matrix(cam.get("intrinsics"), None, f"{where}.intrinsics")
+    coeffs = _matrix(cam.get("distortion_coeffs", []), None, f"{where}.distortion_coeffs")
+    res = cam.get("resolution")
+    if not (isinstance(res, list) and len(res) == 2):
+        raise InputError(f"{where}.resolution: expected [width, height]")
+    w, h = _size({"w": res[0], "h": res[1]}, ("w", "h"), f"{where}.resolution")
+    if model == "pinhole" and len(intr) == 4:
+        fx, fy, cx, cy = intr
+        if dist in ("none", None) or not np.any(coeffs):
+            return Camera("PINHOLE", w, h, (fx, fy, cx, cy))
+        if dist == "radtan" and len(coeffs) == 4:
+            return Camera("OPENCV", w, h, (fx, fy, cx, cy, *coeffs))
+        if dist == "equidistant" and len(coeffs) == 4:
+            return Camera("OPENCV_FISHEYE", w, h, (fx, fy, cx, cy, *coeffs))
+        if dist == "fov" and len(coeffs) == 1:
+            return Camera("FOV", w, h, (fx, fy, cx, cy, *coeffs))
+    if model == "eucm" and len(intr) == 6 and dist in ("none", None):
+        alpha, beta, fx, fy, cx, cy = intr
+        return Camera("EUCM", w, h, (fx, fy, cx, cy, alpha, beta))
+    if model in ("ds", "omni"):
+        raise InputError(f"{where}: Kalibr's '{model}' model has no COLMAP equivalent "
+                         "(pycolmap has EUCM; recalibrate with camera_model eucm)")
+    raise InputError(f"{where}: unsupported Kalibr camera '{model}' with distortion '{dist}' "
+                     f"({len(intr)} intrinsics, {len(coeffs)} coefficients)")
+
+
+def camera_from_mapping(data: Any, where: str, name: str | None = None) -> Camera:
+    """A camera from a decoded JSON / YAML document of any supported flavour:
+
+    * the observation file's block ``{model, width, height, params}`` (or a file holding one
+      under ``camera``);
+    * a Kalibr camchain (``cam0: {camera_model, intrinsics, distortion_model,
+      distortion_coeffs, resolution}``; ``name`` picks the camera when there are several);
+    * ROS ``camera_info`` (``camera_matrix: {data}``, ``distortion_model`` plumb_bob,
+      rational_polynomial or equidistant, ``distortion_coefficients: {data}``);
+    * OpenCV (``camera_matrix`` or ``K``, ``distortion_coefficients`` or ``D``, 4-14
+      coefficients, ``image_width`` / ``image_height``).
+    """
+    if not isinstance(data, dict):
+        raise InputError(f"{where}: expected a mapping (a camera description)")
+    if isinstance(data.get("camera"), dict) and "model" in data["camera"]:
+        data = data["camera"]
+    if "model" in data and "params" in data:
+        return Camera.from_dict(data, where=f"{where}: camera")
+    chain = {k: v for k, v in data.items() if isinstance(v, dict) and "camera_model" in v}
+    if chain:
+        if name is None:
+            if len(chain) > 1:
+                raise InputError(f"{where}: holds cameras {', '.join(chain)}; choose one "
+                                 f"as {where}#NAME")
+            name = next(iter(chain))
+        if name not in chain:
+            raise InputError(f"{where}: no camera '{name}' (has {', '.join(chain)})")
+        return _kalibr(chain[name], f"{where}: {name}")
+    key_K = next((k for k in ("camera_matrix", "K", "cameraMatrix") if k in data), None)
+    if key_K is None:
+        raise InputError(f"{where}: not a camera file (no 'model', Kalibr 'camera_model', or "
+                         "camera_matrix / K)")
+    K = _matrix(data[key_K], (3, 3), f"{where}: {key_K}")
+    key_D = next((k for k in ("distortion_coefficients", "D", "dist_coeffs", "distCoeffs")
+                  if k in data), None)
+    D = None if key_D is None else _matrix(data[key_D], None, f"{where}: {key_D}")
+    w, h = _size(data, ("image_width", "image_height") if "image_width" in data
+                 else ("width", "height"), where)
+    model = data.get("distortion_model")
+    fisheye = model in ("equidistant", "fisheye") or bool(data.get("fisheye", False))
+    if model not in (None, "plumb_bob", "rational_polynomial", "equidistant", "fisheye",
+                     "radtan"):
+        raise InputError(f"{where}: distortion_model '{model}' is not supported (plumb_bob, "
+                         "rational_polynomial, equidistant)")
+    try:
+        return Camera.from_opencv(K, D, w, h, fisheye=fisheye)
+    except InputError as e:
+        raise InputError(f"{where}: {e}") from None
+
+
+def _opencv_matrix(loader: Any, node: Any) -> dict[str, Any]:
+    return loader.construct_mapping(node, deep=True)
+
+
+def read_yaml(path: str | Path) -> Any:
+    """A YAML document (OpenCV's ``%YAML:1.0`` header and ``!!opencv-matrix`` tags read too),
+    or an :class:`InputError` naming the file and line."""
+    import yaml
+
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{path}: cannot read ({e})") from None
+    if text.startswith("%YAML:"):  # OpenCV writes a directive YAML 1.1 parsers reject
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+    loader = type("_Loader", (yaml.SafeLoader,), {})
+    loader.add_constructor("tag:yaml.org,2002:opencv-matrix", _opencv_matrix)
+    try:
+        return yaml.load(text, Loader=loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f":{mark.line + 1}:{mark.column + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or type(e).__name__
+        raise InputError(f"{path}{at}: invalid YAML ({problem})") from None
+    except RecursionError:
+        raise InputError(f"{path}: YAML nested too deeply") from None
+
+
+def read_opencv_xml(path: str | Path) -> Camera:
+    """From an OpenCV XML file (``cv::FileStorage``) with the OpenCV keys above."""
     import cv2
 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error:
+        raise InputError(f"{path}: not an OpenCV XML file") from None
     try:
         if not fs.isOpened():
-            raise InputError(f"{path}: not an OpenCV YAML/XML file")
-
-        def node(*names: str):
-            for name in names:
-                n = fs.getNode(name)
-                if not n.empty():
-                    return n
-            return None
-
-        K_node = node("camera_matrix", "K", "cameraMatrix")
-        if K_node is None:
-            raise InputError(f"{path}: no camera_matrix (or K) entry")
-        K = K_node.mat()
-        if K is None:  # ROS calibration files store {rows, cols, data}
-            K = np.asarray(K_node.getNode("data").mat(), dtype=float).reshape(3, 3)
-        D_node = node("distortion_coefficients", "D", "dist_coeffs", "distCoeffs")
-        D = None
-        if D_node is not None:
-            D = D_node.mat()
-            if D is None:
-                D = D_node.getNode("data").mat()
-        w, h = node("image_width", "width"), node("image_height", "height")
-        if w is None or h is None:
-            raise InputError(f"{path}: needs image_width and image_height")
-        model = node("distortion_model")
-        fisheye_node = node("fisheye")
-        fisheye = (model is not None and model.string() in ("equidistant", "fisheye")) or (
-            fisheye_node is not None and bool(fisheye_node.real()))
-        return Camera.from_opencv(K, D, int(w.real()), int(h.real()), fisheye=fisheye)
+            raise InputError(f"{path}: not an OpenCV XML file")
+        data: dict[str, Any] = {}
+        for key in ("camera_matrix", "K", "cameraMatrix", "distortion_coefficients", "D",
+                    "dist_coeffs", "distCoeffs"):
+            n = fs.getNode(key)
+            if not n.empty() and n.mat() is not None:
+                data[key] = n.mat().tolist()
+        for key in ("image_width", "image_height", "width", "height"):
+            n = fs.getNode(key)
+            if not n.empty():
+                data[key] = int(n.real())
+        n = fs.getNode("distortion_model")
+        if not n.empty():
+            data["distortion_model"] = n.string()
+        return camera_from_mapping(data, str(path))
     finally:
         fs.release()
 
 
+def read_opencv_yaml(path: str | Path) -> Camera:
+    """From an OpenCV, ROS ``camera_info`` or Kalibr YAML file (see
+    :func:`camera_from_mapping`), or an OpenCV XML file."""
+    if Path(path).suffix.lower() == ".xml":
+        return read_opencv_xml(path)
+    return camera_from_mapping(read_yaml(path), str(path))
+
+
 def read_camera(path: str | Path) -> Camera:
     """Intrinsics from a JSON camera block (or an observation file holding one), a COLMAP
-    ``cameras.txt`` or reconstruction folder, or an OpenCV YAML/XML calibration file."""
-
-    path = Path(path)
+    ``cameras.txt`` or reconstruction folder, an OpenCV / ROS / Kalibr YAML file or an OpenCV
+    XML file. ``PATH#ID`` picks one camera of several (COLMAP camera id, Kalibr name)."""
+    text = str(path)
+    name = None
+    if "#" in text and not Path(text).exists():
+        text, name = text.rsplit("#", 1)
+    path = Path(text)
     if path.is_dir():
-        return read_colmap_cameras(path)
+        return read_colmap_cameras(path, _colmap_id(name, path))
     suffix = path.suffix.lower()
-    if suffix in (".yaml", ".yml", ".xml"):
-        return read_opencv_yaml(path)
+    if suffix in (".yaml", ".yml"):
+        return camera_from_mapping(read_yaml(path), str(path), name)
+    if suffix == ".xml":
+        return read_opencv_xml(path)
     if suffix == ".json":
-        data = read_json(path)
-        block = data.get("camera", data) if isinstance(data, dict) else data
-        return Camera.from_dict(block, where=f"{path}: camera")
-    return read_colmap_cameras(path)
+        return camera_from_mapping(read_json(path), str(path), name)
+    return read_colmap_cameras(path, _colmap_id(name, path))
+
+
+def _colmap_id(name: str | None, path: Path) -> int | None:
+    if name is None:
+        return None
+    try:
+        return int(name)
+    except ValueError:
+        raise InputError(f"{path}: a COLMAP camera is chosen by its integer id, not "
+                         f"{name!r}") from None

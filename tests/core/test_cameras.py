@@ -21,6 +21,33 @@ def test_gtsam_calibration_matches_pycolmap(camera, rng):
     np.testing.assert_allclose(camera.normalized_from_pixels(got), pts[:, :2], atol=1e-6)
 
 
+@pytest.mark.parametrize("model", ["OPENCV", "OPENCV_FISHEYE", "RADIAL"])
+def test_numerical_projection_derivative_matches_gtsam_analytic(model, rng):
+    """pycolmap-projected models differentiate by central differences; on the models GTSAM
+    has too, that derivative is within 1e-7 (relative) of GTSAM's analytic one."""
+    from mirror_factors.core.cameras import ColmapCalibration
+
+    camera = next(c for c in CAMERAS if c.model == model)
+    colmap = ColmapCalibration(camera.colmap)
+    xy = rng.uniform(-0.6, 0.6, (40, 2))
+    uv, Dp = colmap.uncalibrate_batch(xy)
+    cal = camera.calibration()
+    for i in range(len(xy)):
+        D = np.zeros((2, 2), order="F")
+        np.testing.assert_allclose(uv[i], cal.uncalibrate(xy[i], None, D), atol=1e-7)
+        np.testing.assert_allclose(Dp[i], D, rtol=1e-7, atol=1e-7 * np.abs(D).max())
+
+
+def test_every_colmap_perspective_and_fisheye_model_is_supported():
+    import pycolmap
+
+    from mirror_factors.core.cameras import SUPPORTED_MODELS
+
+    names = {m.name for m in pycolmap.CameraModelId.__members__.values()} - {"INVALID"}
+    assert names - set(SUPPORTED_MODELS) == {"EQUIRECTANGULAR"}  # spherical: not a lens
+    assert {c.model for c in CAMERAS} == set(SUPPORTED_MODELS)
+
+
 def test_model_classes():
     kinds = {c.model: type(c.calibration()) for c in CAMERAS}
     assert kinds["PINHOLE"] is gtsam.Cal3_S2
@@ -39,8 +66,19 @@ def test_from_opencv_matrix_and_distortion():
     p = np.array([[0.1, -0.2, 1.0], [0.3, 0.25, 1.2]])
     uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K, np.array([-0.2, 0.05, 0.001, 0.002]))
     np.testing.assert_allclose(cam.pixels_from_points(p), uv.reshape(-1, 2), atol=1e-6)
-    with pytest.raises(InputError, match="k3"):
-        Camera.from_opencv(K, [0.1, 0, 0, 0, 0.3], 1024, 768)
+    # k3 (OpenCV's default 5-term vector) and the rational k4-k6: COLMAP's FULL_OPENCV
+    for d in ([-0.2, 0.05, 0.001, 0.002, 0.3], [-0.2, 0.05, 0.001, 0.002, 0.3, 0.1, 0.02, 0.2],
+              [-0.2, 0.05, 0.001, 0.002, 0.3, 0.1, 0.02, 0.2, 0, 0, 0, 0]):
+        full = Camera.from_opencv(K, d, 1024, 768)
+        assert full.model == "FULL_OPENCV"
+        dd = np.zeros(8)
+        dd[: min(len(d), 8)] = d[:8]
+        uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K, dd)
+        np.testing.assert_allclose(full.pixels_from_points(p), uv.reshape(-1, 2), atol=1e-6)
+    with pytest.raises(InputError, match="thin-prism"):
+        Camera.from_opencv(K, [0.1, 0, 0, 0, 0.3, 0, 0, 0, 0.01, 0, 0, 0], 1024, 768)
+    with pytest.raises(InputError, match="length 6"):
+        Camera.from_opencv(K, [0.1] * 6, 1024, 768)
     K_skew = K.copy()
     K_skew[0, 1] = 2.0
     with pytest.raises(InputError, match="skew"):

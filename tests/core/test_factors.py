@@ -229,7 +229,8 @@ def test_vector_kernel_matches_gtsam_and_robust_factor_cost(name, k):
         np.testing.assert_allclose(b, sw * b0, rtol=1e-9, atol=1e-9)
 
 
-@pytest.mark.parametrize("camera", CAMERAS[:2] + CAMERAS[4:6], ids=lambda c: c.model)
+@pytest.mark.parametrize("camera", CAMERAS[:2] + CAMERAS[4:6] + CAMERAS[8:9] + CAMERAS[14:15],
+                         ids=lambda c: c.model)
 def test_batched_graph_equals_plain_evaluation(camera):
     """BatchedGraph: same error, same linear system, same marginals as GTSAM's own calls, for
     images with different point counts, two poses, robust and plain factors, an invalid

@@ -1,5 +1,7 @@
 """Camera files: COLMAP text and folders, OpenCV YAML."""
 
+import json
+
 import cv2
 import numpy as np
 import pytest
@@ -45,3 +47,138 @@ def test_opencv_yaml(tmp_path):
     fs.release()
     cam = read_opencv_yaml(f)
     assert cam.model == "OPENCV" and cam.width == 1024
+
+
+KALIBR = """cam0:
+  camera_model: pinhole
+  intrinsics: [461.6, 460.3, 366.2, 249.0]
+  distortion_model: radtan
+  distortion_coeffs: [-0.2917, 0.08228, 5.333e-05, -0.0001578]
+  resolution: [752, 480]
+  rostopic: /cam0/image_raw
+cam1:
+  T_cn_cnm1:
+  - [0.99, 0.0, 0.0, -0.11]
+  - [0.0, 1.0, 0.0, 0.0]
+  - [0.0, 0.0, 1.0, 0.0]
+  - [0.0, 0.0, 0.0, 1.0]
+  camera_model: pinhole
+  intrinsics: [190.9, 190.9, 254.9, 256.8]
+  distortion_model: equidistant
+  distortion_coeffs: [0.0034, 0.0007, -0.0021, 0.0002]
+  resolution: [512, 512]
+cam2:
+  camera_model: eucm
+  intrinsics: [0.6, 1.1, 400.0, 410.0, 320.0, 240.0]
+  distortion_model: none
+  distortion_coeffs: []
+  resolution: [640, 480]
+"""
+
+ROS = """image_width: 1920
+image_height: 1080
+camera_name: front
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [1400.0, 0.0, 960.0, 0.0, 1401.0, 540.0, 0.0, 0.0, 1.0]
+distortion_model: {model}
+distortion_coefficients:
+  rows: 1
+  cols: {n}
+  data: {coeffs}
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]
+"""
+
+
+def test_kalibr_camchain(tmp_path):
+    from mirror_factors.io.camera_files import read_camera
+
+    f = tmp_path / "camchain.yaml"
+    f.write_text(KALIBR)
+    with pytest.raises(InputError, match="choose one"):
+        read_camera(f)
+    cam0 = read_camera(f"{f}#cam0")
+    assert cam0.model == "OPENCV" and cam0.width == 752
+    assert cam0.params == (461.6, 460.3, 366.2, 249.0, -0.2917, 0.08228, 5.333e-05, -0.0001578)
+    assert read_camera(f"{f}#cam1").model == "OPENCV_FISHEYE"
+    eucm = read_camera(f"{f}#cam2")
+    assert eucm.model == "EUCM" and eucm.params == (400.0, 410.0, 320.0, 240.0, 0.6, 1.1)
+    with pytest.raises(InputError, match="no camera 'cam7'"):
+        read_camera(f"{f}#cam7")
+    f.write_text(KALIBR.replace("camera_model: eucm", "camera_model: ds"))
+    with pytest.raises(InputError, match="no COLMAP equivalent"):
+        read_camera(f"{f}#cam2")
+
+
+@pytest.mark.parametrize("model, coeffs, expected", [
+    ("plumb_bob", [-0.3, 0.1, 0.001, -0.0005, 0.77], "FULL_OPENCV"),
+    ("plumb_bob", [-0.3, 0.1, 0.001, -0.0005, 0.0], "OPENCV"),
+    ("rational_polynomial", [-0.3, 0.1, 0.001, -0.0005, 0.77, 0.05, 0.01, 0.6], "FULL_OPENCV"),
+    ("equidistant", [0.05, -0.01, 0.002, 0.0], "OPENCV_FISHEYE"),
+])
+def test_ros_camera_info(tmp_path, model, coeffs, expected):
+    from mirror_factors.io.camera_files import read_camera
+
+    f = tmp_path / "front.yaml"
+    f.write_text(ROS.format(model=model, n=len(coeffs), coeffs=coeffs))
+    cam = read_camera(f)
+    assert cam.model == expected and (cam.width, cam.height) == (1920, 1080)
+    K = np.array([[1400.0, 0, 960], [0, 1401, 540], [0, 0, 1]])
+    p = np.array([[0.3, -0.2, 1.0], [-0.5, 0.25, 1.2]])
+    if model == "equidistant":
+        uv, _ = cv2.fisheye.projectPoints(p.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K,
+                                          np.array(coeffs))
+    else:
+        uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), K, np.array(coeffs))
+    np.testing.assert_allclose(cam.pixels_from_points(p), uv.reshape(-1, 2), atol=1e-6)
+
+
+def test_opencv_files_with_k3_and_rational_terms(tmp_path):
+    from mirror_factors.io.camera_files import read_camera
+
+    K = np.array([[600.0, 0, 512], [0, 590, 384], [0, 0, 1]])
+    for suffix in (".yaml", ".xml"):
+        f = tmp_path / f"cam{suffix}"
+        fs = cv2.FileStorage(str(f), cv2.FILE_STORAGE_WRITE)
+        fs.write("image_width", 1024)
+        fs.write("image_height", 768)
+        fs.write("camera_matrix", K)
+        fs.write("distortion_coefficients", np.array([[-0.2, 0.05, 0.001, 0.002, 0.3]]))
+        fs.release()
+        assert read_camera(f).model == "FULL_OPENCV", suffix
+    j = tmp_path / "cam.json"
+    j.write_text(json.dumps({"K": K.tolist(), "D": [-0.2, 0.05, 0.001, 0.002, 0.3, 0.1, 0, 0],
+                             "width": 1024, "height": 768}))
+    assert read_camera(j).model == "FULL_OPENCV"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("camera_matrix: [1, 2\n  bad: [", "invalid YAML"),
+    ("image_width: 10\nimage_height: 10\ncamera_matrix: {data: [1, 2, 3]}\n", "expected 9"),
+    ("foo: 1\n", "not a camera file"),
+    ("- 1\n- 2\n", "expected a mapping"),
+    ("image_width: 10\ncamera_matrix: [[1, 0, 1], [0, 1, 1], [0, 0, 1]]\n", "image_height"),
+])
+def test_malformed_yaml_is_one_line_error(tmp_path, text, message):
+    from mirror_factors.io.camera_files import read_camera
+
+    f = tmp_path / "cam.yaml"
+    f.write_text(text)
+    with pytest.raises(InputError, match=message) as e:
+        read_camera(f)
+    assert "\n" not in str(e.value)
+
+
+def test_colmap_text_round_trip_of_every_model(tmp_path):
+    from mirror_factors.apps.simulation import MODEL_EXAMPLES
+
+    lines = [f"{i + 1} {c.model} {c.width} {c.height} " + " ".join(map(repr, c.params))
+             for i, c in enumerate(MODEL_EXAMPLES.values())]
+    f = tmp_path / "cameras.txt"
+    f.write_text("\n".join(lines) + "\n")
+    for i, c in enumerate(MODEL_EXAMPLES.values()):
+        assert read_colmap_cameras(f, i + 1) == c
