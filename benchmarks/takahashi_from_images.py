@@ -80,8 +80,62 @@ def main() -> None:
         "The detected observations use pixel_sigma 0.5 px (the `detect` default); the corner "
         "files 1.0 px. [Report of the detected run](report/report.md).",
     ]
+    lines += ["", "## Intrinsics from the mirror views", ""] + _intrinsics(out, images, data,
+                                                                        r_ref)
     (out / "README.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def _compare(result: dict, ref: dict, given: list[float]) -> list[str]:
+    cam = result["camera"]
+    s3 = cam_s3 = result["camera_sigma3"]
+    names = ["fx", "fy", "cx", "cy"]
+    rows = [f"| {n} | {v:.1f} +- {e:.1f} | {g:.1f} | {abs(v - g) / max(e, 1e-12):.2f} |"
+            for n, v, e, g in zip(names, cam["params"][:4], cam_s3[:4], given, strict=True)]
+    ang = rotation_angle_deg(np.array(result["cam_from_base"]["rotation"]),
+                             np.array(ref["cam_from_base"]["rotation"]))
+    dt = np.array(result["cam_from_base"]["translation"]) - ref["cam_from_base"]["translation"]
+    s3 = result["sigma3"]
+    ratio = np.abs(dt) / np.array(s3["translation"])
+    return ["| parameter | refined (3-sigma) | camera.txt | difference / 3-sigma |",
+            "|---|---|---|---|", *rows, "",
+            f"Against the extrinsic from camera.txt (corner files): {ang:.3f} deg (3-sigma "
+            f"{', '.join(f'{v:.2f}' for v in s3['rotation_deg'])} deg), translation "
+            f"[{', '.join(f'{v:.2f}' for v in dt)}] mm, i.e. "
+            f"[{', '.join(f'{v:.2f}' for v in ratio)}] of its 3-sigma "
+            f"[{', '.join(f'{v:.1f}' for v in s3['translation'])}] mm; model "
+            f"{cam['model']}, reprojection mean {result['reprojection_mean_px']:.3f} px.", ""]
+
+
+def _intrinsics(out: Path, images: list[str], data: dict, ref: dict) -> list[str]:
+    """detect without intrinsics (Zhang's start, refined by calibrate), and calibrate from
+    a focal length 20 % too long with the intrinsics refined (SIMPLE_RADIAL)."""
+    given = [data["camera"]["params"][i] for i in range(4)]
+    assert cli(["detect", *images, "--chessboard", "10x7", "--square", "27.5", "-o",
+                str(out / "observations_no_camera.json")]) == 0
+    assert cli(["calibrate", str(out / "observations_no_camera.json"), "-o",
+                str(out / "result_no_camera.json")]) == 0
+    off = json.loads(json.dumps(data))
+    f, _, cx, cy = given[0], given[1], given[2], given[3]
+    off["camera"] = {"model": "SIMPLE_RADIAL", "width": data["camera"]["width"],
+                     "height": data["camera"]["height"],
+                     "params": [1.2 * 0.5 * (given[0] + given[1]), cx, cy, 0.0]}
+    (out / "observations_focal_20.json").write_text(json.dumps(off, indent=1))
+    assert cli(["calibrate", str(out / "observations_focal_20.json"), "-o",
+                str(out / "result_focal_20.json"), "--refine-intrinsics"]) == 0
+    del f
+    no_cam = json.loads((out / "result_no_camera.json").read_text())
+    f20 = json.loads((out / "result_focal_20.json").read_text())
+    simple = [f20["camera"]["params"][0], f20["camera"]["params"][0],
+              *f20["camera"]["params"][1:3]]
+    f20["camera"]["params"] = simple
+    s = f20["camera_sigma3"]
+    f20["camera_sigma3"] = [s[0], s[0], s[1], s[2]]
+    return (["From the JPEGs with no intrinsics (`detect` without `--camera`: Zhang's method "
+             "on the mirrored board, then `calibrate` refines focal, principal point and "
+             "distortion):", ""] + _compare(no_cam, ref, given)
+            + ["From the corner files with the focal length 20 % too long (SIMPLE_RADIAL, "
+               "`calibrate --refine-intrinsics`):", ""] + _compare(f20, ref, given))
 
 
 if __name__ == "__main__":

@@ -36,7 +36,10 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     if Path(args.observations).resolve() == out.resolve():
         raise InputError("the result would overwrite the observation file")
     obs = load_observations(args.observations)
-    result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only)
+    groups = None if args.refine_intrinsics is None else [
+        g.strip() for g in args.refine_intrinsics.split(",") if g.strip()]
+    result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only,
+                       refine_intrinsics=groups)
     write_json_atomic(out, result_dict(result, obs), force=args.force)
     print(summary(result, obs, init_only=args.init_only))
     print(f"result written to {out}")
@@ -149,7 +152,10 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         raise InputError(f"--pixel-sigma must be positive, got {args.pixel_sigma}")
     if not (args.square > 0 and np.isfinite(args.square)):
         raise InputError(f"--square must be a positive length, got {args.square}")
-    camera = read_camera(args.camera)
+    if args.camera is None and args.fiducials is not None:
+        raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
+                         "intrinsics)")
+    camera = None if args.camera is None else read_camera(args.camera)
     paths = frames.expand_inputs(args.inputs)
     total = frames.count_frames(paths)
     bar = _progress(total, "frames")
@@ -162,7 +168,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         if args.marker is None:
             raise InputError("--charuco needs --marker (the marker side length)")
         target = CharucoTarget(cols, rows, args.square, args.marker, args.dictionary)
-        found = detect.detect_charuco(frames.frames(paths), target, bar.update)
+        found = detect.detect_charuco(frames.frames(paths), target, bar.update,
+                                      estimate_camera=camera is None)
     else:
         fiducials = read_fiducials(args.fiducials)
         found = detect.detect_fiducials(frames.frames(paths), fiducials, bar.update)
@@ -270,6 +277,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the analytical solution only, no refinement")
     c.add_argument("--robust", choices=["auto", "huber", "cauchy", "none"], default="auto")
     c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--refine-intrinsics", metavar="GROUPS", nargs="?",
+                   const="focal,principal,distortion", default=None,
+                   help="estimate these camera parameters jointly: a comma list of focal, "
+                        "principal, distortion (all three without a value)")
     c.add_argument("--force", action="store_true", help="overwrite an existing result")
     c.set_defaults(func=_cmd_calibrate)
 
@@ -292,8 +303,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     de = sub.add_parser("detect", help="images or a video -> observation file")
     de.add_argument("inputs", nargs="+", metavar="IMAGE", help="images, folders, globs, videos")
-    de.add_argument("--camera", required=True, metavar="CAMERA",
-                    help="camera JSON block, COLMAP cameras.txt, or OpenCV YAML")
+    de.add_argument("--camera", metavar="CAMERA",
+                    help="intrinsics: camera JSON block, COLMAP cameras.txt or folder, OpenCV "
+                         "YAML/XML/JSON, ROS camera_info, Kalibr camchain (PATH#ID picks one); "
+                         "without it a chessboard or ChArUco board calibrates them")
     de.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
     de.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
     de.add_argument("--fiducials", metavar="FIDUCIALS.json",

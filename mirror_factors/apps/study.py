@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +27,7 @@ from typing import Any
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import M, X
+from gtsam.symbol_shorthand import K, M, X
 
 from mirror_factors.apps.plotting import pyplot, save
 from mirror_factors.apps.simulation import Scenario, simulate
@@ -38,6 +38,7 @@ from mirror_factors.core.geometry import (
     pose_error,
     tangent_to_camera_frame,
 )
+from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import levenberg_marquardt
 from mirror_factors.errors import DegenerateGeometryError
 
@@ -63,18 +64,24 @@ SWEEPS: dict[str, Sweep] = {
 }
 
 
-def scenario_graph(sc: Scenario) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+def scenario_graph(sc: Scenario, intrinsics: Sequence[str] = ()
+                   ) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     """The Gaussian factor graph of a simulated scene (the pipeline's own graph, every
-    observation active), and its true values."""
+    observation active), and its true values; ``intrinsics`` (groups of camera parameters)
+    makes those parameters a variable ``K(0)`` too."""
     truth = sc.values()
     problem = Problem.of(parse_observations(sc.observation_dict()))
+    if intrinsics:
+        problem.intrinsics = IntrinsicsModel(sc.camera, intrinsics)
+        truth.insert(K(0), problem.intrinsics.initial())
     return build_graph(problem, None, truth), truth
 
 
-def cramer_rao(sc: Scenario) -> np.ndarray:
+def cramer_rao(sc: Scenario, intrinsics: Sequence[str] = ()) -> np.ndarray:
     """6x6 bound for ``[d_theta; d_t]`` (camera frame) at the scene's pixel sigma: inverse
-    Fisher information at the truth with every mirror marginalised, by ``gtsam.Marginals``."""
-    graph, truth = scenario_graph(sc)
+    Fisher information at the truth with every mirror (and the free ``intrinsics``)
+    marginalised, by ``gtsam.Marginals``."""
+    graph, truth = scenario_graph(sc, intrinsics)
     J = tangent_to_camera_frame(sc.cam_from_base)
     return J @ gtsam.Marginals(graph, truth).marginalCovariance(X(0)) @ J.T
 

@@ -57,7 +57,7 @@ def _other_pair_fits(problem: Problem, values: gtsam.Values, j: int) -> bool:
         rows = np.array(pair, dtype=np.intp)
         pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
                                                for i in rows]))
-        fit = mirror_from_rays(pts, obs.camera.normalized_from_pixels(img.pixels[rows]))
+        fit = mirror_from_rays(pts, problem.camera.normalized_from_pixels(img.pixels[rows]))
         if fit is None:
             return True
         r = _gaussian_mirror(problem, values, j, rows, plane_from_normal_distance(*fit))
@@ -100,7 +100,7 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
     residuals = image_residuals(problem, values)
     changed = 0
     pose = values.atPose3(X(0))
-    focal = 0.5 * sum(obs.camera.focal_lengths)
+    focal = 0.5 * sum(problem.camera.focal_lengths)
     scale = focal / obs.pixel_sigma
     if kernel is None:
         def cost(r):
@@ -120,7 +120,7 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
             continue
         pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
                                                for i in rows]))
-        xy = obs.camera.normalized_from_pixels(img.pixels[rows])
+        xy = problem.camera.normalized_from_pixels(img.pixels[rows])
         if not np.all(np.isfinite(xy)):
             continue
         initial = (normal_distance_from_plane(values.atOrientedPlane3(M(j)))

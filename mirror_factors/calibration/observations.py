@@ -37,10 +37,14 @@ class ImageObservations:
 
 @dataclass
 class ObservationSet:
+    """A whole observation file: ``refine_intrinsics`` names the camera parameter groups to
+    estimate by default (``detect`` sets it when it estimated the camera itself)."""
+
     camera: Camera
     points_in_base: dict[str, NDArray[np.float64] | None]
     pixel_sigma: float
     images: list[ImageObservations]
+    refine_intrinsics: tuple[str, ...] = ()
 
     @property
     def known_ids(self) -> list[str]:
@@ -99,7 +103,12 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
         images.append(ImageObservations(name, ids, np.array(pix).reshape(-1, 2), path))
     if not images:
         raise InputError(f"{source}: images: the list is empty")
-    return ObservationSet(camera, points, float(sigma), images)
+    refine = data.get("refine_intrinsics", [])
+    if not (isinstance(refine, list) and all(g in ("focal", "principal", "distortion")
+                                             for g in refine)):
+        raise InputError(f"{source}: refine_intrinsics: expected a list of focal, principal, "
+                         "distortion")
+    return ObservationSet(camera, points, float(sigma), images, tuple(refine))
 
 
 def load_observations(path: str | Path) -> ObservationSet:

@@ -18,12 +18,13 @@ Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unk
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import L, M, X
+from gtsam.symbol_shorthand import K, L, M, X
 from numpy.typing import NDArray
 
 from initializers import analytic_solution
@@ -32,7 +33,9 @@ from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.calibration.problem import Problem, build_graph, image_residuals, restrict
 from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
 from mirror_factors.core.batch import BatchedGraph
+from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import tangent_to_camera_frame
+from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
 from mirror_factors.errors import DegenerateGeometryError, InputError
 
@@ -56,6 +59,9 @@ class CalibrationResult:
     iterations: int
     seconds: float
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    camera: Camera | None = None  # refined intrinsics (``refine_intrinsics``), else None
+    camera_covariance: FloatArray | None = None  # (P, P) over the COLMAP params, 0 if fixed
+    refined_parameters: list[str] = field(default_factory=list)
 
 
 def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -82,7 +88,7 @@ def _initial_points(problem: Problem, values: gtsam.Values, warnings: list[str])
         rows = problem.unknown_rows(j)
         if not rows:
             continue
-        xy = obs.camera.normalized_from_pixels(img.pixels[rows])
+        xy = problem.camera.normalized_from_pixels(img.pixels[rows])
         origin, dirs = mirror_rays_in_base(pose, values.atOrientedPlane3(M(j)), xy)
         for r, i in enumerate(rows):
             if np.all(np.isfinite(dirs[r])):
@@ -101,17 +107,40 @@ def _initial_points(problem: Problem, values: gtsam.Values, warnings: list[str])
             values.insert(L(problem.unknown_index[pid]), p)
 
 
+def _update_camera(problem: Problem, values: gtsam.Values) -> None:
+    """Carry the intrinsics in ``values`` into the problem's camera."""
+    if problem.intrinsics is None:
+        return
+    theta = values.atVector(K(0))
+    try:
+        problem.set_camera(problem.intrinsics.camera_at(theta))
+    except InputError as e:
+        raise DegenerateGeometryError(f"the refined intrinsics are not a valid camera ({e}): "
+                                      "the views do not determine them") from None
+
+
 def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
-              init_only: bool = False) -> CalibrationResult:
+              init_only: bool = False, refine_intrinsics: Sequence[str] | None = None
+              ) -> CalibrationResult:
     """Calibrate cam_from_base from an observation set (see the module docstring).
 
     ``robust``: the per-observation kernel of the robust stage (``auto`` = Cauchy, or
     ``huber``, ``cauchy``, ``none``); ``seed`` fixes the initializer's random triplets;
     ``init_only`` stops after the analytical solution (no covariance).
+    ``refine_intrinsics``: groups of camera parameters (``focal``, ``principal``,
+    ``distortion``) estimated jointly, from the observation file's values (None: the file's
+    own ``refine_intrinsics``, usually none); the result then holds the refined camera and
+    its covariance, and the extrinsic covariance includes the intrinsic uncertainty.
     """
+    if refine_intrinsics is None:
+        refine_intrinsics = obs.refine_intrinsics
     if robust not in ROBUST_KERNELS:
         raise InputError(f"robust kernel must be one of {', '.join(ROBUST_KERNELS)}, got "
                          f"{robust!r}")
+    model = IntrinsicsModel(obs.camera, refine_intrinsics) if refine_intrinsics else None
+    if model is not None and obs.unknown_ids:
+        raise InputError("refining the intrinsics with points unknown in the base frame is not "
+                         "supported: give their positions, or refine without them")
     start = time.perf_counter()
     init = analytic_solution(obs, seed=seed)
     t_init = time.perf_counter() - start
@@ -127,6 +156,9 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             values.insert(M(j), plane)
     warnings: list[str] = []  # this stage's; the initializer's and unused images' go first
     _initial_points(problem, values, warnings)
+    if model is not None and not init_only:
+        problem.intrinsics = model
+        values.insert(K(0), model.initial())
     iterations = 0
     outliers: list[tuple[str, str]] = []
     if not init_only:
@@ -135,6 +167,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             robust_graph = BatchedGraph(build_graph(problem, kernel, values))
             step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph)
             values, iterations = step.values, step.iterations
+            _update_camera(problem, values)
             used_before = sum(problem.used)
             if _robust.refit_mirrors(problem, values, kernel):
                 if sum(problem.used) != used_before:  # images given a mirror: their factors
@@ -142,6 +175,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
                 step = optimize(robust_graph.graph, values, relative_tol=1e-4,
                                 batched=robust_graph)
                 values, iterations = step.values, iterations + step.iterations
+                _update_camera(problem, values)
             outliers = _robust.reinstate(problem, values,
                                          _robust.reject_outliers(problem, values))
             _robust.drop_weak_images(problem, values, warnings, outliers)
@@ -150,6 +184,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         batched = BatchedGraph(graph)
         step = optimize(graph, values, relative_tol=1e-8, batched=batched)
         values, iterations = step.values, iterations + step.iterations
+        _update_camera(problem, values)
     warnings = (list(init.warnings)
                 + [f"image '{obs.images[j].name}' not used: {reason}"
                    for j, reason in sorted(problem.not_used.items())]
@@ -175,6 +210,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         warnings.append(f"large residuals: reprojection RMS {rms:.2f} px is over 3x the stated "
                         f"pixel_sigma {obs.pixel_sigma:g}")
     covariance, points = None, {}
+    camera_covariance = None
     pose = values.atPose3(X(0))
     if not init_only:
         try:
@@ -183,6 +219,10 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             covariance = J @ marginals.marginalCovariance(X(0)) @ J.T
             for pid, i in problem.unknown_index.items():
                 points[pid] = (values.atPoint3(L(i)), marginals.marginalCovariance(L(i)))
+            if model is not None:
+                camera_covariance = np.zeros((len(obs.camera.params),) * 2)
+                camera_covariance[np.ix_(model.free, model.free)] = \
+                    marginals.marginalCovariance(K(0))
         except RuntimeError as e:
             first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
             raise DegenerateGeometryError(f"the calibration is not determined by the data "
@@ -192,6 +232,15 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             points[pid] = (values.atPoint3(L(i)), np.full((3, 3), np.nan))
     mirrors = [values.atOrientedPlane3(M(j)) if problem.used[j] else None
                for j in range(len(obs.images))]
+    if camera_covariance is not None:
+        sd = np.sqrt(np.diag(camera_covariance)[model.free])
+        theta = np.asarray(problem.camera.params)[model.free]
+        weak = [f"{n} ({v:.4g} +- {s:.2g})" for n, v, s in zip(model.names, theta, sd,
+                                                                strict=True)
+                if n in ("f", "fx", "fy", "cx", "cy") and s > 0.05 * abs(v)]
+        if weak:
+            warnings.append("the views barely determine the intrinsics " + ", ".join(weak)
+                            + ": tilt the mirror more, use more poses or points, or fix them")
     return CalibrationResult(
         cam_from_base=pose, covariance=covariance, initial=init.cam_from_base,
         mirrors=mirrors, used=list(problem.used), points=points, outliers=outliers,
@@ -201,4 +250,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         diagnostics={"seconds_initializer": t_init,
                      "seconds_refinement": time.perf_counter() - start - t_init,
                      "initializer": {k: v for k, v in init.diagnostics.items()
-                                     if k != "per_image_residual_px"}})
+                                     if k != "per_image_residual_px"}},
+        camera=problem.camera if model is not None and not init_only else None,
+        camera_covariance=camera_covariance,
+        refined_parameters=list(model.names) if model is not None and not init_only else [])

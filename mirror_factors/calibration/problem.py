@@ -1,7 +1,8 @@
 """One calibration problem as a factor graph: which observations are active, the graph, and
 the per-observation residuals.
 
-Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i.
+Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i,
+``K(0)`` the free intrinsics when they are refined.
 """
 
 from __future__ import annotations
@@ -11,10 +12,12 @@ from typing import Any
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import L, M, X
+from gtsam.symbol_shorthand import K, L, M, X
 from numpy.typing import NDArray
 
 from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.cameras import Camera
+from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.kernels import Kernel, VectorKernel
 from mirror_factors.core.projection import BatchProjector, reproject_images
 from mirror_factors.core.slam import add_mirror_image
@@ -26,25 +29,34 @@ FloatArray = NDArray[np.float64]
 class Problem:
     """The inputs of one solve: which observations of which image are active.
 
-    ``active[j]`` masks image j's observations, ``used[j]`` says whether image j (its mirror)
-    takes part, ``unknown_index`` numbers the unknown points still to be placed, and
-    ``not_used`` holds the reason of each image left out so far (image index -> reason).
+    ``camera`` is the current estimate of the intrinsics (the observation file's, or
+    refined ones) and ``calibration`` its GTSAM calibration; ``active[j]`` masks image j's
+    observations, ``used[j]`` says whether image j (its mirror) takes part,
+    ``unknown_index`` numbers the unknown points still to be placed, ``not_used`` holds the
+    reason of each image left out so far (image index -> reason), and ``intrinsics`` the
+    free intrinsics when they are refined (variable ``K(0)``).
     """
 
     obs: ObservationSet
+    camera: Camera
     calibration: Any
     active: list[NDArray[np.bool_]]
     used: list[bool]
     unknown_index: dict[str, int]
     not_used: dict[int, str] = field(default_factory=dict)
+    intrinsics: IntrinsicsModel | None = None
 
     @classmethod
     def of(cls, obs: ObservationSet, used: list[bool] | None = None) -> Problem:
         """Every observation active; every image used unless ``used`` says otherwise."""
-        return cls(obs, obs.camera.calibration(),
+        return cls(obs, obs.camera, obs.camera.calibration(),
                    [np.ones(len(img.point_ids), dtype=bool) for img in obs.images],
                    [True] * len(obs.images) if used is None else list(used),
                    {pid: i for i, pid in enumerate(obs.unknown_ids)})
+
+    def set_camera(self, camera: Camera) -> None:
+        """Use ``camera`` (refined intrinsics) from now on."""
+        self.camera, self.calibration = camera, camera.calibration()
 
     def known_rows(self, j: int) -> NDArray[np.intp]:
         img = self.obs.images[j]
@@ -81,7 +93,8 @@ def build_graph(problem: Problem, kernel: Kernel | VectorKernel | None,
             [obs.points_in_base[img.point_ids[i]] for i in rows], problem.calibration, noise,
             X(0), M(j), unknown_pixels=[img.pixels[i] for i in unknown],
             point_keys=[L(problem.unknown_index[img.point_ids[i]]) for i in unknown],
-            point_kernel=kernel)
+            point_kernel=kernel, intrinsics=problem.intrinsics,
+            intrinsics_key=None if problem.intrinsics is None else K(0))
     return graph
 
 
@@ -120,4 +133,6 @@ def restrict(values: gtsam.Values, problem: Problem) -> gtsam.Values:
             out.insert(M(j), values.atOrientedPlane3(M(j)))
     for i in problem.unknown_index.values():
         out.insert(L(i), values.atPoint3(L(i)))
+    if values.exists(K(0)):
+        out.insert(K(0), values.atVector(K(0)))
     return out

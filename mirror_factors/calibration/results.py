@@ -75,6 +75,14 @@ def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any
     else:
         out["covariance"] = None
         out["sigma3"] = None
+    if result.camera is not None:
+        cc = result.camera_covariance
+        out["camera"] = result.camera.to_dict()
+        out["camera"]["refined"] = list(result.refined_parameters)
+        out["camera_covariance"] = None if cc is None else cc.tolist()
+        out["camera_sigma3"] = None if cc is None else (
+            3 * np.sqrt(np.maximum(np.diag(cc), 0.0))).tolist()
+        out["camera_given"] = obs.camera.to_dict()
     out["initial"] = pose_entry(result.initial)
     out["mirrors"] = mirror_entries(result, obs)
     out["points"] = {pid: {"position": p.tolist(), "covariance": c.tolist()}
@@ -109,6 +117,14 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
         r3, t3 = np.degrees(3 * sd[:3]), 3 * sd[3:]
         lines.append(f"  3-sigma rotation [{r3[0]:.4f}, {r3[1]:.4f}, {r3[2]:.4f}] deg")
         lines.append(f"  3-sigma transl.  [{t3[0]:.4g}, {t3[1]:.4g}, {t3[2]:.4g}]")
+    if result.camera is not None:
+        names = str(result.camera.params_info).split(", ")
+        sd = (np.sqrt(np.maximum(np.diag(result.camera_covariance), 0.0))
+              if result.camera_covariance is not None else np.full(len(names), np.nan))
+        lines.append(f"intrinsics refined ({result.camera.model}; 3-sigma):")
+        lines.append("  " + ", ".join(
+            f"{n} {v:.6g}" + (f" +-{3 * s:.2g}" if s > 0 else "")
+            for n, v, s in zip(names, result.camera.params, sd, strict=True)))
     used = sum(result.used)
     lines.append(f"images used {used}/{len(obs.images)}, outliers {len(result.outliers)}, "
                  f"reprojection RMS {result.reprojection_rms_px:.3f} px "

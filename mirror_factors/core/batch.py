@@ -65,6 +65,7 @@ class _Group:
         self.landmarks = isinstance(first, MirrorLandmarkFactor)
         self.project = first.projector()
         self.kernel, self.sigma = first.point_kernel(), first.pixel_sigma()
+        self.intrinsics = None if self.landmarks else first.intrinsics()
         points = [np.zeros((1, 3)) if self.landmarks else np.atleast_2d(
             f.points_in_base() if isinstance(f, MirrorImageFactor) else f.point_in_base())
             for f in factors]
@@ -82,6 +83,7 @@ class _Group:
         self.pose_keys = [k[0] for k in keys]
         self.mirror_keys = [k[1] for k in keys]
         self.point_keys = [k[2] for k in keys] if self.landmarks else []
+        self.intrinsics_key = keys[0][2] if self.intrinsics is not None else None
         self.unique_pose_keys, self.pose_index = np.unique(
             np.array(self.pose_keys, dtype=np.uint64), return_inverse=True)
         self.unit = {int(2 * n): gtsam.noiseModel.Unit.Create(int(2 * n))
@@ -99,11 +101,16 @@ class _Group:
         points = self.padded.points
         if self.landmarks:
             points = np.array([values.atPoint3(k) for k in self.point_keys])[:, None, :]
-        uv, valid, H = reflected_projection(T, coefficients, points, self.project, basis)
+        project = self.project
+        if self.intrinsics is not None:
+            project = self.intrinsics.projector(values.atVector(self.intrinsics_key))
+        uv, valid, H = reflected_projection(T, coefficients, points, project, basis)
         if not jacobians:
             H = None
         elif not self.landmarks:
             del H["point"]
+            if self.intrinsics is not None:
+                H["intrinsics"] = np.where(valid[..., None, None], project.d_theta, 0.0)
         e = mirror_residuals(uv, valid, self.padded.pixels, self.project.fx, self.kernel,
                              self.sigma, H) * self.whiten
         if H is not None:
@@ -136,6 +143,11 @@ class _Group:
                 out.push_back(gtsam.JacobianFactor(
                     self.pose_keys[i], A_pose, self.mirror_keys[i], A_plane,
                     self.point_keys[i], H["point"][i, :n].reshape(m, 3), b, self.unit[m]))
+            elif self.intrinsics is not None:
+                out.push_back(gtsam.JacobianFactor(
+                    self.pose_keys[i], A_pose, self.mirror_keys[i], A_plane,
+                    self.intrinsics_key, H["intrinsics"][i, :n].reshape(m, -1), b,
+                    self.unit[m]))
             else:
                 out.push_back(gtsam.JacobianFactor(self.pose_keys[i], A_pose,
                                                    self.mirror_keys[i], A_plane, b,
@@ -151,11 +163,14 @@ class BatchedGraph:
     def __init__(self, graph: gtsam.NonlinearFactorGraph) -> None:
         self.graph = graph
         self._others = gtsam.NonlinearFactorGraph()
-        groups: dict[tuple[type, int, int, float], list[Any]] = {}
+        groups: dict[tuple[Any, ...], list[Any]] = {}
         for i in range(graph.size()):
             f = graph.at(i)
             if batchable(f):
-                key = (type(f), id(f.calibration()), id(f.point_kernel()), f.pixel_sigma())
+                key = (type(f), id(f.calibration()), id(f.point_kernel()), f.pixel_sigma(),
+                       id(f.intrinsics()) if isinstance(f, MirrorImageFactor) else 0,
+                       f.keys()[2] if isinstance(f, MirrorImageFactor)
+                       and f.intrinsics() is not None else 0)
                 groups.setdefault(key, []).append(f)
             else:
                 self._others.push_back(f)

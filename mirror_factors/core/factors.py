@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mirror_factors.core.cameras import Calibration
+from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.kernels import Kernel, VectorKernel, mirror_residuals
 from mirror_factors.core.projection import BatchProjector, reflected_projection
 
@@ -59,6 +60,7 @@ class _MirrorFactor(gtsam.CustomFactor):
 
     _kernel: Kernel | VectorKernel | None = None  # per-point m-estimator (image factor only)
     _sigma = 1.0
+    _intrinsics: IntrinsicsModel | None = None  # free intrinsics, the third key (image only)
 
     def _setup(self, measured: FloatArray, points: FloatArray, calibration: Calibration,
                throw_cheirality: bool) -> None:
@@ -86,6 +88,10 @@ class _MirrorFactor(gtsam.CustomFactor):
         """The per-point robust kernel (``MirrorImageFactor`` only), or None."""
         return self._kernel
 
+    def intrinsics(self) -> IntrinsicsModel | None:
+        """The free-intrinsics model of the third key (``MirrorImageFactor`` only), or None."""
+        return self._intrinsics
+
     def pixel_sigma(self) -> float:
         """The per-pixel sigma the kernel whitens with (1 without a kernel: the noise model
         whitens instead)."""
@@ -98,8 +104,12 @@ class _MirrorFactor(gtsam.CustomFactor):
         T = values.atPose3(keys[0]).matrix()
         plane = values.atOrientedPlane3(keys[1])
         basis = plane.normal().basis() if jacobians is not None else None
-        uv, valid, H = reflected_projection(T, plane.planeCoefficients(), points,
-                                            self._project, basis)
+        project = (self._project if self._intrinsics is None
+                   else self._intrinsics.projector(values.atVector(keys[2])))
+        uv, valid, H = reflected_projection(T, plane.planeCoefficients(), points, project,
+                                            basis)
+        if self._intrinsics is not None and jacobians is not None:
+            H["intrinsics"] = np.where(valid[..., None, None], project.d_theta, 0.0)
         if self._throw and not valid.all():
             raise CheiralityError(f"point(s) {np.flatnonzero(~valid).tolist()} behind the "
                                   "camera or the mirror")
@@ -110,6 +120,8 @@ class _MirrorFactor(gtsam.CustomFactor):
             jacobians[1] = H["plane"].reshape(-1, 3)
             if with_point:
                 jacobians[2] = H["point"].reshape(-1, 3)
+            elif self._intrinsics is not None:
+                jacobians[2] = H["intrinsics"].reshape(-1, self._intrinsics.dim)
         return error.reshape(-1)
 
 
@@ -150,23 +162,36 @@ class MirrorImageFactor(_MirrorFactor):
     this factor would weight the whole image at once). It needs an isotropic
     ``noise_model``; the factor's error vector is then the whitened, kernel-rescaled
     residual, whose half squared norm is the sum of the kernel's losses.
+
+    ``intrinsics`` (an :class:`~mirror_factors.core.intrinsics.IntrinsicsModel`) and
+    ``intrinsics_key`` make the camera's free parameters a third variable (a ``gtsam``
+    vector, ``intrinsics.initial()`` layout): the pixels are then projected with the
+    intrinsics in ``values`` and ``calibration`` only sets the constant error of invalid
+    points (``2 fx``).
     """
 
     def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
                  cam_from_base_key: int, mirror_key: int, points_in_base: ArrayLike,
                  calibration: Calibration, throw_cheirality: bool = False,
-                 point_kernel: Kernel | VectorKernel | None = None
+                 point_kernel: Kernel | VectorKernel | None = None,
+                 intrinsics: IntrinsicsModel | None = None, intrinsics_key: int | None = None
                  ) -> None:
         points = _as_points(points_in_base, "points_in_base")
         _check_noise(noise_model, 2 * len(points))
         self._setup(_as_pixels(measured, len(points)), points, calibration, throw_cheirality)
+        keys = [cam_from_base_key, mirror_key]
+        if (intrinsics is None) != (intrinsics_key is None):
+            raise ValueError("intrinsics and intrinsics_key go together")
+        if intrinsics is not None:
+            self._intrinsics = intrinsics
+            keys.append(intrinsics_key)
         if point_kernel is not None:
             sigmas = np.asarray(noise_model.sigmas())
             if not np.allclose(sigmas, sigmas[0]):
                 raise ValueError("point_kernel needs an isotropic noise model")
             self._kernel, self._sigma = point_kernel, float(sigmas[0])
             noise_model = gtsam.noiseModel.Unit.Create(2 * len(points))
-        super().__init__(noise_model, [cam_from_base_key, mirror_key], self._error)
+        super().__init__(noise_model, keys, self._error)
 
     def points_in_base(self) -> FloatArray:
         return self._points.copy()

@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 from mirror_factors.core.cameras import Calibration
 from mirror_factors.core.factors import MirrorImageFactor, MirrorLandmarkFactor, VectorKernel
 from mirror_factors.core.geometry import plane_from_normal_distance, transform_points
+from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.mirror_fit import mirror_from_rays
 
 FloatArray = NDArray[np.float64]
@@ -47,7 +48,9 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      point_keys: Sequence[int] = (),
                      mirror: gtsam.OrientedPlane3 | None = None,
                      point_kernel: gtsam.noiseModel.mEstimator.Base | VectorKernel | None = None,
-                     points_initial: Mapping[int, ArrayLike] | None = None) -> None:
+                     points_initial: Mapping[int, ArrayLike] | None = None,
+                     intrinsics: IntrinsicsModel | None = None,
+                     intrinsics_key: int | None = None) -> None:
     """Add the mirror measurements of one image to ``graph`` and its mirror to ``values``.
 
     ``pixels`` (N, 2) raw pixels of known base points ``points_in_base`` (N, 3) go into one
@@ -56,6 +59,8 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     :class:`MirrorLandmarkFactor`. The mirror variable is inserted when absent: ``mirror``
     if given, else fitted in closed form to the known points from the ``cam_from_base_key``
     value already in ``values``. ``points_initial`` inserts unknown points that are absent.
+    ``intrinsics`` / ``intrinsics_key``: the camera's free intrinsics as a variable
+    (:class:`MirrorImageFactor`); not with unknown points.
     """
     px = np.asarray(pixels, dtype=float).reshape(-1, 2)
     pts = np.asarray(points_in_base, dtype=float).reshape(-1, 3)
@@ -65,7 +70,10 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     if len(px):
         image_noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(px), sigma)
         graph.add(MirrorImageFactor(px, image_noise, cam_from_base_key, mirror_key, pts,
-                                    calibration, point_kernel=point_kernel))
+                                    calibration, point_kernel=point_kernel,
+                                    intrinsics=intrinsics, intrinsics_key=intrinsics_key))
+    if intrinsics is not None and len(point_keys):
+        raise ValueError("free intrinsics with unknown points are not supported")
     for z, key in zip(unknown_pixels, point_keys, strict=True):
         noise = noise_model
         if point_kernel is not None:

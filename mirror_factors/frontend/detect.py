@@ -27,6 +27,7 @@ from mirror_factors.frontend.targets import (
     settle_orderings,
 )
 from mirror_factors.frontend.tracking import track_aruco, track_points
+from mirror_factors.frontend.zhang import intrinsics_from_mirror_views, rough_camera
 
 Progress = Callable[[int], object] | None
 
@@ -42,21 +43,58 @@ class FrameDetection:
 
 @dataclass
 class Detection:
-    """``points`` (id -> base-frame [x, y, z] or None), the frames kept, warnings, method."""
+    """``points`` (id -> base-frame [x, y, z] or None), the frames kept, warnings, method;
+    ``camera``: intrinsics estimated from the views (when none were given), to refine."""
 
     points: dict[str, list[float] | None]
     frames: list[FrameDetection]
     warnings: list[str] = field(default_factory=list)
     method: str = ""
+    camera: Camera | None = None
 
 
-def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget, camera: Camera,
-                      progress: Progress = None) -> Detection:
-    """Chessboard corners in every frame, ordered onto ``P1..`` (see ``targets``)."""
+def _estimate_camera(detection: Detection, size: tuple[int, int] | None) -> None:
+    """Zhang's intrinsics from the detected planar target (no camera given)."""
+    if size is None or not detection.frames:
+        return
+    ids = [pid for pid, p in detection.points.items() if p is not None]
+    views, points = [], []
+    for f in detection.frames:
+        seen = [pid for pid in ids if pid in f.observations]
+        if len(seen) >= 6:
+            views.append(np.array([f.observations[pid] for pid in seen]))
+            points.append(np.array([detection.points[pid] for pid in seen]))
+    if not views:
+        return
+    result = intrinsics_from_mirror_views(points, views, *size)
+    detection.camera = result.camera
+    detection.warnings += result.warnings
+    detection.method += (f"; intrinsics by Zhang's method on the mirror views "
+                         f"({result.rms_px:.2f} px), refined by calibrate")
+
+
+def _frame_size(frames: Iterable[Frame], seen: list[tuple[int, int]]) -> Iterable[Frame]:
+    for frame in frames:
+        if not seen:
+            seen.append((frame[2].shape[1], frame[2].shape[0]))
+        yield frame
+
+
+def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
+                      camera: Camera | None, progress: Progress = None) -> Detection:
+    """Chessboard corners in every frame, ordered onto ``P1..`` (see ``targets``).
+
+    Without ``camera``, orderings are told apart with a rough pinhole guess (handedness does
+    not depend on the focal length) and the intrinsics are then estimated from the views
+    (:mod:`~mirror_factors.frontend.zhang`)."""
     warnings: list[str] = []
     views = []
-    for name, path, gray in frames:
-        view = board_view(name, path, gray, target, camera)
+    size: list[tuple[int, int]] = []
+    guess = camera
+    for name, path, gray in _frame_size(frames, size):
+        if guess is None:
+            guess = rough_camera(gray.shape[1], gray.shape[0])
+        view = board_view(name, path, gray, target, guess)
         if view is None:
             warnings.append(f"{name}: no mirror view of the {target.cols}x{target.rows} "
                             "chessboard found")
@@ -64,24 +102,29 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget, camera:
             views.append(view)
         if progress:
             progress(1)
-    kept = settle_orderings(views, target, camera, warnings) if views else []
+    kept = settle_orderings(views, target, guess, warnings) if views else []
     points = {pid: p.tolist() for pid, p in zip(target.ids, target.points(), strict=True)}
     found = [FrameDetection(v.name, v.path, dict(zip(target.ids, v.corners[order],
                                                      strict=True)))
              for v, order in kept]
     how = ("colour of the first square" if target.colour_breaks_symmetry
            else "agreement across images")
-    return Detection(points, found, warnings,
-                     f"orderings by reflected PnP handedness, 180 deg symmetry by {how}")
+    detection = Detection(points, found, warnings,
+                          f"orderings by reflected PnP handedness, 180 deg symmetry by {how}")
+    if camera is None:
+        _estimate_camera(detection, size[0] if size else None)
+    return detection
 
 
 def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
-                   progress: Progress = None) -> Detection:
-    """ChArUco corners, their ids decoded in the flipped image."""
+                   progress: Progress = None, estimate_camera: bool = False) -> Detection:
+    """ChArUco corners, their ids decoded in the flipped image; ``estimate_camera``: the
+    intrinsics from the views (Zhang's method)."""
     warnings: list[str] = []
     points = {f"C{i}": p.tolist() for i, p in enumerate(target.points())}
     found = []
-    for name, path, gray in frames:
+    size: list[tuple[int, int]] = []
+    for name, path, gray in _frame_size(frames, size):
         hit = find_charuco_mirrored(gray, target)
         if hit is None:
             warnings.append(f"{name}: no mirrored ChArUco board found")
@@ -91,7 +134,10 @@ def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
                                                      zip(ids, px, strict=True)}))
         if progress:
             progress(1)
-    return Detection(points, found, warnings, "ChArUco ids decoded in the flipped image")
+    detection = Detection(points, found, warnings, "ChArUco ids decoded in the flipped image")
+    if estimate_camera:
+        _estimate_camera(detection, size[0] if size else None)
+    return detection
 
 
 def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
@@ -119,12 +165,19 @@ def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
     return Detection(dict(fiducials.points), found, warnings, method)
 
 
-def observation_dict(detection: Detection, camera: Camera, pixel_sigma: float,
+def observation_dict(detection: Detection, camera: Camera | None, pixel_sigma: float,
                      folder: Path) -> dict[str, Any]:
     """The observation file of a detection; image paths relative to ``folder`` (where the
-    file goes), names made unique (a stem seen in two folders gets its index in front)."""
+    file goes), names made unique (a stem seen in two folders gets its index in front).
+    Without ``camera``, the detection's estimated one, marked to be refined."""
     if not detection.frames:
         raise InputError("no usable detection in any frame")
+    extra: dict[str, Any] = {}
+    if camera is None:
+        if detection.camera is None:
+            raise InputError("no intrinsics given and none could be estimated from the views")
+        camera = detection.camera
+        extra["refine_intrinsics"] = ["focal", "principal", "distortion"]
     names = [f.name for f in detection.frames]
     unique = len(set(names)) == len(names)
     images = [{"name": f.name if unique else f"{k:05d}_{f.name}",
@@ -132,5 +185,5 @@ def observation_dict(detection: Detection, camera: Camera, pixel_sigma: float,
                "observations": {pid: np.asarray(uv, dtype=float).tolist()
                                 for pid, uv in f.observations.items()}}
               for k, f in enumerate(detection.frames)]
-    return {"camera": camera.to_dict(), "points": detection.points,
+    return {"camera": camera.to_dict(), **extra, "points": detection.points,
             "pixel_sigma": pixel_sigma, "images": images}

@@ -32,3 +32,32 @@ def test_no_gross_outlier_stays_in_the_estimate(seed):
     assert len(dropped) < len(planted_images)  # and not all of them: most are identified
     e = pose_error(res.cam_from_base, sc.cam_from_base)
     assert e @ np.linalg.solve(res.covariance, e) < 22.5  # chi-square 6 dof, 99.9 %
+
+
+def test_refine_intrinsics_from_a_wrong_focal_length():
+    """A 9x6 board in 12 mirror poses, the focal length given 10 % too long: the joint
+    estimate lands within its 3-sigma of the truth, and the extrinsic uncertainty grows."""
+    import pytest
+
+    from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA
+    from mirror_factors.errors import InputError
+
+    j, i = np.mgrid[0:6, 0:9]
+    board = np.column_stack([0.03 * i.ravel() - 0.12, 0.03 * j.ravel() - 0.075, np.zeros(54)])
+    cam = STRONG_DISTORTION_CAMERA
+    sc = simulate(np.random.default_rng(4), n_images=12, pixel_sigma=0.5, camera=cam,
+                  points_in_base=board)
+    data = sc.observation_dict()
+    fixed = calibrate(parse_observations(data), robust="none")
+    data["camera"]["params"] = [1.1 * cam.params[0], 1.1 * cam.params[1], *cam.params[2:]]
+    res = calibrate(parse_observations(data), refine_intrinsics=["focal", "principal",
+                                                                  "distortion"])
+    sd = np.sqrt(np.diag(res.camera_covariance))
+    assert np.all(np.abs(np.array(res.camera.params) - cam.params) <= 3 * sd + 1e-12)
+    err = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert err @ np.linalg.solve(res.covariance, err) < 22.5  # chi-square 6 dof, 99.9 %
+    assert np.trace(res.covariance) > np.trace(fixed.covariance)
+    assert res.refined_parameters == ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
+    unknown = dict(data, points={**data["points"], "U": None})
+    with pytest.raises(InputError, match="unknown in the base frame"):
+        calibrate(parse_observations(unknown), refine_intrinsics=["focal"])

@@ -185,6 +185,21 @@ def test_detect_cli_chessboard(tmp_path):
     assert main(["detect", str(tmp_path), "--camera", str(tmp_path / "cam.json"),
                  "--chessboard", "7by6", "-o", str(tmp_path / "o2.json")]) == 2
     assert not (tmp_path / "o2.json").exists()
+    # no intrinsics: Zhang's method on the mirror views, then calibrate refines them
+    nocam = tmp_path / "obs_nocam.json"
+    assert main(["detect", str(tmp_path), "--chessboard", f"{cols}x{rows}", "--square",
+                 str(square), "-o", str(nocam)]) == 0
+    data = json.loads(nocam.read_text())
+    assert data["refine_intrinsics"] == ["focal", "principal", "distortion"]
+    f0 = data["camera"]["params"][0]
+    assert abs(f0 - CAM.params[0]) < 0.05 * CAM.params[0]  # Zhang's start
+    assert main(["calibrate", str(nocam), "-o", str(tmp_path / "res_nocam.json")]) == 0
+    res = json.loads((tmp_path / "res_nocam.json").read_text())
+    f = res["camera"]["params"][0]
+    assert abs(f - CAM.params[0]) < max(res["camera_sigma3"][0], 1e-9)  # inside 3-sigma
+    t = np.array(res["cam_from_base"]["translation"])
+    assert np.all(np.abs(t - sc.cam_from_base.translation())
+                  < np.array(res["sigma3"]["translation"]))
 
 
 def test_transform_points_helper_consistency():
