@@ -62,7 +62,8 @@ class IntrinsicsModel:
         return Camera(self.camera.model, self.camera.width, self.camera.height,
                       tuple(float(v) for v in self.params(theta)))
 
-    def _colmap(self, params: FloatArray) -> Any:
+    def colmap_camera(self, params: FloatArray) -> Any:
+        """A pycolmap camera of this model with the full ``params``."""
         import pycolmap
 
         return pycolmap.Camera(model=self.camera.model, width=self.camera.width,
@@ -79,7 +80,7 @@ class IntrinsicsProjector:
     def __init__(self, model: IntrinsicsModel, theta: FloatArray) -> None:
         self.model, self.theta = model, theta
         params = model.params(theta)
-        self.calibration = ColmapCalibration(model._colmap(params))
+        self.calibration = ColmapCalibration(model.colmap_camera(params))
         self.fx = self.calibration.fx()
         self.d_theta: FloatArray | None = None
 
@@ -94,8 +95,8 @@ class IntrinsicsProjector:
             plus, minus = params.copy(), params.copy()
             plus[i] += h
             minus[i] -= h
-            up = np.asarray(self.model._colmap(plus).img_from_cam(rays), dtype=float)
-            down = np.asarray(self.model._colmap(minus).img_from_cam(rays), dtype=float)
+            up = np.asarray(self.model.colmap_camera(plus).img_from_cam(rays), dtype=float)
+            down = np.asarray(self.model.colmap_camera(minus).img_from_cam(rays), dtype=float)
             D[:, :, k] = (up - down) / (2 * h)
         self.d_theta = D.reshape(xy.shape + (self.model.dim,))
         return uv.reshape(xy.shape), Dp.reshape(xy.shape + (2,))
