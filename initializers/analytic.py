@@ -321,7 +321,7 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
     U = len(images.index)
     fx, fy = obs.camera.focal_lengths
     focal = 0.5 * (fx + fy)
-    sigma_n = obs.pixel_sigma / focal
+    sigma_n = (obs.pixel_sigma or 1.0) / focal  # "auto": any scale (the fusion is scale-free)
 
     boot = _random_triplets(U, bootstrap_triplets, rng)
     sol = _solve_combinations(images, boot, None)

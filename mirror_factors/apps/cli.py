@@ -20,6 +20,8 @@ from mirror_factors.errors import InputError, OutputExistsError
 from mirror_factors.io.jsonio import read_json
 from mirror_factors.io.output import check_output, write_json_atomic
 
+EXIT_SUSPECT = 3  # the result is written, but the self-check calls it suspect
+
 
 def _version() -> str:
     from mirror_factors import __version__
@@ -43,7 +45,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     write_json_atomic(out, result_dict(result, obs), force=args.force)
     print(summary(result, obs, init_only=args.init_only))
     print(f"result written to {out}")
-    return 0
+    return EXIT_SUSPECT if result.quality is not None and result.quality.verdict != "good" \
+        else 0
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -118,7 +121,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         text += ["", f"== {n} points per image ==", summary(result, obs)]
     (root / "summary.txt").write_text("\n".join(text) + "\n")
     print("\n".join(text))
-    print(f"\nresults written to {root}/")
+    print(f"\nresults written to {root}/ (the demo exits 0 whatever the verdicts)")
     return 0
 
 

@@ -135,8 +135,12 @@ def simulate(
     cam_from_base: gtsam.Pose3 | None = None,
     n_unknown: int = 0,
     max_tries: int = 200,
+    tilt_axes: str = "xy",
 ) -> Scenario:
     """Draw one data set. ``points_in_base`` (P, 3) defaults to the paper's triangle.
+
+    ``tilt_axes``: the camera axes the mirror is rotated about, ``"xy"`` (the paper's), or
+    ``"x"`` / ``"y"`` alone (normals in one plane: a weak attitude about that axis).
 
     ``n_unknown`` more body points ``U1..`` are drawn within 20 cm of the known points'
     centroid (uniform in a ball of 0.2 m radius) and written as null.
@@ -165,7 +169,9 @@ def simulate(
     observations: list[dict[str, NDArray[np.float64]]] = []
     for _ in range(n_images):
         for _try in range(max_tries):
-            n = mirror_normal(rng.uniform(-theta, theta), rng.uniform(-theta, theta))
+            alpha, beta = rng.uniform(-theta, theta), rng.uniform(-theta, theta)
+            n = mirror_normal(alpha if "x" in tilt_axes else 0.0,
+                              beta if "y" in tilt_axes else 0.0)
             d = mirror_distance * rng.uniform(0.9, 1.1)
             if np.any(p_cam @ n >= d):  # a point behind the mirror
                 continue

@@ -61,7 +61,7 @@ def _other_pair_fits(problem: Problem, values: gtsam.Values, j: int) -> bool:
         if fit is None:
             return True
         r = _gaussian_mirror(problem, values, j, rows, plane_from_normal_distance(*fit))
-        if float(np.sum(r**2)) <= CHI2_1DOF_999 * obs.pixel_sigma**2:
+        if float(np.sum(r**2)) <= CHI2_1DOF_999 * problem.pixel_sigma**2:
             return True
     return False
 
@@ -96,12 +96,12 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
     mirror here too. Returns the number of mirrors changed or added.
     """
     obs = problem.obs
-    threshold = math.sqrt(CHI2_2DOF_999) * obs.pixel_sigma
+    threshold = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
     residuals = image_residuals(problem, values)
     changed = 0
     pose = values.atPose3(X(0))
     focal = 0.5 * sum(problem.camera.focal_lengths)
-    scale = focal / obs.pixel_sigma
+    scale = focal / problem.pixel_sigma
     if kernel is None:
         def cost(r):
             return float(np.sum(np.where(np.isfinite(r), (scale * r) ** 2, 1e30)))
@@ -114,8 +114,8 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
         rows = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
         if len(rows) < 2:
             continue
-        if not problem.used[j] and len(rows) >= 3:
-            continue  # the initializer had a reason (collinear, no solution)
+        if j in problem.excluded or (not problem.used[j] and len(rows) >= 3):
+            continue  # the initializer had a reason (collinear, no solution, a repeat)
         if problem.used[j] and not np.any(~(residuals[j] <= threshold) & problem.active[j]):
             continue
         pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
@@ -141,7 +141,7 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
 
 def reject_outliers(problem: Problem, values: gtsam.Values) -> list[tuple[str, str]]:
     """Deactivate observations whose whitened squared residual fails the chi-square test."""
-    threshold = CHI2_2DOF_999 * problem.obs.pixel_sigma**2
+    threshold = CHI2_2DOF_999 * problem.pixel_sigma**2
     outliers = []
     for j, r in enumerate(image_residuals(problem, values)):
         img = problem.obs.images[j]
@@ -190,7 +190,7 @@ def reinstate(problem: Problem, values: gtsam.Values,
     none: they are active again. Returns the outliers that remain.
     """
     obs = problem.obs
-    threshold = math.sqrt(CHI2_2DOF_999) * obs.pixel_sigma
+    threshold = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
     flagged: dict[str, set[str]] = {}
     for name, pid in outliers:
         flagged.setdefault(name, set()).add(pid)
@@ -210,3 +210,20 @@ def reinstate(problem: Problem, values: gtsam.Values,
                     problem.active[j][i] = True
                     back.add((img.name, pid))
     return [o for o in outliers if o not in back]
+
+
+RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))  # median of |r| / sigma, 2-d Gaussian
+
+
+def robust_sigma(problem: Problem, values: gtsam.Values) -> float | None:
+    """Per-axis pixel sigma from the median residual norm of the active observations
+    (robust to up to half of them being outliers), corrected for the degrees of freedom the
+    fit takes; None with fewer than 10 residuals or none left to spare."""
+    residuals = image_residuals(problem, values)
+    norms = np.concatenate([r[a & np.isfinite(r)] for j, (r, a) in
+                            enumerate(zip(residuals, problem.active, strict=True))
+                            if problem.used[j]])
+    dof = 2 * len(norms) - values.dim()
+    if len(norms) < 10 or dof <= 0:
+        return None
+    return float(np.median(norms) / RAYLEIGH_MEDIAN * math.sqrt(2 * len(norms) / dof))

@@ -13,6 +13,7 @@ frame. Pixels are raw (distorted) image coordinates. Every error names where it 
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -42,7 +43,7 @@ class ObservationSet:
 
     camera: Camera
     points_in_base: dict[str, NDArray[np.float64] | None]
-    pixel_sigma: float
+    pixel_sigma: float | None  # per-axis pixel noise; None: "auto", estimated from residuals
     images: list[ImageObservations]
     refine_intrinsics: tuple[str, ...] = ()
 
@@ -73,8 +74,11 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
     camera = Camera.from_dict(data["camera"], where=f"{source}: camera")
     points = parse_points(data["points"], f"{source}: points")
     sigma = data.get("pixel_sigma", 1.0)
-    if not is_number(sigma) or sigma <= 0:
-        raise InputError(f"{source}: pixel_sigma must be a positive number, got {sigma!r}")
+    if sigma == "auto":
+        sigma = None
+    elif not is_number(sigma) or not 1e-6 <= sigma <= 1e4:
+        raise InputError(f"{source}: pixel_sigma must be \"auto\" or a number of pixels in "
+                         f"[1e-6, 1e4], got {json.dumps(sigma)[:40]}")
     if not isinstance(data["images"], list):
         raise InputError(f"{source}: images: expected a list")
     images: list[ImageObservations] = []
@@ -108,7 +112,8 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
                                              for g in refine)):
         raise InputError(f"{source}: refine_intrinsics: expected a list of focal, principal, "
                          "distortion")
-    return ObservationSet(camera, points, float(sigma), images, tuple(refine))
+    return ObservationSet(camera, points, None if sigma is None else float(sigma), images,
+                          tuple(refine))
 
 
 def load_observations(path: str | Path) -> ObservationSet:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gtsam
@@ -31,16 +31,28 @@ from initializers import analytic_solution
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.calibration.problem import Problem, build_graph, image_residuals, restrict
+from mirror_factors.calibration.quality import (
+    MAX_AUTO_SIGMA_PX,
+    MAX_DROPPED_FRACTION,
+    MAX_OUTLIER_FRACTION,
+    MIN_IMAGES,
+    Quality,
+    chi2_upper,
+    weak_directions,
+)
 from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
+from mirror_factors.calibration.repeats import repeated_images
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.cameras import Camera
-from mirror_factors.core.geometry import tangent_to_camera_frame
+from mirror_factors.core.geometry import normal_distance_from_plane, tangent_to_camera_frame
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
 from mirror_factors.errors import DegenerateGeometryError, InputError
 
 FloatArray = NDArray[np.float64]
 ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
+SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the residuals' estimate is replaced
+AUTO_REPEAT_SIGMA = 0.5  # px: the repeat test's sigma where the file says "auto"
 
 
 @dataclass
@@ -62,6 +74,9 @@ class CalibrationResult:
     camera: Camera | None = None  # refined intrinsics (``refine_intrinsics``), else None
     camera_covariance: FloatArray | None = None  # (P, P) over the COLMAP params, 0 if fixed
     refined_parameters: list[str] = field(default_factory=list)
+    quality: Quality | None = None  # the verdict (None for the analytical solution only)
+    pixel_sigma_used: float = float("nan")  # the sigma of the outlier test and covariance
+    pixel_sigma_robust: float | None = None  # the residuals' robust estimate
 
 
 def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -119,6 +134,55 @@ def _update_camera(problem: Problem, values: gtsam.Values) -> None:
                                       "the views do not determine them") from None
 
 
+def _analytic_without_repeats(obs: ObservationSet, repeats: dict[int, int], seed: int):
+    """The analytical solution on the images that do not repeat an earlier mirror pose,
+    mirrors mapped back to every input image (None for the repeats)."""
+    if not repeats:
+        return analytic_solution(obs, seed=seed)
+    keep = [j for j in range(len(obs.images)) if j not in repeats]
+    init = analytic_solution(replace(obs, images=[obs.images[j] for j in keep]), seed=seed)
+    mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
+    for k, j in enumerate(keep):
+        mirrors[j] = init.mirrors[k]
+    return replace(init, mirrors=mirrors)
+
+
+def _robust_stage(problem: Problem, values: gtsam.Values, kernel: Any,
+                  stated: float | None, notes: _SigmaNotes) -> tuple[gtsam.Values, int]:
+    """Robust LM; the pixel sigma settled from the residuals where it is "auto" or where
+    the stated one is far too small; then the mirrors of suspicious images refitted."""
+    iterations = 0
+    for _ in range(8):  # from a sigma far too small the estimate grows over a few rounds
+        robust_graph = BatchedGraph(build_graph(problem, kernel, values))
+        step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph)
+        values, iterations = step.values, iterations + step.iterations
+        _update_camera(problem, values)
+        estimate = _robust.robust_sigma(problem, values)
+        notes.robust = estimate
+        if estimate is None:
+            break
+        if stated is not None and estimate <= SIGMA_UNDERSTATED * stated:
+            break  # the stated sigma is plausible: keep it
+        if abs(estimate / problem.pixel_sigma - 1.0) < 0.1:
+            break
+        problem.pixel_sigma = estimate
+        notes.replaced = stated is not None
+    used_before = sum(problem.used)
+    if _robust.refit_mirrors(problem, values, kernel):
+        if sum(problem.used) != used_before:  # images given a mirror: their factors
+            robust_graph = BatchedGraph(build_graph(problem, kernel, values))
+        step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph)
+        values, iterations = step.values, iterations + step.iterations
+        _update_camera(problem, values)
+    return values, iterations
+
+
+@dataclass
+class _SigmaNotes:
+    robust: float | None = None  # the residuals' robust estimate (px)
+    replaced: bool = False  # the stated sigma was replaced by the estimate
+
+
 def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
               init_only: bool = False, refine_intrinsics: Sequence[str] | None = None
               ) -> CalibrationResult:
@@ -131,6 +195,12 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     ``distortion``) estimated jointly, from the observation file's values (None: the file's
     own ``refine_intrinsics``, usually none); the result then holds the refined camera and
     its covariance, and the extrinsic covariance includes the intrinsic uncertainty.
+
+    The pixel sigma is the file's, or estimated from the residuals where it says "auto"
+    (robustly after the robust stage, then the a posteriori one for the covariance); a stated
+    sigma well below the residuals' is replaced by their estimate, with a warning. Images
+    that repeat an earlier mirror pose are counted once. Every result carries a verdict
+    (:mod:`~mirror_factors.calibration.quality`).
     """
     if refine_intrinsics is None:
         refine_intrinsics = obs.refine_intrinsics
@@ -142,11 +212,17 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         raise InputError("refining the intrinsics with points unknown in the base frame is not "
                          "supported: give their positions, or refine without them")
     start = time.perf_counter()
-    init = analytic_solution(obs, seed=seed)
+    stated = obs.pixel_sigma
+    repeats = repeated_images(obs, stated if stated is not None else AUTO_REPEAT_SIGMA)
+    init = _analytic_without_repeats(obs, repeats, seed)
     t_init = time.perf_counter() - start
     problem = Problem.of(obs, used=[m is not None for m in init.mirrors])
+    problem.excluded = set(repeats)
     for j, img in enumerate(obs.images):
-        if init.mirrors[j] is None:
+        if j in repeats:
+            first = obs.images[repeats[j]].name
+            problem.not_used[j] = f"repeats the mirror pose of image '{first}'"
+        elif init.mirrors[j] is None:
             problem.not_used[j] = init.diagnostics["rejected"].get(
                 img.name, "rejected by the initializer")
     values = gtsam.Values()
@@ -161,21 +237,11 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         values.insert(K(0), model.initial())
     iterations = 0
     outliers: list[tuple[str, str]] = []
+    notes = _SigmaNotes()
     if not init_only:
         kernel = _robust.robust_kernel(robust)
         if kernel is not None:
-            robust_graph = BatchedGraph(build_graph(problem, kernel, values))
-            step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph)
-            values, iterations = step.values, step.iterations
-            _update_camera(problem, values)
-            used_before = sum(problem.used)
-            if _robust.refit_mirrors(problem, values, kernel):
-                if sum(problem.used) != used_before:  # images given a mirror: their factors
-                    robust_graph = BatchedGraph(build_graph(problem, kernel, values))
-                step = optimize(robust_graph.graph, values, relative_tol=1e-4,
-                                batched=robust_graph)
-                values, iterations = step.values, iterations + step.iterations
-                _update_camera(problem, values)
+            values, iterations = _robust_stage(problem, values, kernel, stated, notes)
             outliers = _robust.reinstate(problem, values,
                                          _robust.reject_outliers(problem, values))
             _robust.drop_weak_images(problem, values, warnings, outliers)
@@ -187,28 +253,32 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         _update_camera(problem, values)
     warnings = (list(init.warnings)
                 + [f"image '{obs.images[j].name}' not used: {reason}"
-                   for j, reason in sorted(problem.not_used.items())]
+                   for j, reason in sorted(problem.not_used.items()) if j not in repeats]
                 + warnings)
+    if repeats:
+        warnings.append(f"{len(repeats)} image(s) repeat an earlier mirror pose (still "
+                        "frames or copies) and are counted once")
     sigma_hat = float("nan")
-    if not init_only:
+    dof = problem.measurement_count() - values.dim()
+    if not init_only and dof > 0:
         # a posteriori pixel sigma: chi-square of the MLE over its degrees of freedom
-        dof = problem.measurement_count() - values.dim()
-        if dof > 0:
-            chi2 = 2.0 * step.error
-            sigma_hat = obs.pixel_sigma * float(np.sqrt(chi2 / dof))
-            ratio = sigma_hat / obs.pixel_sigma
-            if not 0.5 <= ratio <= 2.0:
-                warnings.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, "
-                                f"not the stated {obs.pixel_sigma:g} px: the covariance "
-                                f"scales with it")
+        sigma_hat = problem.pixel_sigma * float(np.sqrt(2.0 * step.error / dof))
+        if stated is None:  # "auto": the covariance at the a posteriori sigma
+            problem.pixel_sigma = sigma_hat
+            graph = build_graph(problem, None, values)
+            batched = BatchedGraph(graph)
+        elif notes.replaced:
+            warnings.append(f"the stated pixel sigma {stated:g} px is well below the "
+                            f"residuals' {notes.robust:.3g} px: the outlier test and the "
+                            f"covariance use {problem.pixel_sigma:.3g} px")
+        elif sigma_hat < 0.5 * stated:
+            warnings.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, below "
+                            f"the stated {stated:g} px: the covariance is conservative")
     residuals = image_residuals(problem, values)
     flat = np.concatenate([r[np.isfinite(r) & a] for r, a in zip(residuals, problem.active,
                                                                   strict=True)])
     rms = float(np.sqrt(np.mean(flat**2))) if flat.size else float("nan")
     mean = float(np.mean(flat)) if flat.size else float("nan")
-    if np.isfinite(rms) and rms > 3.0 * obs.pixel_sigma:
-        warnings.append(f"large residuals: reprojection RMS {rms:.2f} px is over 3x the stated "
-                        f"pixel_sigma {obs.pixel_sigma:g}")
     covariance, points = None, {}
     camera_covariance = None
     pose = values.atPose3(X(0))
@@ -241,6 +311,12 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         if weak:
             warnings.append("the views barely determine the intrinsics " + ", ".join(weak)
                             + ": tilt the mirror more, use more poses or points, or fix them")
+    quality = None
+    if not init_only:
+        quality = _assess(problem, values, covariance, sigma_hat, dof, stated, notes,
+                          outliers, repeats, flat.size)
+        if model is None:
+            _focal_check(problem, values, quality)
     return CalibrationResult(
         cam_from_base=pose, covariance=covariance, initial=init.cam_from_base,
         mirrors=mirrors, used=list(problem.used), points=points, outliers=outliers,
@@ -253,4 +329,79 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
                                      if k != "per_image_residual_px"}},
         camera=problem.camera if model is not None and not init_only else None,
         camera_covariance=camera_covariance,
-        refined_parameters=list(model.names) if model is not None and not init_only else [])
+        refined_parameters=list(model.names) if model is not None and not init_only else [],
+        quality=quality, pixel_sigma_used=problem.pixel_sigma,
+        pixel_sigma_robust=notes.robust)
+
+
+def _focal_check(problem: Problem, values: gtsam.Values, quality: Quality) -> None:
+    """Do the data agree with the given focal length? One Gauss-Newton step with the focal
+    length(s) free from the solution: the Wald statistic of the step against its marginal
+    covariance, tested at the 1e-4 tail of chi-square with as many dof."""
+    if problem.unknown_index:  # free intrinsics are not combined with unknown points
+        return
+    model = IntrinsicsModel(problem.camera, ("focal",))
+    problem.intrinsics = model
+    try:
+        trial = gtsam.Values(values)
+        trial.insert(K(0), model.initial())
+        linear = BatchedGraph(build_graph(problem, None, trial)).linearize(trial)
+        step = linear.optimize().at(K(0))
+        cov = gtsam.Marginals(linear, trial).marginalCovariance(K(0))
+        wald = float(step @ np.linalg.solve(cov, step))
+    except (RuntimeError, np.linalg.LinAlgError):
+        return  # the focal length is not determined by these data: nothing to test
+    finally:
+        problem.intrinsics = None
+    if wald > chi2_upper(model.dim):
+        want = ", ".join(f"{n} {v:.5g} +- {3 * s:.2g}" for n, v, s in zip(
+            model.names, model.initial() + step, np.sqrt(np.diag(cov)), strict=True))
+        given = ", ".join(f"{v:.5g}" for v in model.initial())
+        quality.suspect(f"the given intrinsics do not fit these images: the data want the "
+                        f"focal length {given} px at {want} (3-sigma; Wald {wald:.0f} above "
+                        f"{chi2_upper(model.dim):.0f}); wrong intrinsics or a missing "
+                        "distortion term bias the extrinsic: refine them (refine_intrinsics, "
+                        "with a model that has distortion)")
+
+
+def _assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None,
+            sigma_hat: float, dof: int, stated: float | None, notes: _SigmaNotes,
+            outliers: list[tuple[str, str]], repeats: dict[int, int], inliers: int
+            ) -> Quality:
+    """The verdict (:mod:`~mirror_factors.calibration.quality`) on a finished calibration."""
+    q = Quality()
+    obs = problem.obs
+    if stated is not None and not notes.replaced and dof > 0 and np.isfinite(sigma_hat):
+        chi2 = dof * (sigma_hat / problem.pixel_sigma) ** 2
+        if chi2 > chi2_upper(dof):
+            q.suspect(f"the residuals ({sigma_hat:.3g} px a posteriori) do not fit the pixel "
+                      f"sigma {problem.pixel_sigma:g} px (chi-square {chi2:.0f} over {dof} "
+                      f"dof, above its 1e-4 tail {chi2_upper(dof):.0f}): mislabelled points, "
+                      "wrong intrinsics or an understated sigma")
+    if notes.replaced:
+        q.suspect(f"the stated pixel sigma {stated:g} px is well below the residuals' "
+                  f"{notes.robust:.3g} px (replaced by it)")
+    if stated is None and np.isfinite(sigma_hat) and sigma_hat > MAX_AUTO_SIGMA_PX:
+        q.suspect(f"the residuals need a pixel sigma of {sigma_hat:.3g} px, more than any "
+                  f"point detector's error ({MAX_AUTO_SIGMA_PX:g} px): mislabelled points or "
+                  "wrong intrinsics")
+    total = sum(len(img.point_ids) for j, img in enumerate(obs.images) if j not in repeats)
+    if total and len(outliers) > MAX_OUTLIER_FRACTION * total:
+        q.suspect(f"{len(outliers)} of {total} observations are outliers (over "
+                  f"{100 * MAX_OUTLIER_FRACTION:.0f} %)")
+    images = len(obs.images) - len(repeats)
+    left_out = images - sum(problem.used)
+    if images and left_out > MAX_DROPPED_FRACTION * images:
+        q.suspect(f"{left_out} of {images} images were left out (over "
+                  f"{100 * MAX_DROPPED_FRACTION:.0f} %)")
+    if sum(problem.used) < MIN_IMAGES:
+        q.suspect(f"only {sum(problem.used)} usable mirror poses: the problem is too "
+                  "nonlinear for the covariance to hold (use 10 or more)")
+    if covariance is not None:
+        used = [j for j in range(len(obs.images)) if problem.used[j]]
+        planes = [normal_distance_from_plane(values.atOrientedPlane3(M(j))) for j in used]
+        known = np.array([p for p in obs.points_in_base.values() if p is not None])
+        q.weak = weak_directions(covariance, values.atPose3(X(0)),
+                                 np.array([n for n, _ in planes]),
+                                 np.array([d for _, d in planes]), known)
+    return q

@@ -45,14 +45,19 @@ class Problem:
     unknown_index: dict[str, int]
     not_used: dict[int, str] = field(default_factory=dict)
     intrinsics: IntrinsicsModel | None = None
+    pixel_sigma: float = 1.0  # the per-axis pixel sigma in use (stated, or estimated)
+    excluded: set[int] = field(default_factory=set)  # images never to use (repeats)
 
     @classmethod
-    def of(cls, obs: ObservationSet, used: list[bool] | None = None) -> Problem:
-        """Every observation active; every image used unless ``used`` says otherwise."""
+    def of(cls, obs: ObservationSet, used: list[bool] | None = None,
+           pixel_sigma: float | None = None) -> Problem:
+        """Every observation active; every image used unless ``used`` says otherwise; the
+        pixel sigma stated in ``obs`` unless ``pixel_sigma`` is given (1 px for "auto")."""
+        sigma = pixel_sigma if pixel_sigma is not None else (obs.pixel_sigma or 1.0)
         return cls(obs, obs.camera, obs.camera.calibration(),
                    [np.ones(len(img.point_ids), dtype=bool) for img in obs.images],
                    [True] * len(obs.images) if used is None else list(used),
-                   {pid: i for i, pid in enumerate(obs.unknown_ids)})
+                   {pid: i for i, pid in enumerate(obs.unknown_ids)}, pixel_sigma=sigma)
 
     def set_camera(self, camera: Camera) -> None:
         """Use ``camera`` (refined intrinsics) from now on."""
@@ -82,7 +87,7 @@ def build_graph(problem: Problem, kernel: Kernel | VectorKernel | None,
     """
     obs = problem.obs
     graph = gtsam.NonlinearFactorGraph()
-    noise = gtsam.noiseModel.Isotropic.Sigma(2, obs.pixel_sigma)
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, problem.pixel_sigma)
     for j, img in enumerate(obs.images):
         if not problem.used[j]:
             continue

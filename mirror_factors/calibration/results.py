@@ -66,7 +66,12 @@ def versions() -> dict[str, str]:
     return {"mirror_calib": __version__, "gtsam": version("gtsam")}
 def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any]:
     cov = result.covariance
-    out: dict[str, Any] = {"cam_from_base": pose_entry(result.cam_from_base)}
+    out: dict[str, Any] = {}
+    q = result.quality
+    out["quality"] = "initial_only" if q is None else q.verdict
+    out["quality_reasons"] = [] if q is None else list(q.reasons)
+    out["weak_directions"] = [] if q is None else list(q.weak)
+    out["cam_from_base"] = pose_entry(result.cam_from_base)
     if cov is not None:
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         out["covariance"] = cov.tolist()
@@ -91,7 +96,9 @@ def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any
     out["warnings"] = list(result.warnings)
     out["reprojection_rms_px"] = result.reprojection_rms_px
     out["reprojection_mean_px"] = result.reprojection_mean_px
-    out["pixel_sigma"] = obs.pixel_sigma
+    out["pixel_sigma"] = "auto" if obs.pixel_sigma is None else obs.pixel_sigma
+    out["pixel_sigma_used"] = result.pixel_sigma_used
+    out["pixel_sigma_robust"] = result.pixel_sigma_robust
     out["pixel_sigma_estimated"] = result.pixel_sigma_estimated
     out["iterations"] = result.iterations
     out["seconds"] = result.seconds
@@ -107,7 +114,13 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
     pose = result.cam_from_base
     q = pose.rotation().toQuaternion()
     t = pose.translation()
-    lines = [
+    verdict = result.quality
+    lines = []
+    if verdict is not None:
+        lines.append(f"quality: {verdict.verdict.upper()}" + (
+            "" if verdict.verdict == "good" else " - do not use without checking:"))
+        lines += [f"  - {r}" for r in verdict.reasons]
+    lines += [
         "cam_from_base (p_C = R p_B + t)" + ("  [analytical only]" if init_only else ""),
         f"  translation      [{t[0]: .6g}, {t[1]: .6g}, {t[2]: .6g}]",
         f"  quaternion xyzw  [{q.x(): .6f}, {q.y(): .6f}, {q.z(): .6f}, {q.w(): .6f}]",
@@ -133,5 +146,7 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
                  f"{result.iterations}, {result.seconds:.2f} s")
     for pid, (p, _) in result.points.items():
         lines.append(f"point {pid} reconstructed at [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
+    if verdict is not None:
+        lines.extend(verdict.weak)
     lines.extend(f"warning: {w}" for w in result.warnings)
     return "\n".join(lines)

@@ -29,7 +29,9 @@ def test_point_seen_once_or_from_one_virtual_camera_is_not_made_up():
     assert "U1" not in res.points and "U2" not in res.points
     text = " ".join(res.warnings)
     assert "'U1' not reconstructed: seen in 1 usable image(s)" in text
-    assert "'U2' not reconstructed" in text and "virtual camera centre" in text
+    # the copied image repeats a mirror pose: counted once, so U2 has a single view
+    assert "'U2' not reconstructed: seen in 1 usable image(s)" in text
+    assert "1 image(s) repeat an earlier mirror pose" in text
 
 
 def test_triangulate_two_rays():

@@ -1,0 +1,95 @@
+"""The verdict on every fit: good on clean data, suspect where the data do not support it."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mirror_factors import calibrate, parse_observations, pose_error
+from mirror_factors.apps.cli import main
+from mirror_factors.apps.simulation import simulate
+from mirror_factors.calibration.quality import axis_name, chi2_upper
+
+
+def test_chi2_upper_matches_known_quantiles():
+    # chi-square 1e-4 upper quantiles (scipy.stats.chi2.isf)
+    for dof, q in ((2, 18.4207), (4, 23.5127), (6, 27.8563), (10, 35.5640), (101, 162.5803),
+                   (100, 161.3187), (1000, 1174.9335)):
+        assert abs(chi2_upper(dof) - q) < 1e-3 * q, dof
+
+
+def test_clean_data_is_good():
+    sc = simulate(np.random.default_rng(3), n_images=30)
+    res = calibrate(parse_observations(sc.observation_dict()))
+    assert res.quality.verdict == "good", res.quality.reasons
+
+
+def test_rotated_labels_are_suspect():
+    sc = simulate(np.random.default_rng(1), n_images=20)
+    data = sc.observation_dict()
+    for img in data["images"]:
+        o = img["observations"]
+        img["observations"] = {"P1": o["P2"], "P2": o["P3"], "P3": o["P1"]}
+    res = calibrate(parse_observations(data))
+    assert res.quality.verdict == "suspect"
+
+
+@pytest.mark.parametrize("stated", [0.1, 0.01])
+def test_understated_sigma_is_replaced_and_the_covariance_stays_honest(stated):
+    sc = simulate(np.random.default_rng(2), n_images=20)
+    data = sc.observation_dict()
+    data["pixel_sigma"] = stated
+    res = calibrate(parse_observations(data))
+    assert res.quality.verdict == "suspect"
+    assert 0.7 < res.pixel_sigma_used < 1.4  # the residuals' estimate of the true 1 px
+    assert len(res.outliers) <= 2 and all(res.used)
+    err = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert err @ np.linalg.solve(res.covariance, err) < 22.5  # chi-square 6 dof, 99.9 %
+
+
+def test_auto_sigma_estimates_the_noise():
+    sc = simulate(np.random.default_rng(5), n_images=60, pixel_sigma=2.0)
+    data = sc.observation_dict()
+    data["pixel_sigma"] = "auto"
+    res = calibrate(parse_observations(data))
+    assert res.quality.verdict == "good"
+    assert 1.6 < res.pixel_sigma_estimated < 2.4 and 1.6 < res.pixel_sigma_used < 2.4
+
+
+def test_repeated_mirror_poses_count_once():
+    sc = simulate(np.random.default_rng(6), n_images=6)
+    data = sc.observation_dict()
+    once = calibrate(parse_observations(data))
+    data["images"] = [dict(img, name=f"{img['name']}_{k}") for img in data["images"]
+                      for k in range(10)]
+    many = calibrate(parse_observations(data))
+    np.testing.assert_allclose(many.covariance, once.covariance, rtol=1e-6)
+    assert sum(many.used) == 6 and any("repeat an earlier mirror pose" in w
+                                       for w in many.warnings)
+
+
+def test_coplanar_normals_name_the_weak_axis():
+    """Every mirror rotated about the camera x axis only: the attitude about x is weak."""
+    sc = simulate(np.random.default_rng(7), n_images=50, tilt_axes="x")
+    res = calibrate(parse_observations(sc.observation_dict()))
+    text = " ".join(res.quality.weak)
+    assert "attitude about the camera x (right) axis" in text, res.quality.weak
+    assert "tilted" in text
+
+
+def test_axis_names():
+    assert axis_name(np.array([0.99, 0.1, 0.0])) == "the camera x (right) axis"
+    assert axis_name(np.array([0.6, 0.6, 0.5])).startswith("[")
+
+
+def test_cli_exit_3_for_a_suspect_fit_with_the_result_written(tmp_path):
+    sc = simulate(np.random.default_rng(1), n_images=20)
+    data = sc.observation_dict()
+    for img in data["images"]:
+        o = img["observations"]
+        img["observations"] = {"P1": o["P2"], "P2": o["P3"], "P3": o["P1"]}
+    obs = tmp_path / "obs.json"
+    obs.write_text(json.dumps(data))
+    assert main(["calibrate", str(obs), "-o", str(tmp_path / "r.json")]) == 3
+    r = json.loads((tmp_path / "r.json").read_text())
+    assert r["quality"] == "suspect" and r["quality_reasons"]
