@@ -11,16 +11,37 @@ are never replaced without ``--force``.
 from __future__ import annotations
 
 import argparse
+import os
+import re
+import signal
 import sys
+import warnings
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mirror_factors.errors import InputError, OutputExistsError
 from mirror_factors.io.jsonio import read_json
-from mirror_factors.io.output import check_output, write_json_atomic
+from mirror_factors.io.output import check_output, write_json_atomic, write_text_atomic
 
 EXIT_SUSPECT = 3  # the result is written, but the self-check calls it suspect
+
+
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
+
+
+def printable(text: str, lines: bool = True) -> str:
+    """``text`` with control characters (terminal escapes) shown as ``\\xNN``; newlines
+    too unless ``lines``."""
+    text = _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", text)
+    return text if lines else text.replace("\n", "\\n").replace("\t", "\\t")
+
+
+def _say(*parts: object, file: Any = None) -> None:
+    text = " ".join(str(p) for p in parts)
+    one_line = text.startswith("error: ")
+    print(printable(text, lines=not one_line), file=file or sys.stdout, flush=True)
 
 
 def _version() -> str:
@@ -43,8 +64,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only,
                        refine_intrinsics=groups)
     write_json_atomic(out, result_dict(result, obs), force=args.force)
-    print(summary(result, obs, init_only=args.init_only))
-    print(f"result written to {out}")
+    _say(summary(result, obs, init_only=args.init_only))
+    _say(f"result written to {out}")
     return EXIT_SUSPECT if result.quality is not None and result.quality.verdict != "good" \
         else 0
 
@@ -71,6 +92,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise InputError(f"--outliers must be a fraction in [0, 0.5), got {args.outliers}")
     if not (0 <= args.extra_points <= 1000):
         raise InputError(f"--extra-points must be between 0 and 1000, got {args.extra_points}")
+    if Path(args.output).resolve() == Path(args.truth).resolve():
+        raise InputError("-o and --truth name the same file")
     for path in (args.output, args.truth):
         check_output(path, args.force)
     camera = STRONG_DISTORTION_CAMERA if args.distortion else DEFAULT_CAMERA
@@ -91,7 +114,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         raise InputError(str(e)) from None
     write_json_atomic(args.truth, scenario.truth_dict(), force=args.force)
     write_json_atomic(args.output, scenario.observation_dict(), force=args.force)
-    print(f"{args.images} images of {len(scenario.points_in_base)} points written to "
+    _say(f"{args.images} images of {len(scenario.points_in_base)} points written to "
           f"{args.output}; ground truth in {args.truth}")
     return 0
 
@@ -107,9 +130,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
              "result_3.json", "summary.txt")
     if root.exists() and not root.is_dir():
         raise InputError(f"{root} exists and is not a directory")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"{root}: cannot create ({e.strerror})") from None
     for n in names:
         check_output(root / n, args.force)
-    root.mkdir(parents=True, exist_ok=True)
     text = ["Takahashi, Nobuhara, Matsuyama (CVPR 2012): chessboard through a mirror, "
             "5 mirror poses, units mm"]
     for n in (70, 3):
@@ -119,10 +145,32 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         write_json_atomic(root / f"observations_{n}.json", data, force=True)
         write_json_atomic(root / f"result_{n}.json", result_dict(result, obs), force=True)
         text += ["", f"== {n} points per image ==", summary(result, obs)]
-    (root / "summary.txt").write_text("\n".join(text) + "\n")
-    print("\n".join(text))
-    print(f"\nresults written to {root}/ (the demo exits 0 whatever the verdicts)")
+    write_text_atomic(root / "summary.txt", "\n".join(text) + "\n", force=True)
+    _say("\n".join(text))
+    _say(f"\nresults written to {root}/ (the demo exits 0 whatever the verdicts)")
     return 0
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 0 <= value < 2**63:
+        raise argparse.ArgumentTypeError(f"must be between 0 and 2^63 - 1, got {value}")
+    return value
+
+
+def _sigma(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or pixels, got {text!r}") from None
+    if not 1e-6 <= value <= 1e4:
+        raise argparse.ArgumentTypeError(f"must be 'auto' or in [1e-6, 1e4] px, got {text}")
+    return value
 
 
 class _Parser(argparse.ArgumentParser):
@@ -151,8 +199,6 @@ def _cmd_detect(args: argparse.Namespace) -> int:
                args.fiducials is not None]
     if sum(targets) != 1:
         raise InputError("give exactly one target: --chessboard, --charuco or --fiducials")
-    if not (args.pixel_sigma > 0):
-        raise InputError(f"--pixel-sigma must be positive, got {args.pixel_sigma}")
     if not (args.square > 0 and np.isfinite(args.square)):
         raise InputError(f"--square must be a positive length, got {args.square}")
     if args.camera is None and args.fiducials is not None:
@@ -172,10 +218,11 @@ def _cmd_detect(args: argparse.Namespace) -> int:
             raise InputError("--charuco needs --marker (the marker side length)")
         target = CharucoTarget(cols, rows, args.square, args.marker, args.dictionary)
         found = detect.detect_charuco(frames.frames(paths), target, bar.update,
-                                      estimate_camera=camera is None)
+                                      estimate_camera=camera is None, camera=camera)
     else:
         fiducials = read_fiducials(args.fiducials)
-        found = detect.detect_fiducials(frames.frames(paths), fiducials, bar.update)
+        found = detect.detect_fiducials(frames.frames(paths), fiducials, bar.update,
+                                        camera=camera)
     bar.close()
     if not found.frames:
         raise InputError(f"no usable detection in any of the {total} frame(s)")
@@ -183,8 +230,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     data = detect.observation_dict(found, camera, args.pixel_sigma, folder)
     write_json_atomic(out, data, force=args.force)
     for w in found.warnings:
-        print(f"warning: {w}", file=sys.stderr)
-    print(f"{len(data['images'])} of {total} frame(s) detected ({found.method}); written to "
+        _say(f"warning: {w}", file=sys.stderr)
+    _say(f"{len(data['images'])} of {total} frame(s) detected ({found.method}); written to "
           f"{out}")
     return 0
 
@@ -213,7 +260,7 @@ def _cmd_pick(args: argparse.Namespace) -> int:
     data = {**data, "first_frame": first}
     data.pop("aruco", None)
     write_json_atomic(out, data, force=args.force)
-    print(f"{len(first)} point(s) clicked in {name}; written to {out} (track them with "
+    _say(f"{len(first)} point(s) clicked in {name}; written to {out} (track them with "
           f"detect ... --fiducials {out}, same inputs)")
     return 0
 
@@ -225,12 +272,18 @@ def _cmd_report(args: argparse.Namespace) -> int:
         from mirror_factors.apps.report import make_report
     except ImportError:  # pragma: no cover - matplotlib is a dependency; a broken install
         raise InputError("report needs matplotlib: pip install matplotlib") from None
+    from mirror_factors.apps.report import existing_outputs
+
     out = Path(args.output)
-    check_output(out / "report.md", args.force)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out} exists and is not a directory (-o takes a folder)")
+    clash = existing_outputs(out)
+    if clash and not args.force:
+        raise OutputExistsError(f"{clash[0]} exists")
     obs = load_observations(args.observations)
     written = make_report(Path(args.result), obs, Path(args.observations), out,
                           max_images=args.max_images)
-    print(f"report written to {out / 'report.md'} ({len(written)} files)")
+    _say(f"report written to {out / 'report.md'} ({len(written)} files)")
     return 0
 
 
@@ -251,10 +304,10 @@ def _cmd_study(args: argparse.Namespace) -> int:
     study = run_study(args.trials, sweeps, workers=args.workers or None, progress=bar.update)
     bar.close()
     written = write_study(study, out)
-    print((out / "study.md").read_text())
-    print("written: " + ", ".join(str(p) for p in written))
+    _say((out / "study.md").read_text())
+    _say("written: " + ", ".join(str(p) for p in written))
     if not any(p.suffix == ".png" for p in written):
-        print("no plots: matplotlib could not be imported")
+        _say("no plots: matplotlib could not be imported")
     return 0
 
 
@@ -279,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--init-only", action="store_true",
                    help="write the analytical solution only, no refinement")
     c.add_argument("--robust", choices=["auto", "huber", "cauchy", "none"], default="auto")
-    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--seed", type=_seed, default=0)
     c.add_argument("--refine-intrinsics", metavar="GROUPS", nargs="?",
                    const="focal,principal,distortion", default=None,
                    help="estimate these camera parameters jointly: a comma list of focal, "
@@ -300,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="known body points added within 20 cm of the triangle")
     s.add_argument("--unknown", type=int, default=0,
                    help="extra body points within 20 cm, written as null (to reconstruct)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=_seed, default=0)
     s.add_argument("--force", action="store_true")
     s.set_defaults(func=_cmd_simulate)
 
@@ -320,7 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary")
     de.add_argument("--first-square", choices=["black", "white"], default="black",
                     help="colour of the chessboard square between P1, P2, P(cols+1)")
-    de.add_argument("--pixel-sigma", type=float, default=0.5)
+    de.add_argument("--pixel-sigma", type=_sigma, default="auto",
+                    help="pixel noise written to the file: 'auto' (estimated by calibrate "
+                         "from the residuals) or pixels")
     de.add_argument("-o", "--output", required=True, metavar="OBS.json")
     de.add_argument("--force", action="store_true")
     de.set_defaults(func=_cmd_detect)
@@ -353,10 +408,27 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="calibrate the bundled real data set")
     d.add_argument("-o", "--output", default="mirror-calib-demo", metavar="DIR")
     d.add_argument("--robust", choices=["auto", "huber", "cauchy", "none"], default="auto")
-    d.add_argument("--seed", type=int, default=0)
+    d.add_argument("--seed", type=_seed, default=0)
     d.add_argument("--force", action="store_true")
     d.set_defaults(func=_cmd_demo)
     return p
+
+
+class _Terminated(BaseException):
+    """SIGTERM, turned into an exception so that temporary files are removed on the way."""
+
+
+def _on_sigterm(signum: int, frame: object) -> None:
+    raise _Terminated
+
+
+def _quiet_libraries() -> None:
+    """Keep OpenCV, FFmpeg, glog (pycolmap) and numpy from writing to the terminal."""
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    os.environ.setdefault("GLOG_minloglevel", "2")
+    warnings.simplefilter("ignore")
+    np.seterr(all="ignore")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -365,17 +437,40 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    _quiet_libraries()
+    import pycolmap  # noqa: F401  (glog installs a SIGTERM stack dumper on import: override it)
+
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         return int(args.func(args))
     except OutputExistsError as e:
-        print(f"error: {e}; pass --force to overwrite it", file=sys.stderr)
+        _say(f"error: {e}; pass --force to overwrite it", file=sys.stderr)
         return 2
     except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
+        _say(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("error: interrupted", file=sys.stderr)
+        _say("error: interrupted", file=sys.stderr)
         return 130
+    except _Terminated:
+        _say("error: terminated", file=sys.stderr)
+        return 143
+    except BrokenPipeError:  # the reader went away (| head): nothing more to say
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 141
+    except MemoryError:
+        _say("error: out of memory", file=sys.stderr)
+        return 1
+    except Exception as e:  # a bug: one line, the traceback on request
+        if os.environ.get("MIRROR_CALIB_DEBUG"):
+            raise
+        first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
+        _say(f"error: internal error ({type(e).__name__}: {first[:200]}); rerun with "
+             "MIRROR_CALIB_DEBUG=1 for the traceback and please report it", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

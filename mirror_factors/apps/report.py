@@ -5,6 +5,7 @@ Figures are PNG; ``report.md`` embeds them.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,13 +18,40 @@ from mirror_factors.core.geometry import plane_from_normal_distance
 from mirror_factors.core.projection import BatchProjector, reproject_images
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import read_json
+from mirror_factors.io.output import write_text_atomic
 
 
-def _pose_matrix(entry: dict[str, Any]) -> np.ndarray:
+def _pose_matrix(entry: Any, where: str = "cam_from_base") -> np.ndarray:
+    """The 4x4 matrix of a result file's pose entry, validated."""
+    if not isinstance(entry, dict):
+        raise InputError(f"{where}: expected an object with rotation and translation")
+    try:
+        R = np.asarray(entry["rotation"], dtype=float).reshape(3, 3)
+        t = np.asarray(entry["translation"], dtype=float).reshape(3)
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{where}: rotation must be 3x3 and translation 3 numbers") from None
+    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))
+            and np.allclose(R @ R.T, np.eye(3), atol=1e-6)):
+        raise InputError(f"{where}: not a finite rigid transform")
     T = np.eye(4)
-    T[:3, :3] = np.asarray(entry["rotation"], dtype=float)
-    T[:3, 3] = np.asarray(entry["translation"], dtype=float)
+    T[:3, :3], T[:3, 3] = R, t
     return T
+
+
+def safe_name(name: str) -> str:
+    """An image name as a file name: anything but letters, digits, '.', '-', '_' as '_'."""
+    return re.sub(r"[^A-Za-z0-9._-]", "_", name)[:120] or "_"
+
+
+REPORT_FILES = ("report.md", "residual_histogram.png", "per_image_rms.png", "scene_3d.png")
+
+
+def existing_outputs(folder: Path) -> list[Path]:
+    """Files in ``folder`` that a report would overwrite."""
+    if not folder.is_dir():
+        return []
+    return [folder / n for n in REPORT_FILES if (folder / n).exists()] + sorted(
+        folder.glob("overlay_*.png"))
 
 
 @dataclass(frozen=True)
@@ -44,12 +72,21 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
     """Per image, the observed and predicted pixels of a result file's solution."""
     project = BatchProjector(obs.camera.calibration())
     T = _pose_matrix(result["cam_from_base"])
-    outliers = {tuple(o) for o in result.get("outliers", [])}
+    raw = result.get("outliers") or []
+    if not (isinstance(raw, list) and all(isinstance(o, list) and len(o) == 2
+                                          and all(isinstance(x, str) for x in o) for o in raw)):
+        raise InputError("result: outliers must be a list of [image, point id] pairs")
+    outliers = {tuple(o) for o in raw}
     points = {k: (np.asarray(v, dtype=float) if v is not None else None)
               for k, v in obs.points_in_base.items()}
     for pid, entry in (result.get("points") or {}).items():
-        points[pid] = np.asarray(entry["position"], dtype=float)
+        try:
+            points[pid] = np.asarray(entry["position"], dtype=float).reshape(3)
+        except (KeyError, TypeError, ValueError):
+            raise InputError(f"result: points.{pid}: expected a position of 3 numbers") from None
     mirrors = result.get("mirrors", [])
+    if not isinstance(mirrors, list) or not all(isinstance(m, dict) for m in mirrors):
+        raise InputError("result: mirrors must be a list of objects")
     if len(mirrors) != len(obs.images):
         raise InputError(f"the result has {len(mirrors)} mirrors, the observation file "
                          f"{len(obs.images)} images: not the same calibration")
@@ -60,9 +97,12 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
     shown = [j for j, m in enumerate(mirrors) if m.get("used") and m.get("normal") is not None]
     rows = {j: [i for i, pid in enumerate(obs.images[j].point_ids)
                 if points.get(pid) is not None] for j in shown}
-    planes = np.array([plane_from_normal_distance(mirrors[j]["normal"],
-                                                  mirrors[j]["distance"]).planeCoefficients()
-                       for j in shown]).reshape(-1, 4)
+    try:
+        planes = np.array([plane_from_normal_distance(
+            np.asarray(mirrors[j]["normal"], dtype=float).reshape(3),
+            float(mirrors[j]["distance"])).planeCoefficients() for j in shown]).reshape(-1, 4)
+    except (KeyError, TypeError, ValueError):
+        raise InputError("result: a used mirror needs a finite normal (3) and distance") from None
     predicted = reproject_images(T, planes, [
         np.array([points[obs.images[j].point_ids[i]] for i in rows[j]]).reshape(-1, 3)
         for j in shown], project)
@@ -126,7 +166,7 @@ def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: 
     overlays = _overlays(reps, obs_path.parent, folder, max_images, plt)
     written += overlays
     md = _markdown(result, obs, reps, per_image, res_in, written, overlays)
-    (folder / "report.md").write_text(md)
+    write_text_atomic(folder / "report.md", md, force=True)
     written.append(folder / "report.md")
     return written
 
@@ -192,31 +232,52 @@ def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> lis
         ax.set_axis_off()
         ax.legend(loc="lower right", fontsize=8)
         ax.set_title(r.name)
-        out.append(save(fig, folder / f"overlay_{k:04d}_{r.name}.png", dpi=100))
+        out.append(save(fig, folder / f"overlay_{k:04d}_{safe_name(r.name)}.png", dpi=100))
     return out
 
 
+def _fmt(value: Any, spec: str) -> str:
+    """A number from the result file formatted, or '-' for anything else."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value):
+        return format(value, spec)
+    return "-"
+
+
+def _vec(values: Any, spec: str) -> str:
+    return "[" + ", ".join(_fmt(v, spec) for v in values) + "]" if isinstance(values, list) \
+        else "-"
+
+
 def _markdown(result, obs, reps, per_image, res_in, written, overlays) -> str:
-    t = result["cam_from_base"]["translation"]
-    q = result["cam_from_base"]["quaternion_xyzw"]
-    lines = ["# Mirror calibration report", "",
-             f"- cam_from_base translation: [{t[0]:.6g}, {t[1]:.6g}, {t[2]:.6g}]",
-             f"- quaternion (x, y, z, w): [{', '.join(f'{v:.6f}' for v in q)}]"]
+    import gtsam
+
+    T = _pose_matrix(result["cam_from_base"])
+    q = gtsam.Rot3(T[:3, :3]).toQuaternion()
+    lines = ["# Mirror calibration report", ""]
+    quality = result.get("quality")
+    if isinstance(quality, str):
+        lines.append(f"- **quality: {quality}**")
+        for r in result.get("quality_reasons") or []:
+            lines.append(f"  - {r}")
+    lines += [f"- cam_from_base translation: {_vec(T[:3, 3].tolist(), '.6g')}",
+              f"- quaternion (x, y, z, w): {_vec([q.x(), q.y(), q.z(), q.w()], '.6f')}"]
     s3 = result.get("sigma3")
-    if s3:
-        lines.append("- 3-sigma rotation (deg): [" + ", ".join(
-            f"{v:.4f}" for v in s3["rotation_deg"]) + "], translation: [" + ", ".join(
-            f"{v:.4g}" for v in s3["translation"]) + "]")
+    if isinstance(s3, dict):
+        lines.append(f"- 3-sigma rotation (deg): {_vec(s3.get('rotation_deg'), '.4f')}, "
+                     f"translation: {_vec(s3.get('translation'), '.4g')}")
     used = sum(r.used for r in reps)
+    outliers = result.get("outliers") or []
     lines += [f"- images used: {used} of {len(reps)}; observations: {len(res_in)} inliers, "
-              f"{len(result.get('outliers', []))} outliers",
-              f"- reprojection RMS {result.get('reprojection_rms_px', float('nan')):.3f} px, "
-              f"mean {result.get('reprojection_mean_px', float('nan')):.3f} px"]
-    if result.get("transforms", {}).get("urdf_origin"):
-        lines.append(f"- URDF (base -> camera optical frame): "
-                     f"`{result['transforms']['urdf_origin']}`")
-    for w in result.get("warnings", []):
-        lines.append(f"- warning: {w}")
+              f"{len(outliers) if isinstance(outliers, list) else '-'} outliers",
+              f"- reprojection RMS {_fmt(result.get('reprojection_rms_px'), '.3f')} px, "
+              f"mean {_fmt(result.get('reprojection_mean_px'), '.3f')} px"]
+    transforms = result.get("transforms")
+    if isinstance(transforms, dict) and isinstance(transforms.get("urdf_origin"), str):
+        lines.append(f"- URDF (base -> camera optical frame): `{transforms['urdf_origin']}`")
+    for key, prefix in (("weak_directions", ""), ("warnings", "warning: ")):
+        items = result.get(key)
+        for w in items if isinstance(items, list) else []:
+            lines.append(f"- {prefix}{w}")
     lines += ["", "## Figures", ""]
     for p in written:
         if p.suffix == ".png" and p not in overlays:

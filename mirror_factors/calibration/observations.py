@@ -25,6 +25,8 @@ from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import is_number, read_json, vector
 
+MAX_COORDINATE = 1e9  # |x| of a base point: beyond it float precision of the model breaks
+
 
 @dataclass
 class ImageObservations:
@@ -56,18 +58,33 @@ class ObservationSet:
         return [k for k, v in self.points_in_base.items() if v is None]
 
 
+def _known_keys(data: dict[str, Any], allowed: tuple[str, ...], where: str) -> None:
+    """A misspelt key (``pixel_sgima``) is an error, not a silent default."""
+    unknown = [k for k in data if k not in allowed]
+    if unknown:
+        raise InputError(f"{where}: unknown field '{unknown[0]}' (expected "
+                         f"{', '.join(allowed)})")
+
+
 def parse_points(data: Any, where: str) -> dict[str, NDArray[np.float64] | None]:
     """A ``points`` object: id -> base-frame [x, y, z], or null for a point to reconstruct."""
     if not isinstance(data, dict) or not data:
         raise InputError(f"{where}: expected a non-empty object of id -> [x, y, z]")
-    return {pid: None if xyz is None else vector(xyz, 3, f"{where}.{pid}")
-            for pid, xyz in data.items()}
+    points = {pid: None if xyz is None else vector(xyz, 3, f"{where}.{pid}")
+              for pid, xyz in data.items()}
+    for pid, p in points.items():
+        if p is not None and np.abs(p).max() > MAX_COORDINATE:
+            raise InputError(f"{where}.{pid}: coordinates beyond {MAX_COORDINATE:g} in "
+                             "magnitude are not a point in any unit")
+    return points
 
 
 def parse_observations(data: Any, source: str = "observations") -> ObservationSet:
     """Validate a decoded observation file; raises :class:`InputError` naming the place."""
     if not isinstance(data, dict):
         raise InputError(f"{source}: the top level must be a JSON object")
+    _known_keys(data, ("camera", "points", "pixel_sigma", "images", "refine_intrinsics",
+                       "units"), source)
     for key in ("camera", "points", "images"):
         if key not in data:
             raise InputError(f"{source}: missing field '{key}'")
@@ -89,6 +106,7 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
             raise InputError(f"{where}: expected an object with a string 'name'")
         name = img["name"]
         where = f"{source}: image '{name}'"
+        _known_keys(img, ("name", "observations", "path"), where)
         if name in seen:
             raise InputError(f"{where}: duplicate image name")
         seen.add(name)

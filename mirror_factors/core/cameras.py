@@ -141,6 +141,11 @@ class Camera:
         missing = [k for k in ("model", "width", "height", "params") if k not in block]
         if missing:
             raise InputError(f"{where}: missing field(s) {', '.join(missing)}")
+        unknown = [k for k in block if k not in ("model", "width", "height", "params",
+                                                 "refined")]
+        if unknown:
+            raise InputError(f"{where}: unknown field '{unknown[0]}' (expected model, width, "
+                             "height, params)")
         params = block["params"]
         if not isinstance(params, list) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in params):

@@ -73,10 +73,18 @@ def _estimate_camera(detection: Detection, size: tuple[int, int] | None) -> None
                          f"({result.rms_px:.2f} px), refined by calibrate")
 
 
-def _frame_size(frames: Iterable[Frame], seen: list[tuple[int, int]]) -> Iterable[Frame]:
+def _frame_size(frames: Iterable[Frame], seen: list[tuple[int, int]],
+                camera: Camera | None = None) -> Iterable[Frame]:
+    """The frames, the first one's (width, height) appended to ``seen``; every frame must
+    have the camera's size (intrinsics of another resolution would be silently wrong)."""
     for frame in frames:
+        h, w = frame[2].shape[:2]
         if not seen:
-            seen.append((frame[2].shape[1], frame[2].shape[0]))
+            seen.append((w, h))
+        if camera is not None and (w, h) != (camera.width, camera.height):
+            raise InputError(f"{frame[0]}: the image is {w}x{h} px but the camera is "
+                             f"{camera.width}x{camera.height}: intrinsics of another "
+                             "resolution")
         yield frame
 
 
@@ -91,7 +99,7 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
     views = []
     size: list[tuple[int, int]] = []
     guess = camera
-    for name, path, gray in _frame_size(frames, size):
+    for name, path, gray in _frame_size(frames, size, camera):
         if guess is None:
             guess = rough_camera(gray.shape[1], gray.shape[0])
         view = board_view(name, path, gray, target, guess)
@@ -117,14 +125,16 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
 
 
 def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
-                   progress: Progress = None, estimate_camera: bool = False) -> Detection:
+                   progress: Progress = None, estimate_camera: bool = False,
+                   camera: Camera | None = None) -> Detection:
     """ChArUco corners, their ids decoded in the flipped image; ``estimate_camera``: the
-    intrinsics from the views (Zhang's method)."""
+    intrinsics from the views (Zhang's method); ``camera``: the given one (its size is
+    checked against the frames)."""
     warnings: list[str] = []
     points = {f"C{i}": p.tolist() for i, p in enumerate(target.points())}
     found = []
     size: list[tuple[int, int]] = []
-    for name, path, gray in _frame_size(frames, size):
+    for name, path, gray in _frame_size(frames, size, camera):
         hit = find_charuco_mirrored(gray, target)
         if hit is None:
             warnings.append(f"{name}: no mirrored ChArUco board found")
@@ -140,11 +150,26 @@ def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
     return detection
 
 
+def _first_frame_inside(frames: Iterable[Frame], fiducials: Fiducials) -> Iterable[Frame]:
+    """The frames; the given first-frame pixels must lie inside the first frame."""
+    for k, frame in enumerate(frames):
+        if k == 0:
+            h, w = frame[2].shape[:2]
+            for pid, (u, v) in fiducials.first_frame.items():
+                if not (0 <= u < w and 0 <= v < h):
+                    raise InputError(f"first_frame.{pid}: [{u:g}, {v:g}] is outside the first "
+                                     f"frame ({w}x{h} px)")
+        yield frame
+
+
 def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
-                     progress: Progress = None, min_points: int = 3) -> Detection:
+                     progress: Progress = None, min_points: int = 3,
+                     camera: Camera | None = None) -> Detection:
     """Fiducials tracked from their first-frame pixels, or ArUco markers tracked and
     re-detected; frames with fewer than ``min_points`` are left out."""
+    frames = _frame_size(frames, [], camera)
     if fiducials.aruco is None:
+        frames = _first_frame_inside(frames, fiducials)
         ids = list(fiducials.first_frame)
         first = np.array([fiducials.first_frame[i] for i in ids])
         tracks = [(name, path, {i: uv for i, uv, a in zip(ids, px, alive, strict=True) if a})

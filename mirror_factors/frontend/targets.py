@@ -28,6 +28,7 @@ from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
 
 FloatArray = NDArray[np.float64]
+MAX_GRID = 200  # inner corners (or squares) per side; beyond, no detector finds the board
 
 
 def reflected_fit_px(points: FloatArray, pixels: FloatArray,
@@ -70,8 +71,8 @@ class ChessboardTarget:
     first_square: str = "black"
 
     def __post_init__(self) -> None:
-        if self.cols < 2 or self.rows < 2:
-            raise InputError(f"a chessboard needs at least 2x2 inner corners, got "
+        if not (3 <= self.cols <= MAX_GRID and 3 <= self.rows <= MAX_GRID):
+            raise InputError(f"a chessboard has 3 to {MAX_GRID} inner corners per side, got "
                              f"{self.cols}x{self.rows}")
         if not (self.square > 0 and np.isfinite(self.square)):
             raise InputError(f"the square size must be a positive length, got {self.square}")
@@ -256,9 +257,19 @@ class CharucoTarget:
     marker: float
     dictionary: str = "DICT_5X5_100"
 
-    def board(self):
-        if not (0 < self.marker < self.square):
+    def __post_init__(self) -> None:
+        if not (3 <= self.cols <= MAX_GRID and 3 <= self.rows <= MAX_GRID):
+            raise InputError(f"a ChArUco board has 3 to {MAX_GRID} squares per side, got "
+                             f"{self.cols}x{self.rows}")
+        if not (np.isfinite(self.square) and 0 < self.marker < self.square):
             raise InputError("the marker size must be positive and smaller than the square size")
+        dictionary = aruco_dictionary(self.dictionary)
+        markers = (self.cols * self.rows) // 2
+        if markers > dictionary.bytesList.shape[0]:
+            raise InputError(f"a {self.cols}x{self.rows} ChArUco board needs {markers} markers; "
+                             f"{self.dictionary} has {dictionary.bytesList.shape[0]}")
+
+    def board(self):
         return cv2.aruco.CharucoBoard((self.cols, self.rows), self.square, self.marker,
                                       aruco_dictionary(self.dictionary))
 

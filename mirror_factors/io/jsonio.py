@@ -23,10 +23,33 @@ def read_json(path: str | Path) -> Any:
         raise InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: cannot read ({e})") from None
+    return parse_json(text, str(path))
+
+
+def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKeyError(key)
+        out[key] = value
+    return out
+
+
+class _DuplicateKeyError(ValueError):
+    pass
+
+
+def parse_json(text: str, source: str) -> Any:
+    """``text`` decoded; an :class:`InputError` naming ``source`` for a syntax error (with
+    line:column), a key given twice in one object, or nesting too deep to be a data file."""
     try:
-        return json.loads(text)
+        return json.loads(text, object_pairs_hook=_no_duplicates)
     except json.JSONDecodeError as e:
-        raise InputError(f"{path}:{e.lineno}:{e.colno}: invalid JSON ({e.msg})") from None
+        raise InputError(f"{source}:{e.lineno}:{e.colno}: invalid JSON ({e.msg})") from None
+    except _DuplicateKeyError as e:
+        raise InputError(f"{source}: the key '{e}' appears twice in one object") from None
+    except RecursionError:
+        raise InputError(f"{source}: JSON nested too deeply") from None
 
 
 def is_number(v: Any) -> bool:

@@ -13,14 +13,62 @@ from mirror_factors.errors import InputError, OutputExistsError
 
 
 def check_output(path: str | Path, force: bool) -> Path:
-    """``path`` as a Path, after checking that it may be written: an existing file only with
-    ``force`` (else :class:`OutputExistsError`), never a directory."""
+    """``path`` as a Path, after checking that it may be written: its folder exists and is
+    writable; an existing regular file only with ``force`` (else
+    :class:`OutputExistsError`); never a directory, device, FIFO or socket."""
     path = Path(path)
     if path.is_dir():
         raise InputError(f"{path} is a directory")
-    if path.exists() and not force:
-        raise OutputExistsError(f"{path} exists")
+    if path.exists() or path.is_symlink():
+        if not path.is_file():
+            raise InputError(f"{path} exists and is not a regular file: not replaced")
+        if not force:
+            raise OutputExistsError(f"{path} exists")
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such directory")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError(f"{folder}: not writable")
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_text_atomic(path: str | Path, text: str, force: bool = False) -> None:
+    """Write ``text`` to ``path`` through a temporary file in the same folder: the file
+    appears whole or not at all, with the permissions the user's umask gives. Without
+    ``force`` an existing file is never replaced, even one created meanwhile by another
+    process (the temporary file is hard-linked into place, which fails if ``path`` exists).
+    """
+    path = check_output(path, force)
+    folder = path.parent if str(path.parent) else Path(".")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as e:
+        raise InputError(f"{folder}: cannot write ({e.strerror})") from None
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o666 & ~_umask())
+        if force:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError:
+                raise OutputExistsError(f"{path} exists") from None
+            except OSError:  # no hard links here (some network file systems)
+                if path.exists():
+                    raise OutputExistsError(f"{path} exists") from None
+                os.replace(tmp, path)
+    except OSError as e:
+        raise InputError(f"{path}: cannot write ({e.strerror})") from None
+    finally:
+        Path(tmp).unlink(missing_ok=True)
 
 
 def _finite_json(obj: Any) -> Any:
@@ -35,20 +83,5 @@ def _finite_json(obj: Any) -> Any:
 
 
 def write_json_atomic(path: str | Path, data: Any, force: bool = False) -> None:
-    """Write JSON to ``path`` via a temporary file in the same folder, then rename.
-
-    Refuses to replace an existing file unless ``force``.
-    """
-    path = check_output(path, force)
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise InputError(f"{folder}: no such directory")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(_finite_json(data), f, indent=2)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``data`` as JSON (NaN and inf as null) with :func:`write_text_atomic`."""
+    write_text_atomic(path, json.dumps(_finite_json(data), indent=2) + "\n", force=force)
