@@ -21,7 +21,7 @@ independent of N once N is large.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import combinations
 from typing import Any
 
@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from initializers.clustering import largest_cluster, mahalanobis_distances
-from initializers.reflected_pnp import reflected_candidates
+from initializers.reflected_pnp import MIN_RANSAC_POINTS, reflected_candidates
 from initializers.rotations import average_rotations, so3_exp, so3_log
 from initializers.triplets import (
     TripletSolutions,
@@ -39,7 +39,7 @@ from initializers.triplets import (
     solve_triplets,
 )
 from mirror_factors.calibration.observations import ObservationSet
-from mirror_factors.core.geometry import plane_from_normal_distance
+from mirror_factors.core.geometry import normal_distance_from_plane, plane_from_normal_distance
 from mirror_factors.errors import DegenerateGeometryError
 
 FloatArray = NDArray[np.float64]
@@ -96,7 +96,8 @@ def _probe(points: FloatArray) -> NDArray[np.intp]:
     return np.array([i0, i1, i2])
 
 
-def _prepare(obs: ObservationSet) -> tuple[_Images, list[str]]:
+def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
+             ) -> tuple[_Images, list[str]]:
     known = {k: v for k, v in obs.points_in_base.items() if v is not None}
     known_pts = np.array(list(known.values())).reshape(-1, 3)
     if len(known) < 3 or not _non_collinear(known_pts, _probe(known_pts)):
@@ -125,10 +126,13 @@ def _prepare(obs: ObservationSet) -> tuple[_Images, list[str]]:
         if not np.all(np.isfinite(xy)):
             reasons[j] = "undistortion failed for some of its pixels"
             continue
-        cand = reflected_candidates(p, xy)
+        cand = reflected_candidates(p, xy, threshold=ransac_threshold)
         if len(cand) == 0:
-            reasons[j] = "no P3P/PnP solution"
+            reasons[j] = ("no pose on which half of its points agree (RANSAC)"
+                          if len(sel) >= MIN_RANSAC_POINTS else "no P3P/PnP solution")
             continue
+        if cand.inliers is not None:
+            p, xy = p[cand.inliers], xy[cand.inliers]
         rows.append(j)
         k = min(len(cand), 4)
         Aj = np.tile(np.eye(3), (4, 1, 1))
@@ -307,19 +311,56 @@ def _cluster_and_fuse(solved: _Solved, images: _Images, triplets: NDArray[np.int
     return _Fused(R_f, t_f, cov_f, int(ok.sum()), len(members))
 
 
+def _normalised(obs: ObservationSet) -> tuple[ObservationSet, FloatArray, float]:
+    """The observations with the known points centred and scaled to unit RMS radius, the
+    centroid ``c`` (3,) and the scale ``s``: ``p_B = s p' + c``."""
+    known = np.array([p for p in obs.points_in_base.values() if p is not None]).reshape(-1, 3)
+    c = known.mean(axis=0) if len(known) else np.zeros(3)
+    s = float(np.sqrt(np.mean(np.sum((known - c) ** 2, axis=1)))) if len(known) else 1.0
+    if not (np.isfinite(s) and s > 0):
+        s = 1.0
+    points = {k: None if p is None else (p - c) / s for k, p in obs.points_in_base.items()}
+    return replace(obs, points_in_base=points), c, s
+
+
 def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 300,
                       bootstrap_triplets: int = 120) -> AnalyticSolution:
     """Camera-to-base transform and every mirror, from no initial guess.
+
+    The known points are first centred and scaled to unit RMS radius, so that the solution
+    does not depend on the unit or the origin of the base frame: with ``p_B = s p' + c``,
+    ``p_C / s = R p' + (R c + t) / s`` and every mirror distance scales by ``s``.
 
     Raises :class:`DegenerateGeometryError` when fewer than 3 non-collinear known points,
     fewer than 3 usable images, or mirror normals that do not span two rotation axes; puts
     a warning in the result where the geometry is only ill-conditioned.
     """
+    unit_obs, centre, scale = _normalised(obs)
+    sol = _solve(unit_obs, seed, max_triplets, bootstrap_triplets)
+    R = sol.cam_from_base.rotation().matrix()
+    t = scale * sol.cam_from_base.translation() - R @ centre
+    mirrors: list[gtsam.OrientedPlane3 | None] = []
+    for m in sol.mirrors:
+        if m is None:
+            mirrors.append(None)
+        else:
+            n, d = normal_distance_from_plane(m)
+            mirrors.append(plane_from_normal_distance(n, scale * d))
+    J = np.diag([1.0, 1.0, 1.0, scale, scale, scale])
+    return AnalyticSolution(gtsam.Pose3(gtsam.Rot3(R), t), mirrors, J @ sol.covariance @ J,
+                            sol.diagnostics, sol.warnings)
+
+
+def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets: int
+           ) -> AnalyticSolution:
+    """:func:`analytic_solution` in the normalised base frame."""
     rng = np.random.default_rng(seed)
     warnings: list[str] = []
-    images, reasons = _prepare(obs)
-    U = len(images.index)
     fx, fy = obs.camera.focal_lengths
+    # RANSAC threshold for images of many points: 4 sigma, at least 2 px (normalised units)
+    ransac = max(4.0 * (obs.pixel_sigma or 0.5), 2.0) / (0.5 * (fx + fy))
+    images, reasons = _prepare(obs, ransac)
+    U = len(images.index)
     focal = 0.5 * (fx + fy)
     sigma_n = (obs.pixel_sigma or 1.0) / focal  # "auto": any scale (the fusion is scale-free)
 

@@ -22,10 +22,12 @@ FLIP_Y = np.diag([1.0, -1.0, 1.0])
 
 @dataclass
 class ReflectedCandidates:
-    """Up to 4 solutions ``A`` (k, 3, 3), ``b`` (k, 3) of one image."""
+    """Up to 4 solutions ``A`` (k, 3, 3), ``b`` (k, 3) of one image, and which of its points
+    agree with them (``inliers``, None when all were used)."""
 
     A: FloatArray
     b: FloatArray
+    inliers: NDArray[np.bool_] | None = None
 
     def __len__(self) -> int:
         return len(self.A)
@@ -40,13 +42,21 @@ def _to_ab(rvecs: Sequence[NDArray], tvecs: Sequence[NDArray]) -> ReflectedCandi
     return ReflectedCandidates(np.array(A).reshape(-1, 3, 3), np.array(b).reshape(-1, 3))
 
 
-def reflected_candidates(points_in_base: FloatArray,
-                         normalized: FloatArray) -> ReflectedCandidates:
+_NONE = ReflectedCandidates(np.zeros((0, 3, 3)), np.zeros((0, 3)))
+MIN_RANSAC_POINTS = 6
+MIN_INLIER_FRACTION = 0.5
+
+
+def reflected_candidates(points_in_base: FloatArray, normalized: FloatArray,
+                         threshold: float | None = None) -> ReflectedCandidates:
     """Solutions ``{A, b}`` for one image from (k, 3) base points and (k, 2) normalised,
     undistorted image coordinates of their reflections (k >= 3).
 
     k = 3: all P3P solutions (OpenCV, Ding et al. 2023), up to 4. k > 3: one solution, the
-    global SQPnP optimum over all points refined by Levenberg-Marquardt.
+    global SQPnP optimum refined by Levenberg-Marquardt. With ``threshold`` (normalised
+    image units) and k >= 6, the pose is found by RANSAC (OpenCV's USAC with P3P samples)
+    and refined on its inliers, so that gross outliers among many points cannot move it; an
+    image where fewer than half of the points agree on a pose gives no solution.
     """
     obj = np.ascontiguousarray(points_in_base, dtype=np.float64).reshape(-1, 3)
     img = np.ascontiguousarray(normalized, dtype=np.float64).reshape(-1, 2) * [1.0, -1.0]
@@ -55,8 +65,21 @@ def reflected_candidates(points_in_base: FloatArray,
         try:
             _, rvecs, tvecs = cv2.solveP3P(obj, img, K, None, flags=cv2.SOLVEPNP_P3P)
         except cv2.error:
-            return ReflectedCandidates(np.zeros((0, 3, 3)), np.zeros((0, 3)))
+            return _NONE
         return _to_ab(rvecs, tvecs)
+    inliers = None
+    if threshold is not None and len(obj) >= MIN_RANSAC_POINTS:
+        try:
+            ok, rvec, tvec, idx = cv2.solvePnPRansac(
+                obj, img, K, None, flags=cv2.SOLVEPNP_P3P, reprojectionError=threshold,
+                confidence=0.9999, iterationsCount=500)
+        except cv2.error:
+            ok, idx = False, None
+        if not ok or idx is None or len(idx) < max(4, MIN_INLIER_FRACTION * len(obj)):
+            return _NONE
+        inliers = np.zeros(len(obj), dtype=bool)
+        inliers[np.ravel(idx)] = True
+        obj, img = obj[inliers], img[inliers]
     try:
         ok, rvec, tvec = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_SQPNP)
         if ok:
@@ -64,5 +87,7 @@ def reflected_candidates(points_in_base: FloatArray,
     except cv2.error:
         ok = False
     if not ok:
-        return ReflectedCandidates(np.zeros((0, 3, 3)), np.zeros((0, 3)))
-    return _to_ab([rvec], [tvec])
+        return _NONE
+    out = _to_ab([rvec], [tvec])
+    out.inliers = inliers
+    return out
