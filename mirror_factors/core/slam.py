@@ -24,7 +24,7 @@ from mirror_factors.core.cameras import Calibration
 from mirror_factors.core.factors import MirrorImageFactor, MirrorLandmarkFactor, VectorKernel
 from mirror_factors.core.geometry import plane_from_normal_distance, transform_points
 from mirror_factors.core.intrinsics import IntrinsicsModel
-from mirror_factors.core.mirror_fit import mirror_from_rays
+from mirror_factors.core.mirror_fit import ray_residuals, robust_mirror
 
 FloatArray = NDArray[np.float64]
 
@@ -34,11 +34,23 @@ _CAMERAS = {gtsam.Cal3_S2: gtsam.PinholeCameraCal3_S2, gtsam.Cal3DS2: gtsam.Pinh
 
 def initial_mirror(cam_from_base: gtsam.Pose3, pixels: ArrayLike, points_in_base: ArrayLike,
                    calibration: Calibration) -> gtsam.OrientedPlane3 | None:
-    """A mirror for one image from a cam_from_base guess, in closed form (>= 2 points)."""
+    """A mirror for one image from a cam_from_base guess, in closed form (>= 2 points).
+
+    Of the least-squares fit to all points and the fits to each pair, the one with the least
+    squared ray residual among those that respect cheirality (camera and points on the
+    mirror's front side, reflections in front of the camera); None when none does.
+    """
     px = np.atleast_2d(np.asarray(pixels, dtype=float))
     xy = np.array([calibration.calibrate(p) for p in px])
-    fit = mirror_from_rays(transform_points(cam_from_base, points_in_base), xy)
-    return None if fit is None else plane_from_normal_distance(*fit)
+    pts = transform_points(cam_from_base, points_in_base)
+
+    def cost(r: FloatArray) -> float:
+        return float(np.sum(r**2)) if np.all(np.isfinite(r)) else np.inf
+
+    fit = robust_mirror(pts, xy, cost)
+    if fit is None or not np.isfinite(cost(ray_residuals(pts, xy, *fit))):
+        return None
+    return plane_from_normal_distance(*fit)
 
 
 def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -90,7 +102,10 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                                  "cam_from_base value and at least 2 known points")
             mirror = initial_mirror(values.atPose3(cam_from_base_key), px, pts, calibration)
             if mirror is None:
-                raise ValueError("the known points of this image do not fix its mirror")
+                raise ValueError(
+                    "no mirror in front of the camera explains this image's known points "
+                    "from the current cam_from_base value: improve that guess (e.g. with "
+                    "mirror_factors.calibrate on a few images) or pass mirror=")
         values.insert(mirror_key, mirror)
 
 
