@@ -227,7 +227,15 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     if not found.frames:
         raise InputError(f"no usable detection in any of the {total} frame(s)")
     folder = out.parent if str(out.parent) else Path(".")
-    data = detect.observation_dict(found, camera, args.pixel_sigma, folder)
+    units = args.units
+    if units is None and args.fiducials is None:
+        # board makers print millimetres; a square under 0.5 is surely metres
+        units = "mm" if args.square >= 5 else "m" if args.square < 0.5 else None
+        found.warnings.append(
+            f"units not given: the --square {args.square:g} is taken as {units} (pass --units)"
+            if units else f"units not given and --square {args.square:g} could be cm or in: "
+            "none recorded (pass --units)")
+    data = detect.observation_dict(found, camera, args.pixel_sigma, folder, units)
     write_json_atomic(out, data, force=args.force)
     for w in found.warnings:
         _say(f"warning: {w}", file=sys.stderr)
@@ -373,6 +381,8 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary")
     de.add_argument("--first-square", choices=["black", "white"], default="black",
                     help="colour of the chessboard square between P1, P2, P(cols+1)")
+    de.add_argument("--units", choices=["m", "cm", "mm", "in"],
+                    help="unit of --square / the fiducials' points (recorded in the file)")
     de.add_argument("--pixel-sigma", type=_sigma, default="auto",
                     help="pixel noise written to the file: 'auto' (estimated by calibrate "
                          "from the residuals) or pixels")

@@ -54,5 +54,6 @@ def takahashi2012(points: int = 70, root: Path | None = None) -> dict[str, Any]:
                    "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]},
         "points": {pid: p.tolist() for pid, p in zip(ids, model, strict=True)},
         "pixel_sigma": 1.0,
+        "units": "mm",
         "images": images,
     }

@@ -79,6 +79,7 @@ class Scenario:
                        for k, v in self.points_in_base.items()},
             # Noiseless data still needs a weight: 1 px then.
             "pixel_sigma": self.pixel_sigma if self.pixel_sigma > 0 else 1.0,
+            "units": "m",
             "images": [{"name": f"sim_{j:04d}",
                         "observations": {k: uv.tolist() for k, uv in obs.items()}}
                        for j, obs in enumerate(self.observations)],

@@ -25,6 +25,7 @@ from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import is_number, read_json, vector
 
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
 MAX_COORDINATE = 1e9  # |x| of a base point: beyond it float precision of the model breaks
 
 
@@ -48,6 +49,7 @@ class ObservationSet:
     pixel_sigma: float | None  # per-axis pixel noise; None: "auto", estimated from residuals
     images: list[ImageObservations]
     refine_intrinsics: tuple[str, ...] = ()
+    units: str | None = None  # the unit of the points: m, cm, mm or in (None: not stated)
 
     @property
     def known_ids(self) -> list[str]:
@@ -130,8 +132,12 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
                                              for g in refine)):
         raise InputError(f"{source}: refine_intrinsics: expected a list of focal, principal, "
                          "distortion")
+    units = data.get("units")
+    if units is not None and units not in UNITS:
+        raise InputError(f"{source}: units must be one of {', '.join(UNITS)}, got "
+                         f"{json.dumps(units)[:20]}")
     return ObservationSet(camera, points, None if sigma is None else float(sigma), images,
-                          tuple(refine))
+                          tuple(refine), units)
 
 
 def load_observations(path: str | Path) -> ObservationSet:

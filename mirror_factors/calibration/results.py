@@ -8,7 +8,7 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.calibration.observations import UNITS, ObservationSet
 from mirror_factors.calibration.pipeline import CalibrationResult
 from mirror_factors.core.geometry import normal_distance_from_plane
 
@@ -21,15 +21,39 @@ def pose_entry(pose: gtsam.Pose3) -> dict[str, Any]:
             "translation": pose.translation().tolist()}
 
 
+PLAUSIBLE_METRES = (0.005, 20.0)  # camera-to-base distances a robot or rig has
+
+
+def metres_per_unit(units: str | None, cam_from_base: gtsam.Pose3) -> tuple[float | None, str]:
+    """The factor from the points' unit to metres, and a warning ("" if none): a stated unit
+    converts; without one the numbers are taken as metres only when the camera-to-base
+    distance is plausible in metres, else None (no ROS / URDF output)."""
+    if units is not None:
+        return UNITS[units], ""
+    dist = float(np.linalg.norm(cam_from_base.inverse().translation()))
+    lo, hi = PLAUSIBLE_METRES
+    if lo <= dist <= hi:
+        return 1.0, ("no units stated: the ROS and URDF outputs take the points as metres "
+                     "(state \"units\" in the observation file)")
+    return None, (f"no units stated and the camera is {dist:.4g} units from the base origin, "
+                  "not plausibly metres: ROS and URDF outputs left out (state \"units\": "
+                  "m, cm, mm or in)")
+
+
 def robotics_entries(cam_from_base: gtsam.Pose3, parent: str = "base",
-                     child: str = "camera_optical_frame") -> dict[str, Any]:
-    """The 4x4 matrix, and base -> camera as ROS and URDF want it.
+                     child: str = "camera_optical_frame", to_metres: float | None = 1.0
+                     ) -> dict[str, Any]:
+    """The 4x4 matrix, and base -> camera as ROS and URDF want it, in metres (REP 103).
 
     ROS and URDF give the child's pose in the parent frame, i.e. ``base_from_cam`` (the
     inverse of cam_from_base); the child is the optical frame (z forward, x right, y down).
+    ``to_metres`` converts the points' unit (None: no ROS / URDF entries).
     """
     base_from_cam = cam_from_base.inverse()
-    xyz = base_from_cam.translation()
+    if to_metres is None:
+        return {"cam_from_base_matrix": cam_from_base.matrix().tolist(),
+                "base_from_cam_matrix": base_from_cam.matrix().tolist()}
+    xyz = base_from_cam.translation() * to_metres
     roll, pitch, yaw = base_from_cam.rotation().rpy()
     q = base_from_cam.rotation().toQuaternion()
     x, y, z = (f"{v:.9g}" for v in xyz)
@@ -102,7 +126,12 @@ def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any
     out["pixel_sigma_estimated"] = result.pixel_sigma_estimated
     out["iterations"] = result.iterations
     out["seconds"] = result.seconds
-    out["transforms"] = robotics_entries(result.cam_from_base)
+    to_m, note = metres_per_unit(obs.units, result.cam_from_base)
+    out["units"] = obs.units
+    out["transforms"] = robotics_entries(result.cam_from_base, to_metres=to_m)
+    out["transforms"]["units"] = "m" if to_m is not None else None
+    if note:
+        out["warnings"].append(note)
     out["versions"] = versions()
     out["initializer"] = result.diagnostics.get("initializer", {})
     out["timing_s"] = {k.removeprefix("seconds_"): v for k, v in result.diagnostics.items()
@@ -122,7 +151,8 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
         lines += [f"  - {r}" for r in verdict.reasons]
     lines += [
         "cam_from_base (p_C = R p_B + t)" + ("  [analytical only]" if init_only else ""),
-        f"  translation      [{t[0]: .6g}, {t[1]: .6g}, {t[2]: .6g}]",
+        f"  translation      [{t[0]: .6g}, {t[1]: .6g}, {t[2]: .6g}]"
+        + (f" {obs.units}" if obs.units else " (units not stated)"),
         f"  quaternion xyzw  [{q.x(): .6f}, {q.y(): .6f}, {q.z(): .6f}, {q.w(): .6f}]",
     ]
     if result.covariance is not None:

@@ -190,11 +190,12 @@ def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
     return Detection(dict(fiducials.points), found, warnings, method)
 
 
-def observation_dict(detection: Detection, camera: Camera | None, pixel_sigma: float,
-                     folder: Path) -> dict[str, Any]:
+def observation_dict(detection: Detection, camera: Camera | None, pixel_sigma: float | str,
+                     folder: Path, units: str | None = None) -> dict[str, Any]:
     """The observation file of a detection; image paths relative to ``folder`` (where the
     file goes), names made unique (a stem seen in two folders gets its index in front).
-    Without ``camera``, the detection's estimated one, marked to be refined."""
+    Without ``camera``, the detection's estimated one, marked to be refined; ``units``: the
+    unit of the points (recorded when known)."""
     if not detection.frames:
         raise InputError("no usable detection in any frame")
     extra: dict[str, Any] = {}
@@ -210,5 +211,7 @@ def observation_dict(detection: Detection, camera: Camera | None, pixel_sigma: f
                "observations": {pid: np.asarray(uv, dtype=float).tolist()
                                 for pid, uv in f.observations.items()}}
               for k, f in enumerate(detection.frames)]
+    if units is not None:
+        extra["units"] = units
     return {"camera": camera.to_dict(), **extra, "points": detection.points,
             "pixel_sigma": pixel_sigma, "images": images}

@@ -61,3 +61,33 @@ def test_refine_intrinsics_from_a_wrong_focal_length():
     unknown = dict(data, points={**data["points"], "U": None})
     with pytest.raises(InputError, match="unknown in the base frame"):
         calibrate(parse_observations(unknown), refine_intrinsics=["focal"])
+
+
+def test_units_flow_to_robotics_outputs_in_metres():
+    import json
+
+    from mirror_factors.calibration.results import result_dict
+
+    sc = simulate(np.random.default_rng(9), n_images=30)
+    data = sc.observation_dict()
+    t_m = sc.cam_from_base.inverse().translation()
+    outs = {}
+    for units, scale in (("m", 1.0), ("mm", 1000.0), ("cm", 100.0), ("in", 1 / 0.0254),
+                         (None, 1000.0), (None, 1.0)):
+        d = json.loads(json.dumps(data))
+        d["points"] = {k: [scale * x for x in v] for k, v in d["points"].items()}
+        d.pop("units")
+        if units:
+            d["units"] = units
+        obs = parse_observations(d)
+        out = result_dict(calibrate(obs), obs)
+        outs[(units, scale)] = out
+        if units is None and scale == 1000.0:  # 1000x a robot's size: not metres
+            assert "ros2_static_transform_publisher" not in out["transforms"]
+            assert any("not plausibly metres" in w for w in out["warnings"])
+            continue
+        ros = out["transforms"]["ros2_static_transform_publisher"].split()
+        xyz = np.array([float(ros[ros.index(f"--{a}") + 1]) for a in "xyz"])
+        np.testing.assert_allclose(xyz, t_m, atol=0.02)  # metres whatever the unit
+        assert out["units"] == units
+    assert any("take the points as metres" in w for w in outs[(None, 1.0)]["warnings"])
