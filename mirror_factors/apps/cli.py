@@ -61,8 +61,13 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     obs = load_observations(args.observations)
     groups = None if args.refine_intrinsics is None else [
         g.strip() for g in args.refine_intrinsics.split(",") if g.strip()]
-    result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only,
-                       refine_intrinsics=groups)
+    status = _status_line()
+    try:
+        result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only,
+                           refine_intrinsics=groups, progress=status)
+    finally:
+        if status is not None:
+            status.close()
     write_json_atomic(out, result_dict(result, obs), force=args.force)
     _say(summary(result, obs, init_only=args.init_only))
     _say(f"result written to {out}")
@@ -236,6 +241,14 @@ def _cmd_detect(args: argparse.Namespace) -> int:
             if units else f"units not given and --square {args.square:g} could be cm or in: "
             "none recorded (pass --units)")
     data = detect.observation_dict(found, camera, args.pixel_sigma, folder, units)
+    from mirror_factors.calibration.observations import parse_observations
+    from mirror_factors.calibration.repeats import repeated_images
+
+    sigma = args.pixel_sigma if isinstance(args.pixel_sigma, float) else 0.5
+    repeats = repeated_images(parse_observations(data, str(out)), sigma)
+    if repeats:
+        found.warnings.append(f"{len(repeats)} frame(s) repeat the mirror pose of an earlier "
+                              "one (a still mirror): calibrate counts each pose once")
     write_json_atomic(out, data, force=args.force)
     for w in found.warnings:
         _say(f"warning: {w}", file=sys.stderr)
@@ -317,6 +330,29 @@ def _cmd_study(args: argparse.Namespace) -> int:
     if not any(p.suffix == ".png" for p in written):
         _say("no plots: matplotlib could not be imported")
     return 0
+
+
+class _StatusLine:
+    """One self-overwriting line on a terminal's stderr (stages, LM iterations)."""
+
+    def __init__(self) -> None:
+        self.width = 0
+
+    def __call__(self, text: str) -> None:
+        line = printable(text, lines=False)[:110]
+        sys.stderr.write("\r" + line.ljust(self.width))
+        sys.stderr.flush()
+        self.width = len(line)
+
+    def close(self) -> None:
+        if self.width:
+            sys.stderr.write("\r" + " " * self.width + "\r")
+            sys.stderr.flush()
+
+
+def _status_line() -> _StatusLine | None:
+    """A status line on a terminal; nothing off one (pipes, files, CI)."""
+    return _StatusLine() if sys.stderr.isatty() else None
 
 
 def _progress(total: int, unit: str):

@@ -18,7 +18,7 @@ Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unk
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -79,12 +79,18 @@ class CalibrationResult:
     pixel_sigma_robust: float | None = None  # the residuals' robust estimate
 
 
+Progress = Callable[[str], object] | None
+
+
 def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-             relative_tol: float = 1e-10, batched: BatchedGraph | None = None
-             ) -> OptimizerResult:
-    """Levenberg-Marquardt; an indeterminate system is a :class:`DegenerateGeometryError`."""
+             relative_tol: float = 1e-10, batched: BatchedGraph | None = None,
+             progress: Progress = None, stage: str = "") -> OptimizerResult:
+    """Levenberg-Marquardt; an indeterminate system is a :class:`DegenerateGeometryError`.
+    ``progress`` gets a line per iteration (``stage``: what is being solved)."""
+    hook = None if progress is None else (
+        lambda k, e: progress(f"{stage}: iteration {k}, cost {e:.6g}"))
     result = levenberg_marquardt(graph, values, default_params(relative_tol=relative_tol),
-                                 batched=batched)
+                                 batched=batched, on_iteration=hook)
     if not result.succeeded:
         raise DegenerateGeometryError("the calibration is not determined by the data ("
                                       f"{result.message})")
@@ -148,13 +154,15 @@ def _analytic_without_repeats(obs: ObservationSet, repeats: dict[int, int], seed
 
 
 def _robust_stage(problem: Problem, values: gtsam.Values, kernel: Any,
-                  stated: float | None, notes: _SigmaNotes) -> tuple[gtsam.Values, int]:
+                  stated: float | None, notes: _SigmaNotes, progress: Progress = None
+                  ) -> tuple[gtsam.Values, int]:
     """Robust LM; the pixel sigma settled from the residuals where it is "auto" or where
     the stated one is far too small; then the mirrors of suspicious images refitted."""
     iterations = 0
     for _ in range(8):  # from a sigma far too small the estimate grows over a few rounds
         robust_graph = BatchedGraph(build_graph(problem, kernel, values))
-        step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph)
+        step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph,
+                        progress=progress, stage="robust stage")
         values, iterations = step.values, iterations + step.iterations
         _update_camera(problem, values)
         estimate = _robust.robust_sigma(problem, values)
@@ -184,8 +192,8 @@ class _SigmaNotes:
 
 
 def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
-              init_only: bool = False, refine_intrinsics: Sequence[str] | None = None
-              ) -> CalibrationResult:
+              init_only: bool = False, refine_intrinsics: Sequence[str] | None = None,
+              progress: Progress = None) -> CalibrationResult:
     """Calibrate cam_from_base from an observation set (see the module docstring).
 
     ``robust``: the per-observation kernel of the robust stage (``auto`` = Cauchy, or
@@ -195,6 +203,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     ``distortion``) estimated jointly, from the observation file's values (None: the file's
     own ``refine_intrinsics``, usually none); the result then holds the refined camera and
     its covariance, and the extrinsic covariance includes the intrinsic uncertainty.
+    ``progress`` (a callable taking one line of text) is told the stages and iterations.
 
     The pixel sigma is the file's, or estimated from the residuals where it says "auto"
     (robustly after the robust stage, then the a posteriori one for the covariance); a stated
@@ -212,6 +221,8 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         raise InputError("refining the intrinsics with points unknown in the base frame is not "
                          "supported: give their positions, or refine without them")
     start = time.perf_counter()
+    say = progress or (lambda text: None)
+    say(f"analytical solution ({len(obs.images)} images)")
     stated = obs.pixel_sigma
     repeats = repeated_images(obs, stated if stated is not None else AUTO_REPEAT_SIGMA)
     init = _analytic_without_repeats(obs, repeats, seed)
@@ -241,16 +252,20 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     if not init_only:
         kernel = _robust.robust_kernel(robust)
         if kernel is not None:
-            values, iterations = _robust_stage(problem, values, kernel, stated, notes)
+            values, iterations = _robust_stage(problem, values, kernel, stated, notes,
+                                               progress)
+            say("outlier test")
             outliers = _robust.reinstate(problem, values,
                                          _robust.reject_outliers(problem, values))
             _robust.drop_weak_images(problem, values, warnings, outliers)
             values = restrict(values, problem)
         graph = build_graph(problem, None, values)
         batched = BatchedGraph(graph)
-        step = optimize(graph, values, relative_tol=1e-8, batched=batched)
+        step = optimize(graph, values, relative_tol=1e-8, batched=batched, progress=progress,
+                        stage="maximum likelihood")
         values, iterations = step.values, iterations + step.iterations
         _update_camera(problem, values)
+        say("covariance and self-check")
     warnings = (list(init.warnings)
                 + [f"image '{obs.images[j].name}' not used: {reason}"
                    for j, reason in sorted(problem.not_used.items()) if j not in repeats]

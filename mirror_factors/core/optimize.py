@@ -16,6 +16,7 @@ why the optimizer stopped instead of raising or stopping silently.
 from __future__ import annotations
 
 import enum
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
@@ -81,14 +82,17 @@ def _first_line(error: RuntimeError) -> str:
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                         params: gtsam.LevenbergMarquardtParams | None = None,
-                        batched: BatchedGraph | None = None) -> OptimizerResult:
+                        batched: BatchedGraph | None = None,
+                        on_iteration: Callable[[int, float], object] | None = None
+                        ) -> OptimizerResult:
     """Minimise ``graph.error`` from ``values``.
 
     ``params``: GTSAM's LM parameters (:func:`default_params` when None); the damping is
     ``lambda * I`` on every variable's tangent (GTSAM's default, non-diagonal damping),
     divided by ``lambdaFactor`` after an accepted step and multiplied by it after a rejected
     one or an indeterminate linear system. ``batched``: a :class:`BatchedGraph` of ``graph``
-    already built, or one is made here.
+    already built, or one is made here. ``on_iteration(iteration, error)`` is called after
+    every accepted step (progress display).
     """
     params = default_params() if params is None else params
     evaluator = BatchedGraph(graph) if batched is None else batched
@@ -121,6 +125,8 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         decrease = error - new_error
         values, error = candidate, new_error
         iterations += 1
+        if on_iteration is not None:
+            on_iteration(iterations, float(error))
         lam = max(lam / factor, params.getlambdaLowerBound())
         if (error <= params.getAbsoluteErrorTol()
                 or decrease <= params.getRelativeErrorTol() * max(error, 1e-300)):
