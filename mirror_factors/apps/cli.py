@@ -213,22 +213,24 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     paths = frames.expand_inputs(args.inputs)
     total = frames.count_frames(paths)
     bar = _progress(total, "frames")
+    notes: list[str] = []
     if args.chessboard is not None:
         cols, rows = _parse_grid(args.chessboard, "--chessboard")
         target = ChessboardTarget(cols, rows, args.square, args.first_square)
-        found = detect.detect_chessboard(frames.frames(paths), target, camera, bar.update)
+        found = detect.detect_chessboard(frames.frames(paths, notes), target, camera, bar.update)
     elif args.charuco is not None:
         cols, rows = _parse_grid(args.charuco, "--charuco")
         if args.marker is None:
             raise InputError("--charuco needs --marker (the marker side length)")
         target = CharucoTarget(cols, rows, args.square, args.marker, args.dictionary)
-        found = detect.detect_charuco(frames.frames(paths), target, bar.update,
+        found = detect.detect_charuco(frames.frames(paths, notes), target, bar.update,
                                       estimate_camera=camera is None, camera=camera)
     else:
         fiducials = read_fiducials(args.fiducials)
-        found = detect.detect_fiducials(frames.frames(paths), fiducials, bar.update,
+        found = detect.detect_fiducials(frames.frames(paths, notes), fiducials, bar.update,
                                         camera=camera)
     bar.close()
+    found.warnings[:0] = notes
     if not found.frames:
         raise InputError(f"no usable detection in any of the {total} frame(s)")
     folder = out.parent if str(out.parent) else Path(".")

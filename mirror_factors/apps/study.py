@@ -129,6 +129,7 @@ def run_trial(setting: dict[str, float], seed: int) -> dict[str, Any]:
         "crb_diag": np.diag(crb).tolist(),
         "nees": float(mle_err @ np.linalg.solve(res.covariance, mle_err)),
         "iterations": res.iterations,
+        "suspect": res.quality.verdict != "good",
         "global_minimum": bool(graph.error(mine) <= e_best + tol),
     })
     naive = levenberg_marquardt(graph, naive_start(sc, seed, kwargs["mirror_distance"]))
@@ -170,6 +171,7 @@ def summarize(trials: list[dict[str, Any]]) -> dict[str, float]:
     row["naive_iterations"] = float(np.mean(naive)) if naive else float("nan")
     # Fractions over all trials: a trial the calibration failed on did not converge.
     row["global_minimum"] = sum(t["global_minimum"] for t in ok) / len(trials)
+    row["suspect"] = sum(bool(t.get("suspect")) for t in ok)
     row["naive_global_minimum"] = sum(t["naive_global_minimum"] for t in ok) / len(trials)
     return row
 
@@ -217,15 +219,16 @@ def markdown_tables(study: dict[str, Any]) -> str:
              "the RMS of the per-trial Cramer-Rao bound. NEES: mean normalised error squared "
              "of the MLE with its reported covariance (6 is honest). Iterations: LM from the "
              "analytical / a naive start. Global min.: fraction of trials reaching the lowest "
-             "known minimum from the analytical / the naive start.", ""]
+             "known minimum from the analytical / the naive start. Suspect: trials the "
+             "self-check called suspect (the data are clean: false alarms).", ""]
     for sw in study["sweeps"].values():
         lines += [f"### {sw['label']}", "",
                   "| value | analytical deg | analytical cm | MLE deg | MLE cm | CRB deg | "
-                  "CRB cm | NEES | iterations | global min. | failed |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "CRB cm | NEES | iterations | global min. | suspect | failed |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in sw["rows"]:
             if "mle_rot_deg" not in r:
-                lines.append(f"| {r['value']:g} | - | - | - | - | - | - | - | - | 0% | "
+                lines.append(f"| {r['value']:g} | - | - | - | - | - | - | - | - | 0% | - | "
                              f"{r['failed']}/{r['trials']} |")
                 continue
             lines.append(
@@ -233,7 +236,8 @@ def markdown_tables(study: dict[str, Any]) -> str:
                 f"{r['mle_rot_deg']:.3f} | {r['mle_pos_cm']:.2f} | {r['crb_rot_deg']:.3f} | "
                 f"{r['crb_pos_cm']:.2f} | {r['nees']:.1f} | {r['iterations']:.1f} / "
                 f"{r['naive_iterations']:.1f} | {100 * r['global_minimum']:.0f}% / "
-                f"{100 * r['naive_global_minimum']:.0f}% | {r['failed']}/{r['trials']} |")
+                f"{100 * r['naive_global_minimum']:.0f}% | {r.get('suspect', 0)} | "
+                f"{r['failed']}/{r['trials']} |")
         lines.append("")
     return "\n".join(lines)
 

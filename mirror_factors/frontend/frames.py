@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import glob
 import os
+import tempfile
 from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
@@ -40,17 +42,43 @@ def expand_inputs(specs: Iterable[str]) -> list[Path]:
     return out
 
 
-def frames(paths: list[Path]) -> Iterator[Frame]:
-    """``(name, path, gray image)`` for image files and every frame of video files."""
+@contextmanager
+def _decoder_messages(where: str, notes: list[str] | None) -> Iterator[None]:
+    """Keep what C decoders (libjpeg, FFmpeg) write to the process's stderr off the terminal;
+    with ``notes``, each message becomes a one-line note naming ``where``."""
+    try:
+        saved = os.dup(2)
+    except OSError:  # no stderr to guard
+        yield
+        return
+    with tempfile.TemporaryFile() as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            text = sink.read().decode(errors="replace").strip()
+            if text and notes is not None:
+                notes.append(f"{where}: the decoder reports: "
+                             + " / ".join(ln.strip() for ln in text.splitlines()[:3]))
+
+
+def frames(paths: list[Path], notes: list[str] | None = None) -> Iterator[Frame]:
+    """``(name, path, gray image)`` for image files and every frame of video files; what the
+    decoders complain of (a truncated JPEG, a damaged video) goes to ``notes``."""
     for path in paths:
         if path.suffix.lower() in VIDEO_SUFFIXES:
-            cap = cv2.VideoCapture(str(path))
+            with _decoder_messages(str(path), notes):
+                cap = cv2.VideoCapture(str(path))
             if not cap.isOpened():
                 raise InputError(f"{path}: cannot open the video")
             k = 0
             try:
                 while True:
-                    ok, frame = cap.read()
+                    with _decoder_messages(f"{path}: frame {k}", notes):
+                        ok, frame = cap.read()
                     if not ok:
                         break
                     yield f"{path.stem}_{k:06d}", str(path), _gray(frame)
@@ -60,7 +88,8 @@ def frames(paths: list[Path]) -> Iterator[Frame]:
             if k == 0:
                 raise InputError(f"{path}: the video has no readable frame")
         else:
-            img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            with _decoder_messages(str(path), notes):
+                img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise InputError(f"{path}: not an image OpenCV can read")
             yield path.stem, str(path), _gray(img)
