@@ -56,11 +56,16 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from mirror_factors.calibration.results import result_dict, summary
 
     out = check_output(args.output, args.force)
-    if Path(args.observations).resolve() == out.resolve():
-        raise InputError("the result would overwrite the observation file")
-    obs = load_observations(args.observations)
+    if any(Path(o).resolve() == out.resolve() for o in args.observations):
+        raise InputError("the result would overwrite an observation file")
     groups = None if args.refine_intrinsics is None else [
         g.strip() for g in args.refine_intrinsics.split(",") if g.strip()]
+    if len(args.observations) > 1:
+        if args.init_only:
+            raise InputError("--init-only takes one observation file (a rig's relative "
+                             "transforms need the covariances)")
+        return _calibrate_rig(args, out, groups)
+    obs = load_observations(args.observations[0])
     status = _status_line()
     try:
         result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only,
@@ -73,6 +78,29 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     _say(f"result written to {out}")
     return EXIT_SUSPECT if result.quality is not None and result.quality.verdict != "good" \
         else 0
+
+
+def _calibrate_rig(args: argparse.Namespace, out: Path, groups: list[str] | None) -> int:
+    from mirror_factors.calibration.observations import load_observations
+    from mirror_factors.calibration.rig import calibrate_rig, rig_dict, rig_summary
+
+    names = [Path(o).stem for o in args.observations]
+    side = {"kalibr": out.with_name(f"{out.stem}_camchain.yaml"),
+            "colmap": out.with_name(f"{out.stem}_colmap_rig.json")}
+    for path in side.values():
+        check_output(path, args.force)
+    sets = [load_observations(o) for o in args.observations]
+    rig = calibrate_rig(names, sets, robust=args.robust, seed=args.seed,
+                        refine_intrinsics=groups)
+    data = rig_dict(rig)
+    write_json_atomic(out, data, force=args.force)
+    if "kalibr_camchain_yaml" in data:
+        write_text_atomic(side["kalibr"], data["kalibr_camchain_yaml"], force=args.force)
+        write_json_atomic(side["colmap"], data["colmap_rig_config"], force=args.force)
+    _say(rig_summary(rig, data))
+    _say(f"result written to {out}" + (f" (and {side['kalibr']}, {side['colmap']})"
+                                       if "kalibr_camchain_yaml" in data else ""))
+    return EXIT_SUSPECT if data["quality"] != "good" else 0
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -372,8 +400,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"mirror-calib {_version()}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
-    c = sub.add_parser("calibrate", help="calibrate cam_from_base from an observation file")
-    c.add_argument("observations", metavar="OBS.json")
+    c = sub.add_parser("calibrate", help="calibrate cam_from_base from an observation file "
+                                         "(several files: a rig of cameras)")
+    c.add_argument("observations", metavar="OBS.json", nargs="+",
+                   help="one file per camera; the base points are shared by id")
     c.add_argument("-o", "--output", required=True, metavar="RESULT.json")
     c.add_argument("--init-only", action="store_true",
                    help="write the analytical solution only, no refinement")

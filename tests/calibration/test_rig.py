@@ -1,0 +1,71 @@
+"""Camera rigs: several cameras to one base, pairwise transforms and the rig file formats."""
+
+import json
+
+import gtsam
+import numpy as np
+import pytest
+import yaml
+
+from mirror_factors import parse_observations, pose_error
+from mirror_factors.apps.cli import main
+from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors.calibration.rig import calibrate_rig, relatives
+from mirror_factors.errors import InputError
+
+
+def rig_scenes(seed, n=3, images=40):
+    rng = np.random.default_rng(seed)
+    cams = [None, STRONG_DISTORTION_CAMERA, None]
+    return [simulate(rng, n_images=images, **({"camera": cams[k]} if cams[k] else {}))
+            for k in range(n)]
+
+
+def test_relative_transforms_are_inside_their_uncertainty():
+    nees = []
+    for seed in range(8):
+        scenes = rig_scenes(seed)
+        rig = calibrate_rig([f"c{k}" for k in range(3)],
+                            [parse_observations(s.observation_dict()) for s in scenes])
+        for r in relatives(rig):
+            i, j = int(r["from"][1]), int(r["to"][1])
+            truth = scenes[j].cam_from_base * scenes[i].cam_from_base.inverse()
+            est = gtsam.Pose3(gtsam.Rot3(np.array(r["rotation"])), np.array(r["translation"]))
+            e = pose_error(est, truth)
+            nees.append(e @ np.linalg.solve(np.array(r["covariance"]), e))
+    assert 3.0 < np.mean(nees) < 10.0  # 6 expected; 24 pairs
+
+
+def test_rig_command_writes_every_format(tmp_path):
+    import pycolmap
+
+    from mirror_factors.io.camera_files import camera_from_mapping
+
+    scenes = rig_scenes(1, n=2)
+    files = []
+    for k, sc in enumerate(scenes):
+        f = tmp_path / f"cam{k}.json"
+        f.write_text(json.dumps(sc.observation_dict()))
+        files.append(str(f))
+    out = tmp_path / "rig.json"
+    assert main(["calibrate", *files, "-o", str(out)]) in (0, 3)
+    data = json.loads(out.read_text())
+    assert [c["name"] for c in data["cameras"]] == ["cam0", "cam1"]
+    assert data["relative"][0]["from"] == "cam0" and data["relative"][0]["to"] == "cam1"
+    chain = yaml.safe_load((tmp_path / "rig_camchain.yaml").read_text())
+    assert camera_from_mapping(chain, "chain", "cam1").model == "OPENCV"
+    T = np.array(chain["cam1"]["T_cn_cnm1"])
+    rel = scenes[1].cam_from_base * scenes[0].cam_from_base.inverse()
+    np.testing.assert_allclose(T[:3, 3], rel.translation(), atol=0.02)  # metres
+    config = pycolmap.read_rig_config(str(tmp_path / "rig_colmap_rig.json"))
+    cam_from_rig = config[0].cameras[1].cam_from_rig
+    np.testing.assert_allclose(cam_from_rig.translation, rel.translation(), atol=0.02)
+    assert all("--frame-id base" in c for c in data["ros2_static_transforms"])
+
+
+def test_rig_refuses_inconsistent_points():
+    a, b = rig_scenes(2, n=2, images=10)
+    da, db = a.observation_dict(), b.observation_dict()
+    db["points"]["P1"] = [9.0, 9.0, 9.0]
+    with pytest.raises(InputError, match="one base frame, one position"):
+        calibrate_rig(["a", "b"], [parse_observations(da), parse_observations(db)])
