@@ -15,7 +15,6 @@ NEES of the reported 6x6 covariance (6 expected) and of the reported intrinsic c
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 
@@ -25,7 +24,7 @@ from gtsam.symbol_shorthand import K
 
 from mirror_factors import calibrate, parse_observations, pose_error
 from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
-from mirror_factors.apps.study import cramer_rao, scenario_graph
+from mirror_factors.apps.study import cramer_rao, rms_against_bound, scenario_graph
 
 GROUPS = ("focal", "principal", "distortion")
 j, i = np.mgrid[0:6, 0:9]
@@ -68,12 +67,9 @@ def main() -> None:
     with ProcessPoolExecutor(a.workers) as pool:
         for n in a.images:
             out = list(pool.map(trial, [(n, s) for s in range(a.trials)]))
-            err = np.array([o[0] for o in out])
-            crb = np.array([o[1] for o in out])
-            rot = math.degrees(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, axis=1))))
-            pos = 100 * np.sqrt(np.mean(np.sum(err[:, 3:] ** 2, axis=1)))
-            rot_b = math.degrees(np.sqrt(np.mean(crb[:, :3].sum(axis=1))))
-            pos_b = 100 * np.sqrt(np.mean(crb[:, 3:].sum(axis=1)))
+            r = rms_against_bound([o[0] for o in out], [o[1] for o in out])
+            rot, rot_b = r["rot_deg"], r["crb_rot_deg"]
+            pos, pos_b = 100 * r["pos"], 100 * r["crb_pos"]
             df = np.array([o[3][:2] for o in out])
             f_b = np.sqrt(np.mean([o[4][:2].sum() for o in out]))
             f_rms = np.sqrt(np.mean(np.sum(df**2, axis=1)))

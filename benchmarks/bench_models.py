@@ -13,7 +13,6 @@ mirrors marginalised), and the mean NEES of the reported covariance (6 expected)
 from __future__ import annotations
 
 import argparse
-import math
 import os
 from concurrent.futures import ProcessPoolExecutor
 
@@ -21,7 +20,7 @@ import numpy as np
 
 from mirror_factors import calibrate, parse_observations, pose_error
 from mirror_factors.apps.simulation import MODEL_EXAMPLES, simulate
-from mirror_factors.apps.study import cramer_rao
+from mirror_factors.apps.study import cramer_rao, rms_against_bound
 
 
 def trial(job: tuple[str, int, int]) -> tuple[np.ndarray, np.ndarray, float] | None:
@@ -46,12 +45,9 @@ def main() -> None:
     with ProcessPoolExecutor(a.workers) as pool:
         for model in a.models:
             out = list(pool.map(trial, [(model, s, a.images) for s in range(a.trials)]))
-            err = np.array([o[0] for o in out])
-            crb = np.array([o[1] for o in out])
-            rot = math.degrees(np.sqrt(np.mean(np.sum(err[:, :3] ** 2, axis=1))))
-            pos = 100 * np.sqrt(np.mean(np.sum(err[:, 3:] ** 2, axis=1)))
-            rot_b = math.degrees(np.sqrt(np.mean(crb[:, :3].sum(axis=1))))
-            pos_b = 100 * np.sqrt(np.mean(crb[:, 3:].sum(axis=1)))
+            r = rms_against_bound([o[0] for o in out], [o[1] for o in out])
+            rot, rot_b = r["rot_deg"], r["crb_rot_deg"]
+            pos, pos_b = 100 * r["pos"], 100 * r["crb_pos"]
             nees = np.mean([o[2] for o in out])
             print(f"{model:28s} {rot:8.4f} {rot_b:8.4f} {rot / rot_b:6.2f} {pos:7.3f} "
                   f"{pos_b:7.3f} {pos / pos_b:6.2f} {nees:6.2f}", flush=True)

@@ -100,6 +100,19 @@ def naive_start(sc: Scenario, seed: int, distance: float) -> gtsam.Values:
     return values
 
 
+def rms_against_bound(errors: np.ndarray, crb_diag: np.ndarray) -> dict[str, float]:
+    """RMS attitude (deg) and position errors over trials, and the RMS bound, from per-trial
+    errors ``[d_theta; d_t]`` (n, 6) and Cramer-Rao diagonals (n, 6)."""
+    e, c = np.asarray(errors), np.asarray(crb_diag)
+    out = {"rot_deg": math.degrees(float(np.sqrt(np.mean(np.sum(e[:, :3] ** 2, axis=1))))),
+           "pos": float(np.sqrt(np.mean(np.sum(e[:, 3:] ** 2, axis=1)))),
+           "crb_rot_deg": math.degrees(float(np.sqrt(np.mean(c[:, :3].sum(axis=1))))),
+           "crb_pos": float(np.sqrt(np.mean(c[:, 3:].sum(axis=1))))}
+    out["rot_ratio"] = out["rot_deg"] / out["crb_rot_deg"]
+    out["pos_ratio"] = out["pos"] / out["crb_pos"]
+    return out
+
+
 def run_trial(setting: dict[str, float], seed: int) -> dict[str, Any]:
     """One trial of one setting (see the module docstring); JSON-serialisable."""
     from mirror_factors.calibration.pipeline import calibrate

@@ -10,7 +10,7 @@ import numpy as np
 
 from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
-from mirror_factors.io.jsonio import read_json
+from mirror_factors.io.jsonio import read_json, read_text
 
 
 def read_colmap_cameras(path: str | Path, camera_id: int | None = None) -> Camera:
@@ -173,12 +173,7 @@ def read_yaml(path: str | Path) -> Any:
     import yaml
 
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read ({e})") from None
+    text = read_text(path)
     if text.startswith("%YAML:"):  # OpenCV writes a directive YAML 1.1 parsers reject
         text = text.split("\n", 1)[1] if "\n" in text else ""
     loader = type("_Loader", (yaml.SafeLoader,), {})

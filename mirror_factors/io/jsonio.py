@@ -13,17 +13,21 @@ from numpy.typing import NDArray
 from mirror_factors.errors import InputError
 
 
-def read_json(path: str | Path) -> Any:
-    """The parsed content of ``path``; ``InputError`` naming the file (and line:column of a
-    syntax error) when it is missing, unreadable or not JSON."""
+def read_text(path: str | Path) -> str:
+    """The text of ``path``; ``InputError`` naming it when it is missing or unreadable."""
     path = Path(path)
     try:
-        text = path.read_text()
+        return path.read_text()
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: cannot read ({e})") from None
-    return parse_json(text, str(path))
+
+
+def read_json(path: str | Path) -> Any:
+    """The parsed content of ``path``; ``InputError`` naming the file (and line:column of a
+    syntax error) when it is missing, unreadable or not JSON."""
+    return parse_json(read_text(path), str(path))
 
 
 def _no_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
