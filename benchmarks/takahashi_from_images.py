@@ -38,7 +38,7 @@ def main() -> None:
                 "10x7", "--square", "27.5", "-o", str(out / "observations_detected.json")]) == 0
     for name in ("detected", "corner_files"):
         assert cli(["calibrate", str(out / f"observations_{name}.json"), "-o",
-                    str(out / f"result_{name}.json")]) == 0
+                    str(out / f"result_{name}.json")]) in (0, 3)  # 3: suspect, written
     assert cli(["report", str(out / "result_detected.json"),
                 str(out / "observations_detected.json"), "-o", str(out / "report")]) == 0
     det = json.loads((out / "observations_detected.json").read_text())
@@ -72,13 +72,16 @@ def main() -> None:
         f"| reprojection mean (px) | {r_det['reprojection_mean_px']:.3f} | "
         f"{r_ref['reprojection_mean_px']:.3f} |",
         f"| outliers | {len(r_det['outliers'])} | {len(r_ref['outliers'])} |",
+        f"| verdict | {r_det['quality']} | {r_ref['quality']} |",
         "",
         f"The two calibrations differ by {ang:.3f} deg in rotation and by "
         f"[{', '.join(f'{v:.2f}' for v in dt)}] mm ({np.linalg.norm(dt):.2f} mm) in "
         "translation.",
         "",
-        "The detected observations use pixel_sigma 0.5 px (the `detect` default); the corner "
-        "files 1.0 px. [Report of the detected run](report/report.md).",
+        f"The detected observations use pixel_sigma \"auto\" (the `detect` default; estimated "
+        f"{r_det['pixel_sigma_used']:.3f} px), the corner files 1.0 px. Both runs are suspect: "
+        "`camera.txt` has no distortion and the images reject it (see below). "
+        "[Report of the detected run](report/report.md).",
     ]
     lines += ["", "## Intrinsics from the mirror views", ""] + _intrinsics(out, images, data,
                                                                         r_ref)
@@ -97,7 +100,10 @@ def _compare(result: dict, ref: dict, given: list[float]) -> list[str]:
     dt = np.array(result["cam_from_base"]["translation"]) - ref["cam_from_base"]["translation"]
     s3 = result["sigma3"]
     ratio = np.abs(dt) / np.array(s3["translation"])
-    return ["| parameter | refined (3-sigma) | camera.txt | difference / 3-sigma |",
+    return [f"Verdict: {result['quality']}" + (
+                f" ({'; '.join(result['quality_reasons'])})" if result["quality_reasons"]
+                else "") + ".", "",
+            "| parameter | refined (3-sigma) | camera.txt | difference / 3-sigma |",
             "|---|---|---|---|", *rows, "",
             f"Against the extrinsic from camera.txt (corner files): {ang:.3f} deg (3-sigma "
             f"{', '.join(f'{v:.2f}' for v in s3['rotation_deg'])} deg), translation "
@@ -114,7 +120,7 @@ def _intrinsics(out: Path, images: list[str], data: dict, ref: dict) -> list[str
     assert cli(["detect", *images, "--chessboard", "10x7", "--square", "27.5", "-o",
                 str(out / "observations_no_camera.json")]) == 0
     assert cli(["calibrate", str(out / "observations_no_camera.json"), "-o",
-                str(out / "result_no_camera.json")]) == 0
+                str(out / "result_no_camera.json")]) in (0, 3)
     off = json.loads(json.dumps(data))
     f, _, cx, cy = given[0], given[1], given[2], given[3]
     off["camera"] = {"model": "SIMPLE_RADIAL", "width": data["camera"]["width"],
@@ -122,7 +128,7 @@ def _intrinsics(out: Path, images: list[str], data: dict, ref: dict) -> list[str
                      "params": [1.2 * 0.5 * (given[0] + given[1]), cx, cy, 0.0]}
     (out / "observations_focal_20.json").write_text(json.dumps(off, indent=1))
     assert cli(["calibrate", str(out / "observations_focal_20.json"), "-o",
-                str(out / "result_focal_20.json"), "--refine-intrinsics"]) == 0
+                str(out / "result_focal_20.json"), "--refine-intrinsics"]) in (0, 3)
     del f
     no_cam = json.loads((out / "result_no_camera.json").read_text())
     f20 = json.loads((out / "result_focal_20.json").read_text())

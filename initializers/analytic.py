@@ -371,13 +371,12 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
 
     tried, cluster = first.solved, 0
     R, t, cov = first.R, first.t, np.full((6, 6), np.nan)
-    if U >= 3:
-        trip = _well_conditioned(res.n, max_triplets, rng)
-        if len(trip):
-            second = _cluster_and_fuse(_solve_combinations(images, trip, res.candidate[trip]),
-                                       images, trip, sigma_n, rng)
-            R, t, cov, cluster = second.R, second.t, second.covariance, second.cluster
-            tried += second.solved
+    trip = _well_conditioned(res.n, max_triplets, rng)  # _prepare guarantees U >= 3
+    if len(trip):
+        second = _cluster_and_fuse(_solve_combinations(images, trip, res.candidate[trip]),
+                                   images, trip, sigma_n, rng)
+        R, t, cov, cluster = second.R, second.t, second.covariance, second.cluster
+        tried += second.solved
     res = _resolve_images(images, R, t)
 
     normals = res.n

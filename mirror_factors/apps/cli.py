@@ -331,9 +331,15 @@ def _cmd_report(args: argparse.Namespace) -> int:
     clash = existing_outputs(out)
     if clash and not args.force:
         raise OutputExistsError(f"{clash[0]} exists")
-    obs = load_observations(args.observations)
-    written = make_report(Path(args.result), obs, Path(args.observations), out,
-                          max_images=args.max_images)
+    sets = [load_observations(o) for o in args.observations]
+    if len(sets) > 1:
+        from mirror_factors.apps.report import make_rig_report
+
+        written = make_rig_report(Path(args.result), sets, [Path(o) for o in args.observations],
+                                  out, max_images=args.max_images)
+    else:
+        written = make_report(Path(args.result), sets[0], Path(args.observations[0]), out,
+                              max_images=args.max_images)
     _say(f"report written to {out / 'report.md'} ({len(written)} files)")
     return 0
 
@@ -469,7 +475,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("report", help="PNG figures and a Markdown summary of a result")
     rp.add_argument("result", metavar="RESULT.json")
-    rp.add_argument("observations", metavar="OBS.json")
+    rp.add_argument("observations", metavar="OBS.json", nargs="+",
+                    help="the observation file (a rig: one per camera, in the result's order)")
     rp.add_argument("-o", "--output", required=True, metavar="DIR")
     rp.add_argument("--max-images", type=int, default=12, help="image overlays at most")
     rp.add_argument("--force", action="store_true")

@@ -43,7 +43,8 @@ def safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", name)[:120] or "_"
 
 
-REPORT_FILES = ("report.md", "residual_histogram.png", "per_image_rms.png", "scene_3d.png")
+REPORT_FILES = ("report.md", "residual_histogram.png", "per_image_rms.png", "scene_3d.png",
+                "rig_3d.png")
 
 
 def existing_outputs(folder: Path) -> list[Path]:
@@ -121,11 +122,76 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
 def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: Path,
                 max_images: int = 12) -> list[Path]:
     """Write the figures and ``report.md`` into ``folder``; returns the files written."""
-    plt = pyplot()
-
     result = read_json(result_path)
     if not isinstance(result, dict) or "cam_from_base" not in result:
         raise InputError(f"{result_path}: not a mirror-calib result (no cam_from_base)")
+    return report_from(result, obs, obs_path, folder, max_images)
+
+
+def make_rig_report(result_path: Path, sets: list[ObservationSet], obs_paths: list[Path],
+                    folder: Path, max_images: int = 12) -> list[Path]:
+    """A rig result: one sub-report per camera (its folder under ``folder``), a figure of
+    the cameras on the base, and ``report.md`` with every pairwise transform."""
+    result = read_json(result_path)
+    cameras = result.get("cameras") if isinstance(result, dict) else None
+    if not isinstance(cameras, list) or not all(isinstance(c, dict) for c in cameras):
+        raise InputError(f"{result_path}: not a mirror-calib rig result (no cameras)")
+    if len(cameras) != len(sets):
+        raise InputError(f"{result_path}: the rig has {len(cameras)} cameras, "
+                         f"{len(sets)} observation files were given (one per camera, in order)")
+    poses = [_pose_matrix(c.get("cam_from_base"), f"cameras[{k}].cam_from_base")
+             for k, c in enumerate(cameras)]
+    names = [str(c.get("name", f"camera{k}")) for k, c in enumerate(cameras)]
+    written: list[Path] = []
+    subs = []
+    for name, entry, obs, path in zip(names, cameras, sets, obs_paths, strict=True):
+        sub = folder / safe_name(name)
+        written += report_from(entry, obs, path, sub, max_images)
+        subs.append(sub)
+    plt = pyplot()
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    pts = np.array([p for p in sets[0].points_in_base.values() if p is not None])
+    ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c="k", s=8, label="base points")
+    centres = np.array([-(T[:3, :3].T @ T[:3, 3]) for T in poses])
+    scale = float(np.ptp(np.vstack([pts, centres]), axis=0).max() or 0.1)
+    for name, T, c in zip(names, poses, centres, strict=True):
+        for axis, colour in zip(T[:3, :3], ("r", "g", "b"), strict=True):  # rows: cam axes
+            a = c + 0.15 * scale * axis
+            ax.plot([c[0], a[0]], [c[1], a[1]], [c[2], a[2]], colour)
+        ax.text(*c, name, fontsize=8)
+    ax.set_xlabel("base x")
+    ax.set_ylabel("base y")
+    ax.set_zlabel("base z")
+    ax.set_title("the rig in the base frame (camera axes x red, y green, z blue)", fontsize=9)
+    ax.set_box_aspect((1, 1, 1))
+    folder.mkdir(parents=True, exist_ok=True)
+    written.append(save(fig, folder / "rig_3d.png"))
+    unit = f" ({result['units']})" if isinstance(result.get("units"), str) else ""
+    lines = ["# Mirror calibration report: camera rig", "",
+             f"- **quality: {result.get('quality', '-')}**"]
+    lines += [f"  - {r}" for r in result.get("quality_reasons") or []]
+    lines += ["", "![rig](rig_3d.png)", "", f"## Pairwise transforms{unit}", "",
+              "| to_from_from | translation | 3-sigma translation | 3-sigma rotation (deg) |",
+              "|---|---|---|---|"]
+    for r in result.get("relative") or []:
+        if not isinstance(r, dict):
+            continue
+        s3 = r.get("sigma3") if isinstance(r.get("sigma3"), dict) else {}
+        lines.append(f"| {r.get('to')}_from_{r.get('from')} | {_vec(r.get('translation'), '.5g')}"
+                     f" | {_vec(s3.get('translation'), '.3g')} | "
+                     f"{_vec(s3.get('rotation_deg'), '.3f')} |")
+    lines += ["", "## Cameras", ""]
+    lines += [f"- [{name}]({sub.name}/report.md)" for name, sub in zip(names, subs, strict=True)]
+    write_text_atomic(folder / "report.md", "\n".join(lines) + "\n", force=True)
+    written.append(folder / "report.md")
+    return written
+
+
+def report_from(result: dict[str, Any], obs: ObservationSet, obs_path: Path, folder: Path,
+                max_images: int = 12) -> list[Path]:
+    """:func:`make_report` for an already decoded result (one camera's)."""
+    plt = pyplot()
     reps = reprojections(result, obs)
     folder.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
@@ -171,36 +237,63 @@ def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: 
     return written
 
 
+MAX_SCENE_MIRRORS = 12  # mirror planes drawn in the 3D scene; the rest are summarised
+
+
 def _scene_3d(result, obs, path: Path, plt) -> Path:
+    """The scene in the camera frame: base points, camera axes, a sample of the mirror
+    planes and every virtual camera centre (the camera reflected in each mirror); beside it
+    the spread of the mirror normals (their tilt about the camera x and y axes), so that the
+    figure reads at 1000 mirror poses as at 5."""
     T = _pose_matrix(result["cam_from_base"])
     pts = [np.asarray(v, dtype=float) for v in obs.points_in_base.values() if v is not None]
     pts += [np.asarray(e["position"], dtype=float) for e in (result.get("points") or {}).values()]
     P = np.array(pts) @ T[:3, :3].T + T[:3, 3]  # in the camera frame
-    fig = plt.figure(figsize=(7, 6))
-    ax = fig.add_subplot(projection="3d")
+    used = [m for m in result.get("mirrors", []) if m.get("used") and m.get("normal") is not None]
+    normals = np.array([np.asarray(m["normal"], dtype=float) for m in used]).reshape(-1, 3)
+    dists = np.array([float(m["distance"]) for m in used])
+    fig = plt.figure(figsize=(12, 5.5))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.scatter(P[:, 0], P[:, 2], -P[:, 1], c="k", s=8, label="base points")
-    scale = float(np.ptp(P, axis=0).max() or 0.1)
+    virtual = 2.0 * dists[:, None] * normals  # reflection of the camera centre (eq. 4)
+    if len(virtual):
+        ax.scatter(virtual[:, 0], virtual[:, 2], -virtual[:, 1], s=6, c="tab:purple",
+                   alpha=0.5, label=f"virtual cameras ({len(virtual)})")
+    scale = float(np.ptp(np.vstack([P, np.zeros((1, 3))]), axis=0).max() or 0.1)
     for axis, colour in zip(np.eye(3), ("r", "g", "b"), strict=True):
         a = axis * scale * 0.5
         ax.plot([0, a[0]], [0, a[2]], [0, -a[1]], colour)
     ax.text(0, 0, 0, "camera")
-    for m in result.get("mirrors", []):
-        if not m.get("used") or m.get("normal") is None:
-            continue
-        n = np.asarray(m["normal"], dtype=float)
-        c = n * float(m["distance"])
+    pick = np.unique(np.linspace(0, len(used) - 1, min(MAX_SCENE_MIRRORS, len(used)))
+                     .round().astype(int)) if len(used) else []
+    for k in pick:
+        n, c = normals[k], normals[k] * dists[k]
         u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
         u /= np.linalg.norm(u)
         v = np.cross(n, u)
-        s = 0.6 * scale
+        s = 0.4 * scale
         quad = np.array([c + s * (a * u + b * v) for a, b in ((-1, -1), (1, -1), (1, 1),
                                                                (-1, 1), (-1, -1))])
-        ax.plot(quad[:, 0], quad[:, 2], -quad[:, 1], color="tab:cyan", alpha=0.5, lw=0.8)
+        ax.plot(quad[:, 0], quad[:, 2], -quad[:, 1], color="tab:cyan", alpha=0.6, lw=0.8)
     ax.set_xlabel("x (right)")
     ax.set_ylabel("z (forward)")
     ax.set_zlabel("-y (up)")
-    ax.set_title("camera frame: base points and mirror planes")
+    shown = f"{len(pick)} of {len(used)} mirror planes" if len(used) > len(pick) else \
+        f"{len(used)} mirror planes"
+    ax.set_title(f"camera frame: base points, {shown}", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left")
     ax.set_box_aspect((1, 1, 1))
+    ax2 = fig.add_subplot(1, 2, 2)
+    if len(normals):
+        tilt_x = np.degrees(np.arctan2(-normals[:, 1], normals[:, 2]))
+        tilt_y = np.degrees(np.arctan2(normals[:, 0], normals[:, 2]))
+        ax2.scatter(tilt_y, tilt_x, s=8, c=dists, cmap="viridis")
+        ax2.set_xlabel("mirror normal: rotation about the camera y axis (deg)")
+        ax2.set_ylabel("rotation about the camera x axis (deg)")
+        ax2.set_aspect("equal", adjustable="datalim")
+        ax2.grid(True, alpha=0.3)
+        ax2.set_title(f"spread of the {len(normals)} mirror normals (colour: distance)",
+                      fontsize=9)
     return save(fig, path)
 
 
@@ -226,14 +319,36 @@ def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> lis
         ax.scatter(o[~bad, 0], o[~bad, 1], s=30, facecolors="none", edgecolors="lime",
                    label="observed")
         if bad.any():
-            ax.scatter(o[bad, 0], o[bad, 1], s=40, marker="s", facecolors="none",
-                       edgecolors="orange", label="outlier")
-        ax.scatter(q[:, 0], q[:, 1], s=20, marker="x", c="red", label="reprojected")
+            ax.scatter(o[bad, 0], o[bad, 1], s=60, marker="X", c="orange", label="outlier")
+        ok = np.isfinite(q).all(axis=1) & ~bad
+        # residual vectors magnified so that pixel-level errors are visible, with a scale bar
+        gain = _residual_gain(o[ok], q[ok], img.shape[1])
+        if ok.any():
+            d = (q[ok] - o[ok]) * gain
+            ax.quiver(o[ok, 0], o[ok, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy",
+                      scale=1, color="red", width=0.004,
+                      label=f"reprojected - observed, x{gain:g}")
+            bar = 1.0 * gain
+            x0, y0 = 0.04 * img.shape[1], 0.95 * img.shape[0]
+            ax.plot([x0, x0 + bar], [y0, y0], color="white", lw=3)
+            ax.text(x0, y0 - 0.015 * img.shape[0], f"1 px (x{gain:g})", color="white",
+                    fontsize=8)
         ax.set_axis_off()
         ax.legend(loc="lower right", fontsize=8)
         ax.set_title(r.name)
         out.append(save(fig, folder / f"overlay_{k:04d}_{safe_name(r.name)}.png", dpi=100))
     return out
+
+
+def _residual_gain(observed: np.ndarray, predicted: np.ndarray, width: int) -> float:
+    """A round magnification (1, 2 or 5 times a power of ten) that draws the median residual
+    at about 4 % of the image width."""
+    if not len(observed):
+        return 1.0
+    med = float(np.median(np.linalg.norm(predicted - observed, axis=1)))
+    target = max(0.04 * width / max(med, 1e-3), 1.0)
+    power = 10 ** np.floor(np.log10(target))
+    return float(max(m * power for m in (1, 2, 5) if m * power <= target))
 
 
 def _fmt(value: Any, spec: str) -> str:

@@ -61,6 +61,11 @@ def test_rig_command_writes_every_format(tmp_path):
     cam_from_rig = config[0].cameras[1].cam_from_rig
     np.testing.assert_allclose(cam_from_rig.translation, rel.translation(), atol=0.02)
     assert all("--frame-id base" in c for c in data["ros2_static_transforms"])
+    # the report shows the rig: one sub-report per camera and the pairwise table
+    assert main(["report", str(out), *files, "-o", str(tmp_path / "rep")]) == 0
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "cam1_from_cam0" in text and (tmp_path / "rep" / "cam1" / "report.md").exists()
+    assert main(["report", str(out), files[0], "-o", str(tmp_path / "rep2")]) == 2
 
 
 def test_rig_refuses_inconsistent_points():
