@@ -29,7 +29,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from initializers.clustering import largest_cluster, mahalanobis_distances
+from initializers.clustering import mahalanobis_distances, spectral_clusters
 from initializers.reflected_pnp import MIN_RANSAC_POINTS, reflected_candidates
 from initializers.rotations import average_rotations, so3_exp, so3_log
 from initializers.triplets import (
@@ -43,7 +43,9 @@ from mirror_factors.core.geometry import normal_distance_from_plane, plane_from_
 from mirror_factors.errors import DegenerateGeometryError
 
 FloatArray = NDArray[np.float64]
-_MIN_CONDITIONING = 1e-3  # sine below which a triplet's normals are taken as coplanar
+_MIN_CONDITIONING = 1e-3
+MAX_ALTERNATIVES = 3  # hypotheses beside the largest cluster's, for the pipeline to try
+MAX_SINGLE_HYPOTHESES = 10  # sine below which a triplet's normals are taken as coplanar
 _WARN_SPREAD_DEG = 3.0
 
 
@@ -56,6 +58,7 @@ class AnalyticSolution:
     covariance: FloatArray
     diagnostics: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    alternatives: list[gtsam.Pose3] = field(default_factory=list)  # other clusters' poses
 
 
 @dataclass
@@ -294,6 +297,7 @@ class _Fused:
     covariance: FloatArray
     solved: int
     cluster: int
+    alternatives: list[tuple[FloatArray, FloatArray]] = field(default_factory=list)
 
 
 def _cluster_and_fuse(solved: _Solved, images: _Images, triplets: NDArray[np.intp],
@@ -306,9 +310,13 @@ def _cluster_and_fuse(solved: _Solved, images: _Images, triplets: NDArray[np.int
     pts, xy = images.probe_points(triplets[ok])
     sol = refine_triplets(solved.solutions.take(ok), pts, xy)
     cov = np.linalg.pinv(sol.info / sigma_n**2, hermitian=True)
-    members = largest_cluster(mahalanobis_distances(sol.R, sol.t, cov), rng)
-    R_f, t_f, cov_f = _fuse(sol.R[members], sol.t[members], cov[members])
-    return _Fused(R_f, t_f, cov_f, int(ok.sum()), len(members))
+    groups = spectral_clusters(mahalanobis_distances(sol.R, sol.t, cov), rng)
+    fused = [_fuse(sol.R[g], sol.t[g], cov[g]) for g in groups[:1 + MAX_ALTERNATIVES]]
+    R_f, t_f, cov_f = fused[0]
+    alternatives = [(R, t) for R, t, _ in fused[1:]]
+    if len(sol.R) <= MAX_SINGLE_HYPOTHESES:  # few triplets: each solution is a hypothesis too
+        alternatives += list(zip(sol.R, sol.t, strict=True))
+    return _Fused(R_f, t_f, cov_f, int(ok.sum()), len(groups[0]), alternatives)
 
 
 def _normalised(obs: ObservationSet) -> tuple[ObservationSet, FloatArray, float]:
@@ -347,8 +355,10 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
             n, d = normal_distance_from_plane(m)
             mirrors.append(plane_from_normal_distance(n, scale * d))
     J = np.diag([1.0, 1.0, 1.0, scale, scale, scale])
+    alternatives = [gtsam.Pose3(a.rotation(), scale * a.translation()
+                                - a.rotation().matrix() @ centre) for a in sol.alternatives]
     return AnalyticSolution(gtsam.Pose3(gtsam.Rot3(R), t), mirrors, J @ sol.covariance @ J,
-                            sol.diagnostics, sol.warnings)
+                            sol.diagnostics, sol.warnings, alternatives)
 
 
 def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets: int
@@ -371,11 +381,13 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
 
     tried, cluster = first.solved, 0
     R, t, cov = first.R, first.t, np.full((6, 6), np.nan)
+    alternatives = first.alternatives
     trip = _well_conditioned(res.n, max_triplets, rng)  # _prepare guarantees U >= 3
     if len(trip):
         second = _cluster_and_fuse(_solve_combinations(images, trip, res.candidate[trip]),
                                    images, trip, sigma_n, rng)
         R, t, cov, cluster = second.R, second.t, second.covariance, second.cluster
+        alternatives = second.alternatives + first.alternatives
         tried += second.solved
     res = _resolve_images(images, R, t)
 
@@ -405,4 +417,5 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
         "per_image_residual_px": residual_px,
         "rejected": {obs.images[j].name: r for j, r in enumerate(reasons) if r},
     }
-    return AnalyticSolution(pose, mirrors, cov, diagnostics, warnings)
+    return AnalyticSolution(pose, mirrors, cov, diagnostics, warnings,
+                            [gtsam.Pose3(gtsam.Rot3(Ra), ta) for Ra, ta in alternatives])

@@ -35,9 +35,15 @@ def mahalanobis_distances(R: FloatArray, t: FloatArray, cov: FloatArray) -> Floa
 def largest_cluster(L: FloatArray, rng: np.random.Generator, max_clusters: int = 8,
                     neighbours: int = 7) -> NDArray[np.intp]:
     """Indices of the largest spectral cluster of K solutions with distances ``L`` (K, K)."""
+    return spectral_clusters(L, rng, max_clusters, neighbours)[0]
+
+
+def spectral_clusters(L: FloatArray, rng: np.random.Generator, max_clusters: int = 8,
+                      neighbours: int = 7) -> list[NDArray[np.intp]]:
+    """The spectral clusters of K solutions with distances ``L`` (K, K), largest first."""
     K = len(L)
     if K <= 2:
-        return np.arange(K)
+        return [np.arange(K)]
     L = np.where(np.isfinite(L), np.maximum(L, 0.0), np.inf)
     kth = min(neighbours, K - 1)
     scale = np.sqrt(np.maximum(np.sort(L, axis=1)[:, kth], 1e-12))
@@ -56,7 +62,7 @@ def largest_cluster(L: FloatArray, rng: np.random.Generator, max_clusters: int =
     gaps = vals[:kmax] - vals[1:kmax + 1]
     k = int(np.argmax(gaps)) + 1  # number of clusters by the largest eigengap
     if k == 1:
-        return np.arange(K)
+        return [np.arange(K)]
     Y = vecs[:, :k]
     Y = Y / np.maximum(np.linalg.norm(Y, axis=1, keepdims=True), 1e-300)
     # k-means++ on the embedding (OpenCV's; its generator seeded from ``rng``); an empty
@@ -67,4 +73,5 @@ def largest_cluster(L: FloatArray, rng: np.random.Generator, max_clusters: int =
                               cv2.KMEANS_PP_CENTERS)
     labels = labels.ravel()
     counts = np.bincount(labels, minlength=k)
-    return np.flatnonzero(labels == np.argmax(counts))
+    return [np.flatnonzero(labels == c) for c in np.argsort(-counts, kind="stable")
+            if counts[c]]

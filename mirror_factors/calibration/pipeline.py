@@ -47,12 +47,14 @@ from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import normal_distance_from_plane, tangent_to_camera_frame
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
+from mirror_factors.core.slam import initial_mirror
 from mirror_factors.errors import DegenerateGeometryError, InputError
 
 FloatArray = NDArray[np.float64]
 ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
 SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the residuals' estimate is replaced
 AUTO_REPEAT_SIGMA = 0.5  # px: the repeat test's sigma where the file says "auto"
+HYPOTHESIS_IMAGES = 20  # below this many usable images, several starts are tried
 
 
 @dataclass
@@ -185,6 +187,41 @@ def _robust_stage(problem: Problem, values: gtsam.Values, kernel: Any,
     return values, iterations
 
 
+def _best_start(problem: Problem, values: gtsam.Values, alternatives: list[gtsam.Pose3],
+                robust: str) -> tuple[gtsam.Values, int]:
+    """With few images the cost can have several minima: from the analytical solution and
+    from each alternative hypothesis (other clusters' poses, every mirror refitted in closed
+    form), a robust LM; the values of the lowest cost and which hypothesis gave them (0: the
+    analytical solution)."""
+    obs = problem.obs
+    starts = [values]
+    for pose in alternatives:
+        v = gtsam.Values()
+        v.insert(X(0), pose)
+        for j, img in enumerate(obs.images):
+            if not problem.used[j]:
+                continue
+            rows = problem.known_rows(j)
+            plane = initial_mirror(pose, img.pixels[rows],
+                                   np.array([obs.points_in_base[img.point_ids[i]] for i in rows]),
+                                   problem.calibration)
+            if plane is None:
+                break
+            v.insert(M(j), plane)
+        else:
+            starts.append(v)
+    if len(starts) == 1:
+        return values, 0
+    kernel = _robust.robust_kernel(robust if robust != "none" else "auto")
+    best, best_error, chosen = values, np.inf, 0
+    for k, v in enumerate(starts):
+        g = BatchedGraph(build_graph(problem, kernel, v))
+        r = levenberg_marquardt(g.graph, v, default_params(relative_tol=1e-6), batched=g)
+        if r.succeeded and r.error < best_error * (1 - 1e-9):
+            best, best_error, chosen = r.values, r.error, k
+    return best, chosen
+
+
 @dataclass
 class _SigmaNotes:
     robust: float | None = None  # the residuals' robust estimate (px)
@@ -242,6 +279,10 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         if plane is not None:
             values.insert(M(j), plane)
     warnings: list[str] = []  # this stage's; the initializer's and unused images' go first
+    chosen = 0
+    if (not init_only and init.alternatives and not obs.unknown_ids
+            and sum(problem.used) < HYPOTHESIS_IMAGES):
+        values, chosen = _best_start(problem, values, init.alternatives, robust)
     _initial_points(problem, values, warnings)
     if model is not None and not init_only:
         problem.intrinsics = model
@@ -341,7 +382,8 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         diagnostics={"seconds_initializer": t_init,
                      "seconds_refinement": time.perf_counter() - start - t_init,
                      "initializer": {k: v for k, v in init.diagnostics.items()
-                                     if k != "per_image_residual_px"}},
+                                     if k != "per_image_residual_px"}
+                     | {"hypotheses": 1 + len(init.alternatives), "hypothesis_chosen": chosen}},
         camera=problem.camera if model is not None and not init_only else None,
         camera_covariance=camera_covariance,
         refined_parameters=list(model.names) if model is not None and not init_only else [],
