@@ -117,15 +117,84 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
     return out
 
 
+SLAM_CASE = "SLAM graph, rough start 20 deg / 20 cm"
+
+
+def slam_trial(seed: int) -> dict[str, Any]:
+    """A 300-pose odometry graph with the mirror image of 3 fiducials at every 10th pose, the
+    extrinsic started 20 deg / 20 cm off: add_mirror_image fits each mirror from that guess
+    (cheirality respected), the project's LM solves the whole graph."""
+    from gtsam.symbol_shorthand import B
+
+    from mirror_factors import add_mirror_image
+
+    rng = np.random.default_rng(seed)
+    sc = simulate(rng, n_images=30, rotation_deg=25.0)
+    cal = sc.camera.calibration()
+    axis = rng.normal(size=3)
+    axis *= math.radians(20.0) / np.linalg.norm(axis)
+    shift = rng.normal(size=3)
+    shift *= 0.2 / np.linalg.norm(shift)
+    guess = gtsam.Pose3(gtsam.Rot3.Expmap(axis) * sc.cam_from_base.rotation(),
+                        sc.cam_from_base.translation() + shift)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    odo_noise = gtsam.noiseModel.Diagonal.Sigmas([0.01] * 3 + [0.02] * 3)
+    poses = [gtsam.Pose3(gtsam.Rot3.Yaw(0.02 * k), [0.1 * k, 0.0, 0.0]) for k in range(300)]
+    graph.add(gtsam.PriorFactorPose3(B(0), poses[0], gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)))
+    values.insert(B(0), poses[0])
+    for k in range(1, 300):
+        odo = poses[k - 1].between(poses[k])
+        graph.add(gtsam.BetweenFactorPose3(B(k - 1), B(k), odo.retract(
+            odo_noise.sigmas() * rng.normal(size=6)), odo_noise))
+        values.insert(B(k), poses[k])
+    values.insert(X(0), guess)
+    pts = np.array(list(sc.points_in_base.values()))
+    out: dict[str, Any] = {"bound_finite": True}
+    try:
+        for j, obs in enumerate(sc.observations):
+            add_mirror_image(graph, values, np.array(list(obs.values())), pts, cal,
+                             gtsam.noiseModel.Isotropic.Sigma(2, 1.0), X(0), M(10 * j))
+    except ValueError as e:
+        out["refused"] = str(e)
+        return out
+    res = levenberg_marquardt(graph, values)
+    if not res.succeeded:
+        out["refused"] = res.message
+        return out
+    crb = np.diag(cramer_rao(sc))
+    e = pose_error(res.values.atPose3(X(0)), sc.cam_from_base)
+    out["ratio"] = max(np.linalg.norm(e[:3]) / math.sqrt(crb[:3].sum()),
+                       np.linalg.norm(e[3:]) / math.sqrt(crb[3:].sum()))
+    from mirror_factors import BatchedGraph
+    from mirror_factors.core.geometry import tangent_to_camera_frame
+
+    J = tangent_to_camera_frame(res.values.atPose3(X(0)))
+    cov = J @ BatchedGraph(graph).marginals(res.values).marginalCovariance(X(0)) @ J.T
+    out["nees"] = float(e @ np.linalg.solve(cov, e))
+    out["dropped"] = 0
+    out["verdict"] = "good"
+    truth = gtsam.Values(values)
+    truth.update(X(0), sc.cam_from_base)
+    for j, plane in enumerate(sc.mirrors):
+        truth.update(M(10 * j), plane)
+    best = levenberg_marquardt(graph, truth)
+    out["global"] = bool(res.error <= best.error * (1 + 1e-6) + 1e-9)
+    return out
+
+
+def _run(job: tuple[str, int]) -> dict[str, Any]:
+    return slam_trial(job[1]) if job[0] == SLAM_CASE else trial(job)
+
+
 def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--cases", nargs="+", default=list(CASES))
+    p.add_argument("--cases", nargs="+", default=[*CASES, SLAM_CASE])
     a = p.parse_args()
     with ProcessPoolExecutor(a.workers) as pool:
         for name in a.cases:
-            out = list(pool.map(trial, [(name, s) for s in range(a.trials)]))
+            out = list(pool.map(_run, [(name, s) for s in range(a.trials)]))
             done = [o for o in out if "refused" not in o]
             refused = [o for o in out if "refused" in o and o["bound_finite"]]
             worse = sum(o["ratio"] > 5 for o in done)
@@ -134,7 +203,7 @@ def main() -> None:
                     f"{worse}, global minimum {glob}/{len(out)}, suspect "
                     f"{sum(o['verdict'] != 'good' for o in done)}, images dropped "
                     f"{sum(o['dropped'] for o in done)}, mean NEES "
-                    f"{np.mean([o['nees'] for o in done]):.2f}")
+                    f"{np.mean([o['nees'] for o in done]) if done else float('nan'):.2f}")
             diffs = [o["init_rot_diff_deg"] for o in out if "init_rot_diff_deg" in o]
             if diffs:
                 line += f", analytical attitude vs metres at the origin: max {max(diffs):.2e} deg"

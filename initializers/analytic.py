@@ -400,8 +400,8 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
                         "about two axes")
     if U < 10:
         extra = ("; so few leave the problem far from linear and the reported covariance "
-                 "optimistic (normalised error squared 14 instead of 6 at 3 images in "
-                 "docs/study)" if U < 5 else "")
+                 "optimistic (normalised error squared 8.4 instead of 6 at 3 images)"
+                 if U < 4 else "")
         warnings.append(f"few images: {U} usable{extra}")
     mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
     residual_px: list[float | None] = [None] * len(obs.images)

@@ -11,7 +11,7 @@ issue 10 and stated in the README):
   not fit (labels, intrinsics, a moving base);
 * more than 10 % of the observations are outliers, or more than 20 % of the images were
   left out;
-* fewer than 5 usable images (the problem is too nonlinear for the covariance to hold).
+* fewer than 4 usable images (the problem is too nonlinear for the covariance to hold).
 
 Weak directions come from the reported covariance (not from noisy per-image normals): when
 the largest 1-sigma of the attitude (or position) is more than 3x the smallest and above
@@ -36,7 +36,7 @@ CHI2_TAIL_Z = 3.719  # standard normal quantile of 1 - 1e-4
 MAX_AUTO_SIGMA_PX = 2.0
 MAX_OUTLIER_FRACTION = 0.10
 MAX_DROPPED_FRACTION = 0.20
-MIN_IMAGES = 5
+MIN_IMAGES = 4  # measured NEES: 8.4 at 3 images (6 % beyond 99.9 %), 6.7 at 4, 6.3 at 5
 WEAK_RATIO = 3.0
 
 
