@@ -3,8 +3,10 @@
 Each camera sees the rig's fiducials only through a mirror; each is calibrated on its own,
 and the camera-to-camera transform ``cam1_from_cam2 = cam1_from_base * cam2_from_base^-1``
 follows with its covariance (the two calibrations are independent; first-order propagation
-with GTSAM's own Jacobians). Kumar et al. need 5 mirror views per camera for their linear
-solution; this is shown with 5, and with 3, the minimum of Hesch et al.
+with GTSAM's own Jacobians): ``mirror_factors.calibration.rig``, what
+``mirror-calib calibrate CAM1.json CAM2.json -o RIG.json`` runs. Kumar et al. need 5 mirror
+views per camera for their linear solution; this is shown with 5, and with 3, the minimum
+of Hesch et al.
 
     python examples/two_cameras.py
 """
@@ -14,27 +16,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from mirror_factors import calibrate, parse_observations
+from mirror_factors import parse_observations, pose_error
 from mirror_factors.apps.simulation import TRIANGLE, simulate
-from mirror_factors.core.geometry import pose_error, tangent_to_camera_frame
-
-
-def relative_with_covariance(c1: gtsam.Pose3, cov1: np.ndarray, c2: gtsam.Pose3,
-                             cov2: np.ndarray) -> tuple[gtsam.Pose3, np.ndarray]:
-    """``cam1_from_cam2`` and its covariance in the ``[d_theta; d_t]`` convention (cam1).
-
-    Inputs are cam_from_base poses with covariances in that convention (their own frames).
-    """
-    to_tangent = [np.linalg.inv(tangent_to_camera_frame(c)) for c in (c1, c2)]
-    g1, g2 = (T @ C @ T.T for T, C in zip(to_tangent, (cov1, cov2), strict=True))
-    H_inv = np.zeros((6, 6), order="F")
-    inv2 = c2.inverse(H_inv)
-    H_a, H_b = np.zeros((6, 6), order="F"), np.zeros((6, 6), order="F")
-    rel = c1.compose(inv2, H_a, H_b)
-    J2 = H_b @ H_inv
-    cov = H_a @ g1 @ H_a.T + J2 @ g2 @ J2.T
-    J = tangent_to_camera_frame(rel)
-    return rel, J @ cov @ J.T
+from mirror_factors.calibration.rig import calibrate_rig, relative_pose
 
 
 def main(images: tuple[int, ...] = (3, 5, 30), seed: int = 4, verbose: bool = True
@@ -46,13 +30,14 @@ def main(images: tuple[int, ...] = (3, 5, 30), seed: int = 4, verbose: bool = Tr
     truth = cam1_from_base.compose(cam2_from_base.inverse())
     out = {}
     for n in images:
-        results = []
+        sets = []
         for c, truth_c in enumerate((cam1_from_base, cam2_from_base)):
             sc = simulate(np.random.default_rng(100 * seed + 10 * n + c), n_images=n,
                           pixel_sigma=0.5, points_in_base=fiducials, cam_from_base=truth_c)
-            results.append(calibrate(parse_observations(sc.observation_dict()), seed=seed))
-        rel, cov = relative_with_covariance(results[0].cam_from_base, results[0].covariance,
-                                            results[1].cam_from_base, results[1].covariance)
+            sets.append(parse_observations(sc.observation_dict()))
+        rig = calibrate_rig(["cam1", "cam2"], sets, seed=seed)
+        a, b = rig.results
+        rel, cov = relative_pose(a.cam_from_base, a.covariance, b.cam_from_base, b.covariance)
         e = pose_error(rel, truth)
         sd = np.sqrt(np.diag(cov))
         out[n] = {"rot_deg": float(np.degrees(np.linalg.norm(e[:3]))),

@@ -74,3 +74,25 @@ def test_rig_refuses_inconsistent_points():
     db["points"]["P1"] = [9.0, 9.0, 9.0]
     with pytest.raises(InputError, match="one base frame, one position"):
         calibrate_rig(["a", "b"], [parse_observations(da), parse_observations(db)])
+
+
+def test_rig_command_on_the_two_camera_example(tmp_path):
+    """The examples/two_cameras.py case (cameras back to back, 30 views each) through the
+    command: its cam2_from_cam1 is the example's cam1_from_cam2 inverted, within 3-sigma."""
+    from mirror_factors.apps.simulation import TRIANGLE
+
+    fiducials = TRIANGLE + np.array([0.0, 0.0, 0.05])
+    poses = (gtsam.Pose3(gtsam.Rot3.Ypr(0.1, 0.05, -0.02), [-0.10, -0.05, -0.08]),
+             gtsam.Pose3(gtsam.Rot3.Ypr(np.pi - 0.1, -0.05, 0.03), [0.12, -0.06, -0.09]))
+    files = []
+    for c, pose in enumerate(poses):
+        sc = simulate(np.random.default_rng(100 * 4 + 10 * 30 + c), n_images=30,
+                      pixel_sigma=0.5, points_in_base=fiducials, cam_from_base=pose)
+        f = tmp_path / f"cam{c + 1}.json"
+        f.write_text(json.dumps(sc.observation_dict()))
+        files.append(str(f))
+    assert main(["calibrate", *files, "-o", str(tmp_path / "rig.json")]) in (0, 3)
+    r = json.loads((tmp_path / "rig.json").read_text())["relative"][0]
+    est = gtsam.Pose3(gtsam.Rot3(np.array(r["rotation"])), np.array(r["translation"]))
+    e = pose_error(est, poses[1] * poses[0].inverse())
+    assert e @ np.linalg.solve(np.array(r["covariance"]), e) < 22.5  # chi-square 6, 99.9 %
