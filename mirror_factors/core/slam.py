@@ -38,7 +38,9 @@ def initial_mirror(cam_from_base: gtsam.Pose3, pixels: ArrayLike, points_in_base
 
     Of the least-squares fit to all points and the fits to each pair, the one with the least
     squared ray residual among those that respect cheirality (camera and points on the
-    mirror's front side, reflections in front of the camera); None when none does.
+    mirror's front side, reflections in front of the camera). When none does (a rough guess),
+    a plane across the mean viewing ray beyond the points, which does; None when even that
+    is not physical (the guess puts the points behind the camera).
     """
     px = np.atleast_2d(np.asarray(pixels, dtype=float))
     xy = np.array([calibration.calibrate(p) for p in px])
@@ -48,9 +50,20 @@ def initial_mirror(cam_from_base: gtsam.Pose3, pixels: ArrayLike, points_in_base
         return float(np.sum(r**2)) if np.all(np.isfinite(r)) else np.inf
 
     fit = robust_mirror(pts, xy, cost)
-    if fit is None or not np.isfinite(cost(ray_residuals(pts, xy, *fit))):
+    if fit is not None and np.isfinite(cost(ray_residuals(pts, xy, *fit))):
+        return plane_from_normal_distance(*fit)
+    # No closed-form fit is physical from this guess: a plane across the mean viewing ray,
+    # just beyond the farthest point, keeps every point valid so that the optimizer has a
+    # gradient to follow (a start, not a fit).
+    u = np.column_stack([xy, np.ones(len(xy))])
+    n = (u / np.linalg.norm(u, axis=1, keepdims=True)).mean(axis=0)
+    n /= np.linalg.norm(n)
+    reach = pts @ n
+    d = max(float(reach.max()), 0.0) + 0.5 * max(float(np.ptp(reach)),
+                                               float(np.linalg.norm(pts, axis=1).max()), 1e-9)
+    if not np.all(np.isfinite(ray_residuals(pts, xy, n, d))):
         return None
-    return plane_from_normal_distance(*fit)
+    return plane_from_normal_distance(n, d)
 
 
 def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
