@@ -27,7 +27,7 @@ import numpy as np
 from gtsam.symbol_shorthand import M, X
 
 from mirror_factors import calibrate, levenberg_marquardt, parse_observations, pose_error
-from mirror_factors.apps.simulation import simulate
+from mirror_factors.apps.simulation import perturbed, simulate
 from mirror_factors.apps.study import cramer_rao
 from mirror_factors.calibration.problem import Problem, build_graph
 from mirror_factors.core.geometry import rotation_angle_deg
@@ -131,12 +131,7 @@ def slam_trial(seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     sc = simulate(rng, n_images=30, rotation_deg=25.0)
     cal = sc.camera.calibration()
-    axis = rng.normal(size=3)
-    axis *= math.radians(20.0) / np.linalg.norm(axis)
-    shift = rng.normal(size=3)
-    shift *= 0.2 / np.linalg.norm(shift)
-    guess = gtsam.Pose3(gtsam.Rot3.Expmap(axis) * sc.cam_from_base.rotation(),
-                        sc.cam_from_base.translation() + shift)
+    guess = perturbed(sc.cam_from_base, rng, 20.0, 0.2)
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     odo_noise = gtsam.noiseModel.Diagonal.Sigmas([0.01] * 3 + [0.02] * 3)
     poses = [gtsam.Pose3(gtsam.Rot3.Yaw(0.02 * k), [0.1 * k, 0.0, 0.0]) for k in range(300)]

@@ -112,6 +112,17 @@ class Scenario:
         }
 
 
+def perturbed(pose: gtsam.Pose3, rng: np.random.Generator, degrees: float,
+              distance: float) -> gtsam.Pose3:
+    """``pose`` turned by ``degrees`` about a random axis (on the left, camera frame) and
+    moved by ``distance`` in a random direction: a rough guess of known error."""
+    axis = rng.normal(size=3)
+    axis *= np.radians(degrees) / np.linalg.norm(axis)
+    shift = rng.normal(size=3)
+    shift *= distance / np.linalg.norm(shift)
+    return gtsam.Pose3(gtsam.Rot3.Expmap(axis) * pose.rotation(), pose.translation() + shift)
+
+
 def random_rotation(rng: np.random.Generator) -> gtsam.Rot3:
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)

@@ -30,7 +30,7 @@ import numpy as np
 from gtsam.symbol_shorthand import K, M, X
 
 from mirror_factors.apps.plotting import pyplot, save
-from mirror_factors.apps.simulation import Scenario, simulate
+from mirror_factors.apps.simulation import Scenario, perturbed, simulate
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.problem import Problem, build_graph
 from mirror_factors.core.geometry import (
@@ -87,14 +87,9 @@ def cramer_rao(sc: Scenario, intrinsics: Sequence[str] = ()) -> np.ndarray:
 
 
 def naive_start(sc: Scenario, seed: int, distance: float) -> gtsam.Values:
-    rng = np.random.default_rng(10_000 + seed)
-    axis = rng.normal(size=3)
-    axis *= math.radians(30.0) / np.linalg.norm(axis)
-    shift = rng.normal(size=3)
-    shift *= 0.2 / np.linalg.norm(shift)
     values = gtsam.Values()
-    values.insert(X(0), gtsam.Pose3(gtsam.Rot3.Expmap(axis) * sc.cam_from_base.rotation(),
-                                    sc.cam_from_base.translation() + shift))
+    values.insert(X(0), perturbed(sc.cam_from_base, np.random.default_rng(10_000 + seed),
+                                  30.0, 0.2))
     for j in range(len(sc.mirrors)):
         values.insert(M(j), plane_from_normal_distance([0.0, 0.0, 1.0], distance))
     return values

@@ -4,7 +4,7 @@ import gtsam
 import numpy as np
 
 from mirror_factors import add_mirror_image, initial_mirror, normal_distance_from_plane
-from mirror_factors.apps.simulation import simulate
+from mirror_factors.apps.simulation import perturbed, simulate
 from mirror_factors.core.geometry import transform_points
 
 
@@ -15,12 +15,7 @@ def test_initial_mirror_from_rough_guesses_faces_the_camera():
     pts = np.array(list(sc.points_in_base.values()))
     fitted = 0
     for obs in sc.observations:
-        axis = rng.normal(size=3)
-        axis *= np.radians(20.0) / np.linalg.norm(axis)
-        shift = rng.normal(size=3)
-        shift *= 0.2 / np.linalg.norm(shift)
-        guess = gtsam.Pose3(gtsam.Rot3.Expmap(axis) * sc.cam_from_base.rotation(),
-                            sc.cam_from_base.translation() + shift)
+        guess = perturbed(sc.cam_from_base, rng, 20.0, 0.2)
         plane = initial_mirror(guess, np.array(list(obs.values())), pts, cal)
         if plane is None:
             continue
