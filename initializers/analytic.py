@@ -147,9 +147,15 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
         pts.append(p)
         xys.append(xy)
     if len(rows) < 3:
-        raise DegenerateGeometryError(
-            f"need at least 3 usable images, have {len(rows)}"
-            + "".join(f"; {obs.images[j].name}: {r}" for j, r in enumerate(reasons) if r)[:300])
+        by_reason: dict[str, list[str]] = {}
+        for j, r in enumerate(reasons):
+            if r:
+                by_reason.setdefault(r, []).append(obs.images[j].name)
+        parts = [f"{len(names)} image(s) {r} ({', '.join(names[:3])}"
+                 + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
+                 for r, names in by_reason.items()]
+        raise DegenerateGeometryError(f"need at least 3 usable images, have {len(rows)}: "
+                                      + "; ".join(parts))
     P = max(len(p) for p in pts)
     U = len(rows)
     points = np.zeros((U, P, 3))
@@ -306,7 +312,8 @@ def _cluster_and_fuse(solved: _Solved, images: _Images, triplets: NDArray[np.int
     if not ok.any():
         raise DegenerateGeometryError(
             "no triplet of images gives a solution: the mirror normals do not span two "
-            "rotation axes (rotate the mirror about two different axes)")
+            "rotation axes (rotate the mirror about two different axes), or the intrinsics "
+            "do not fit the images")
     pts, xy = images.probe_points(triplets[ok])
     sol = refine_triplets(solved.solutions.take(ok), pts, xy)
     cov = np.linalg.pinv(sol.info / sigma_n**2, hermitian=True)

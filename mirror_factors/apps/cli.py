@@ -26,6 +26,7 @@ from mirror_factors.io.jsonio import read_json
 from mirror_factors.io.output import check_output, write_json_atomic, write_text_atomic
 
 EXIT_SUSPECT = 3  # the result is written, but the self-check calls it suspect
+MAX_SIMULATED_IMAGES = 200_000
 
 
 _CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
@@ -111,8 +112,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         simulate,
     )
 
-    if args.images < 3:
-        raise InputError(f"--images must be at least 3, got {args.images}")
+    if not 3 <= args.images <= MAX_SIMULATED_IMAGES:
+        raise InputError(f"--images must be between 3 and {MAX_SIMULATED_IMAGES}, got "
+                         f"{args.images}")
     if not (args.sigma >= 0 and np.isfinite(args.sigma)):
         raise InputError(f"--sigma must be a non-negative number, got {args.sigma}")
     if not (args.mirror_distance > 0 and np.isfinite(args.mirror_distance)):

@@ -49,6 +49,7 @@ _COLMAP_MODELS: dict[str, int] = {
 }
 
 SUPPORTED_MODELS: tuple[str, ...] = (*_GTSAM_MODELS, *_COLMAP_MODELS)
+MIN_FOCAL_FRACTION = 0.01  # a focal length below 1 % of the image size is no lens (~179 deg)
 
 
 def _param_count(model: str) -> int:
@@ -131,6 +132,10 @@ class Camera:
         fx, fy = self.focal_lengths
         if fx <= 0 or fy <= 0:
             raise InputError(f"camera focal lengths must be positive, got {fx}, {fy}")
+        if min(fx, fy) < MIN_FOCAL_FRACTION * max(self.width, self.height):
+            raise InputError(f"camera focal lengths {fx:g}, {fy:g} px are not plausible for a "
+                             f"{self.width}x{self.height} image (below "
+                             f"{MIN_FOCAL_FRACTION:g} of its size): wrong units or model?")
 
     # ----------------------------------------------------------------- constructors
     @classmethod

@@ -37,6 +37,8 @@ def expand_inputs(specs: Iterable[str]) -> list[Path]:
             out += files
         elif p.is_file():
             out.append(p)
+        elif p.exists():
+            raise InputError(f"{p}: not an image, video or folder")
         else:
             raise InputError(f"{p}: no such file or folder")
     return out
