@@ -133,7 +133,7 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
         raise InputError(f"{source}: refine_intrinsics: expected a list of focal, principal, "
                          "distortion")
     units = data.get("units")
-    if units is not None and units not in UNITS:
+    if units is not None and not (isinstance(units, str) and units in UNITS):
         raise InputError(f"{source}: units must be one of {', '.join(UNITS)}, got "
                          f"{json.dumps(units)[:20]}")
     return ObservationSet(camera, points, None if sigma is None else float(sigma), images,

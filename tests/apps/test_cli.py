@@ -87,6 +87,12 @@ def _bad(**change):
      "observations.P1"),
     (json.dumps(_bad(images=[])), "empty"),
     (json.dumps(GOOD), "at least 3 usable images"),
+    # found by the fuzz suite (benchmarks/fuzz_long.py --examples 1000)
+    (json.dumps(_bad(units=[])), "units must be one of"),
+    (json.dumps(_bad(points={"P\n1": [0, 0]})), "points.P\\x0a1"),
+    ('{"camera": 1, "camera": 2}', "appears twice"),
+    (json.dumps(_bad(pixel_sgima=1.0)), "unknown field 'pixel_sgima'"),
+    ("[" * 100000, "nested too deeply"),
 ])
 def test_bad_input_is_one_line_exit_2_no_output(tmp_path, content, message):
     obs, res = tmp_path / "obs.json", tmp_path / "res.json"
