@@ -32,12 +32,6 @@ def mahalanobis_distances(R: FloatArray, t: FloatArray, cov: FloatArray) -> Floa
     return L
 
 
-def largest_cluster(L: FloatArray, rng: np.random.Generator, max_clusters: int = 8,
-                    neighbours: int = 7) -> NDArray[np.intp]:
-    """Indices of the largest spectral cluster of K solutions with distances ``L`` (K, K)."""
-    return spectral_clusters(L, rng, max_clusters, neighbours)[0]
-
-
 def spectral_clusters(L: FloatArray, rng: np.random.Generator, max_clusters: int = 8,
                       neighbours: int = 7) -> list[NDArray[np.intp]]:
     """The spectral clusters of K solutions with distances ``L`` (K, K), largest first."""

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import signal
 import sys
 import warnings
@@ -21,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from mirror_factors.errors import InputError, OutputExistsError
+from mirror_factors.errors import InputError, OutputExistsError, escape_control, first_line
 from mirror_factors.io.jsonio import read_json
 from mirror_factors.io.output import check_output, write_json_atomic, write_text_atomic
 
@@ -29,14 +28,10 @@ EXIT_SUSPECT = 3  # the result is written, but the self-check calls it suspect
 MAX_SIMULATED_IMAGES = 200_000
 
 
-_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f]")
-
-
 def printable(text: str, lines: bool = True) -> str:
     """``text`` with control characters (terminal escapes) shown as ``\\xNN``; newlines
     too unless ``lines``."""
-    text = _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}", text)
-    return text if lines else text.replace("\n", "\\n").replace("\t", "\\t")
+    return escape_control(text, lines=lines)
 
 
 def _say(*parts: object, file: Any = None) -> None:
@@ -552,8 +547,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # a bug: one line, the traceback on request
         if os.environ.get("MIRROR_CALIB_DEBUG"):
             raise
-        first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
-        _say(f"error: internal error ({type(e).__name__}: {first[:200]}); rerun with "
+        _say(f"error: internal error ({type(e).__name__}: {first_line(e)[:200]}); rerun with "
              "MIRROR_CALIB_DEBUG=1 for the traceback and please report it", file=sys.stderr)
         return 1
     finally:

@@ -48,7 +48,7 @@ from mirror_factors.core.geometry import normal_distance_from_plane, tangent_to_
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
 from mirror_factors.core.slam import initial_mirror
-from mirror_factors.errors import DegenerateGeometryError, InputError
+from mirror_factors.errors import DegenerateGeometryError, InputError, first_line
 
 FloatArray = NDArray[np.float64]
 ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
@@ -350,9 +350,9 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
                 camera_covariance[np.ix_(model.free, model.free)] = \
                     marginals.marginalCovariance(K(0))
         except RuntimeError as e:
-            first = next((ln.strip() for ln in str(e).splitlines() if ln.strip()), "")
             raise DegenerateGeometryError(f"the calibration is not determined by the data "
-                                          f"(singular information matrix: {first})") from None
+                                          f"(singular information matrix: {first_line(e)})"
+                                          ) from None
     else:
         for pid, i in problem.unknown_index.items():
             points[pid] = (values.atPoint3(L(i)), np.full((3, 3), np.nan))

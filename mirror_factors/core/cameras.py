@@ -229,11 +229,6 @@ class Camera:
         cam = self.colmap
         return float(cam.focal_length_x), float(cam.focal_length_y)
 
-    @property
-    def has_gtsam_calibration(self) -> bool:
-        """Whether GTSAM has this model (else pycolmap projects it)."""
-        return self.model in _GTSAM_MODELS
-
     def calibration(self) -> Calibration:
         """The GTSAM calibration of this model, or a :class:`ColmapCalibration` where GTSAM
         has none (a new object each call)."""

@@ -23,6 +23,7 @@ import gtsam
 import numpy as np
 
 from mirror_factors.core.batch import BatchedGraph
+from mirror_factors.errors import first_line
 
 
 class Status(enum.Enum):
@@ -75,11 +76,6 @@ def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
     return damped
 
 
-def _first_line(error: RuntimeError) -> str:
-    lines = [ln.strip() for ln in str(error).splitlines() if ln.strip()]
-    return lines[0] if lines else type(error).__name__
-
-
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                         params: gtsam.LevenbergMarquardtParams | None = None,
                         batched: BatchedGraph | None = None,
@@ -109,7 +105,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
             try:
                 delta = _damped(linear, dims, lam).optimize()
             except RuntimeError as e:  # indeterminate at this damping: damp more, as GTSAM
-                message = message or _first_line(e)
+                message = message or first_line(e) or type(e).__name__
                 lam *= factor
                 continue
             candidate = values.retract(delta)

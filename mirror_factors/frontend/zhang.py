@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mirror_factors.core.cameras import Camera
-from mirror_factors.errors import DegenerateGeometryError
+from mirror_factors.errors import DegenerateGeometryError, first_line
 
 FloatArray = NDArray[np.float64]
 MIN_VIEWS = 3
@@ -81,8 +81,7 @@ def intrinsics_from_mirror_views(points_in_base: Sequence[FloatArray],
                                  for v in views],
             (width, height), K0, np.zeros(5), flags=flags | cv2.CALIB_USE_INTRINSIC_GUESS)
     except cv2.error as e:
-        first = next((ln for ln in str(e).splitlines() if ln.strip()), "")
-        raise DegenerateGeometryError(f"Zhang's calibration failed ({first.strip()})") from None
+        raise DegenerateGeometryError(f"Zhang's calibration failed ({first_line(e)})") from None
     warnings = []
     normals = np.array([cv2.Rodrigues(r)[0][:, 2] for r in rvecs])
     spread = max(math.degrees(math.acos(np.clip(abs(a @ b), -1.0, 1.0)))
