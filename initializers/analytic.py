@@ -174,7 +174,10 @@ def _random_triplets(U: int, K: int, rng: np.random.Generator) -> NDArray[np.int
     if math.comb(U, 3) <= K:
         return np.array(list(combinations(range(U), 3)), dtype=np.intp)
     T = np.sort(rng.integers(0, U, size=(2 * K + 16, 3)), axis=1)
-    T = np.unique(T[(T[:, 0] != T[:, 1]) & (T[:, 1] != T[:, 2])], axis=0)
+    T = T[(T[:, 0] != T[:, 1]) & (T[:, 1] != T[:, 2])]
+    # distinct rows, by a 1-D code (np.unique on rows sorts structured records: slow)
+    _, first = np.unique((T[:, 0] * U + T[:, 1]) * U + T[:, 2], return_index=True)
+    T = T[first]
     return T[rng.permutation(len(T))[:K]]
 
 
@@ -249,26 +252,34 @@ class _Resolved:
     rms: FloatArray
 
 
+_CHUNK_IMAGES = 8192  # images resolved together (bounds the temporaries of large sets)
+
+
 def _resolve_images(images: _Images, R: FloatArray, t: FloatArray) -> _Resolved:
     """Each image's candidate that best fits cam_from_base (R, t), with its mirror.
 
     From eq. (11)-(12): ``A R^T = I - 2 n n^T`` gives n (eigenvector of eigenvalue -1 of its
     symmetric part) and ``n . (b + t) = 2 d``.
     """
-    Mh = images.A @ R.T  # (U, 4, 3, 3)
-    _, vecs = np.linalg.eigh(0.5 * (Mh + np.swapaxes(Mh, -1, -2)))
-    n = vecs[..., :, 0]
-    d = 0.5 * np.einsum("uki,uki->uk", n, images.b + t)
-    sign = np.where(d < 0, -1.0, 1.0)
-    n, d = n * sign[..., None], d * sign
-    cost = _reprojection_cost(R, t, n, d, images.points[:, None], images.xy[:, None],
-                              images.mask[:, None])
-    cost = np.where(np.arange(4) < images.n_cand[:, None], cost, np.inf)
-    best = np.argmin(cost, axis=1)
-    rows = np.arange(len(best))
-    npts = images.mask.sum(axis=1)
-    return _Resolved(best, n[rows, best], d[rows, best],
-                     np.sqrt(cost[rows, best] / np.maximum(npts, 1)))
+    parts = []
+    for start in range(0, len(images.index), _CHUNK_IMAGES):
+        u = slice(start, start + _CHUNK_IMAGES)
+        Mh = images.A[u] @ R.T  # (U, 4, 3, 3)
+        _, vecs = np.linalg.eigh(0.5 * (Mh + np.swapaxes(Mh, -1, -2)))
+        n = vecs[..., :, 0]
+        d = 0.5 * np.einsum("uki,uki->uk", n, images.b[u] + t)
+        sign = np.where(d < 0, -1.0, 1.0)
+        n, d = n * sign[..., None], d * sign
+        cost = _reprojection_cost(R, t, n, d, images.points[u, None], images.xy[u, None],
+                                  images.mask[u, None])
+        cost = np.where(np.arange(4) < images.n_cand[u, None], cost, np.inf)
+        best = np.argmin(cost, axis=1)
+        rows = np.arange(len(best))
+        npts = images.mask[u].sum(axis=1)
+        parts.append(_Resolved(best, n[rows, best], d[rows, best],
+                               np.sqrt(cost[rows, best] / np.maximum(npts, 1))))
+    return _Resolved(*(np.concatenate([getattr(r, f) for r in parts])
+                       for f in ("candidate", "n", "d", "rms")))
 
 
 def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
@@ -279,15 +290,17 @@ def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
     score = np.abs(np.linalg.det(normals[T]))
     order = np.argsort(-score)
     cap = max(3, int(math.ceil(3 * K / U)) + 1)
-    used = np.zeros(U, dtype=int)
+    used = [0] * U
     chosen = []
-    for idx in order:
-        if score[idx] <= 0:
+    triplets, scores = T[order].tolist(), score[order].tolist()
+    for idx, (a, b, c), sc in zip(order.tolist(), triplets, scores, strict=True):
+        if sc <= 0:
             break
-        tri = T[idx]
-        if (used[tri] < cap).all():
+        if used[a] < cap and used[b] < cap and used[c] < cap:
             chosen.append(idx)
-            used[tri] += 1
+            used[a] += 1
+            used[b] += 1
+            used[c] += 1
             if len(chosen) == K:
                 break
     return T[np.array(chosen, dtype=np.intp)]

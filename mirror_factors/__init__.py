@@ -22,13 +22,7 @@ The names below are the public API; they are imported on first use, so that
 from __future__ import annotations
 
 from importlib import import_module
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any
-
-try:
-    __version__ = version("mirror-calib")
-except PackageNotFoundError:  # running from a source tree that was not installed
-    __version__ = "0.0.0+unknown"
 
 _EXPORTS = {
     "Camera": "mirror_factors.core.cameras",
@@ -64,7 +58,20 @@ _EXPORTS = {
 __all__ = sorted([*_EXPORTS, "__version__"])
 
 
+def _version() -> str:
+    # importlib.metadata costs ~30 ms of start-up: read only when asked for
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("mirror-calib")
+    except PackageNotFoundError:  # running from a source tree that was not installed
+        return "0.0.0+unknown"
+
+
 def __getattr__(name: str) -> Any:
+    if name == "__version__":
+        globals()[name] = value = _version()
+        return value
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'mirror_factors' has no attribute {name!r}")

@@ -29,7 +29,7 @@ UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
 MAX_COORDINATE = 1e9  # |x| of a base point: beyond it float precision of the model breaks
 
 
-@dataclass
+@dataclass(slots=True)
 class ImageObservations:
     """The pixels of one image: ``point_ids`` (k,) and raw ``pixels`` (k, 2)."""
 
@@ -81,8 +81,10 @@ def parse_points(data: Any, where: str) -> dict[str, NDArray[np.float64] | None]
     return points
 
 
-def parse_observations(data: Any, source: str = "observations") -> ObservationSet:
-    """Validate a decoded observation file; raises :class:`InputError` naming the place."""
+def parse_observations(data: Any, source: str = "observations", consume: bool = False
+                       ) -> ObservationSet:
+    """Validate a decoded observation file; raises :class:`InputError` naming the place.
+    ``consume``: empty ``data["images"]`` while reading it (less peak memory)."""
     if not isinstance(data, dict):
         raise InputError(f"{source}: the top level must be a JSON object")
     _known_keys(data, ("camera", "points", "pixel_sigma", "images", "refine_intrinsics",
@@ -102,7 +104,10 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
         raise InputError(f"{source}: images: expected a list")
     images: list[ImageObservations] = []
     seen: set[str] = set()
-    for j, img in enumerate(data["images"]):
+    decoded = data["images"]
+    for j, img in enumerate(decoded):
+        if consume:  # the decoded image is freed as its observations are built
+            decoded[j] = None
         where = f"{source}: images[{j}]"
         if not isinstance(img, dict) or not isinstance(img.get("name"), str):
             raise InputError(f"{where}: expected an object with a string 'name'")
@@ -142,4 +147,4 @@ def parse_observations(data: Any, source: str = "observations") -> ObservationSe
 
 def load_observations(path: str | Path) -> ObservationSet:
     """Read and validate an observation file."""
-    return parse_observations(read_json(path), source=str(path))
+    return parse_observations(read_json(path), source=str(path), consume=True)

@@ -9,7 +9,9 @@
    outliers, unless their image passes it whole after a plain least-squares refit of its
    mirror; an image of 3 points left with 2 whose rejected point could as well have been
    another is dropped; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
-4. ``gtsam.Marginals`` gives the covariance of cam_from_base and of unknown points.
+4. the marginal covariance of cam_from_base and of unknown points (``gtsam.Marginals``, or
+   the mirrors eliminated in bulk: :meth:`~mirror_factors.core.batch.BatchedGraph.
+   marginal_covariances`).
 
 Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i
 (:mod:`mirror_factors.calibration.problem`); the robust stage is in ``_robust``.
@@ -278,6 +280,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     for j, plane in enumerate(init.mirrors):
         if plane is not None:
             values.insert(M(j), plane)
+    init = replace(init, mirrors=[])  # in values now: not kept twice
     warnings: list[str] = []  # this stage's; the initializer's and unused images' go first
     chosen = 0
     if (not init_only and init.alternatives and not obs.unknown_ids
@@ -301,7 +304,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             _robust.drop_weak_images(problem, values, warnings, outliers)
             values = restrict(values, problem)
         graph = build_graph(problem, None, values)
-        batched = BatchedGraph(graph)
+        batched, batched_sigma = BatchedGraph(graph), problem.pixel_sigma
         step = optimize(graph, values, relative_tol=1e-8, batched=batched, progress=progress,
                         stage="maximum likelihood")
         values, iterations = step.values, iterations + step.iterations
@@ -321,8 +324,6 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         sigma_hat = problem.pixel_sigma * float(np.sqrt(2.0 * step.error / dof))
         if stated is None:  # "auto": the covariance at the a posteriori sigma
             problem.pixel_sigma = sigma_hat
-            graph = build_graph(problem, None, values)
-            batched = BatchedGraph(graph)
         elif notes.replaced:
             warnings.append(f"the stated pixel sigma {stated:g} px is well below the "
                             f"residuals' {notes.robust:.3g} px: the outlier test and the "
@@ -340,15 +341,19 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     pose = values.atPose3(X(0))
     if not init_only:
         try:
-            marginals = batched.marginals(values)
+            wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
+            # every factor has the one pixel sigma: the covariance scales with its square
+            scale = (problem.pixel_sigma / batched_sigma) ** 2
+            marginal = {k: scale * c for k, c in batched.marginal_covariances(
+                values, wanted + ([K(0)] if model is not None else [])).items()}
+            graph = batched = None  # free the graph before the self-check builds another
             J = tangent_to_camera_frame(pose)
-            covariance = J @ marginals.marginalCovariance(X(0)) @ J.T
+            covariance = J @ marginal[X(0)] @ J.T
             for pid, i in problem.unknown_index.items():
-                points[pid] = (values.atPoint3(L(i)), marginals.marginalCovariance(L(i)))
+                points[pid] = (values.atPoint3(L(i)), marginal[L(i)])
             if model is not None:
                 camera_covariance = np.zeros((len(obs.camera.params),) * 2)
-                camera_covariance[np.ix_(model.free, model.free)] = \
-                    marginals.marginalCovariance(K(0))
+                camera_covariance[np.ix_(model.free, model.free)] = marginal[K(0)]
         except RuntimeError as e:
             raise DegenerateGeometryError(f"the calibration is not determined by the data "
                                           f"(singular information matrix: {first_line(e)})"
@@ -402,9 +407,15 @@ def _focal_check(problem: Problem, values: gtsam.Values, quality: Quality) -> No
     try:
         trial = gtsam.Values(values)
         trial.insert(K(0), model.initial())
-        linear = BatchedGraph(build_graph(problem, None, trial)).linearize(trial)
-        step = linear.optimize().at(K(0))
-        cov = gtsam.Marginals(linear, trial).marginalCovariance(K(0))
+        batched = BatchedGraph(build_graph(problem, None, trial))
+        system = batched.reduced(trial)
+        if system is None:
+            linear = batched.linearize(trial)
+            step = linear.optimize().at(K(0))
+            cov = gtsam.Marginals(linear, trial).marginalCovariance(K(0))
+        else:
+            step = system.solve().at(K(0))
+            cov = system.covariances([K(0)])[K(0)]
         wald = float(step @ np.linalg.solve(cov, step))
     except (RuntimeError, np.linalg.LinAlgError):
         return  # the focal length is not determined by these data: nothing to test

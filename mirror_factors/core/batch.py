@@ -16,6 +16,7 @@ cheirality (``throw_cheirality=True``), that use a GTSAM m-estimator object as
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gtsam
@@ -29,9 +30,13 @@ from mirror_factors.core.factors import (
 )
 from mirror_factors.core.kernels import VectorKernel, mirror_residuals
 from mirror_factors.core.projection import PaddedImages, reflected_projection
+from mirror_factors.core.schur import ReducedSystem
 
 FloatArray = NDArray[np.float64]
 _MIRROR_FACTORS = (MirrorImageFactor, MirrorProjectionFactor, MirrorLandmarkFactor)
+_FEW_KEYS = 64  # after the mirrors, this many variables or fewer are eliminated in key order
+MAX_SHARED_DIMS = 64  # at most this many non-mirror dimensions for the bulk elimination
+CHUNK_FACTORS = 4096  # factors evaluated together (bounds the temporaries of large graphs)
 
 
 def _noise_parts(model: gtsam.noiseModel.Base) -> tuple[FloatArray, Any] | None:
@@ -89,18 +94,24 @@ class _Group:
         self.unit = {int(2 * n): gtsam.noiseModel.Unit.Create(int(2 * n))
                      for n in set(self.padded.counts.tolist())}
 
-    def evaluate(self, values: gtsam.Values, jacobians: bool
+    def chunks(self) -> list[slice]:
+        """Ranges of at most ``CHUNK_FACTORS`` factors: evaluated one at a time, so that the
+        temporaries of a large graph stay small."""
+        F = len(self.factors)
+        return [slice(i, min(i + CHUNK_FACTORS, F)) for i in range(0, F, CHUNK_FACTORS)]
+
+    def evaluate(self, values: gtsam.Values, jacobians: bool, rows: slice = slice(None)
                  ) -> tuple[FloatArray, dict[str, FloatArray] | None, FloatArray]:
         """Whitened residuals (F, P, 2), whitened Jacobians (or None) and each factor's cost
-        ``0.5 |e|^2`` (or its robust noise model's loss) (F,)."""
+        ``0.5 |e|^2`` (or its robust noise model's loss) (F,), of the factors ``rows``."""
         poses = np.array([values.atPose3(int(k)).matrix() for k in self.unique_pose_keys])
-        T = poses[0] if len(poses) == 1 else poses[self.pose_index]
-        planes = [values.atOrientedPlane3(k) for k in self.mirror_keys]
+        T = poses[0] if len(poses) == 1 else poses[self.pose_index[rows]]
+        planes = [values.atOrientedPlane3(k) for k in self.mirror_keys[rows]]
         coefficients = np.array([p.planeCoefficients() for p in planes])
         basis = np.array([p.normal().basis() for p in planes]) if jacobians else None
-        points = self.padded.points
+        points = self.padded.points[rows]
         if self.landmarks:
-            points = np.array([values.atPoint3(k) for k in self.point_keys])[:, None, :]
+            points = np.array([values.atPoint3(k) for k in self.point_keys[rows]])[:, None, :]
         project = self.project
         if self.intrinsics is not None:
             project = self.intrinsics.projector(values.atVector(self.intrinsics_key))
@@ -111,18 +122,23 @@ class _Group:
             del H["point"]
             if self.intrinsics is not None:
                 H["intrinsics"] = np.where(valid[..., None, None], project.d_theta, 0.0)
-        e = mirror_residuals(uv, valid, self.padded.pixels, self.project.fx, self.kernel,
-                             self.sigma, H) * self.whiten
+        whiten = self.whiten[rows]
+        e = mirror_residuals(uv, valid, self.padded.pixels[rows], self.project.fx, self.kernel,
+                             self.sigma, H) * whiten
         if H is not None:
             for name in H:
-                H[name] = H[name] * self.whiten[..., None]
-        e = np.where(self.padded.mask[..., None], e, 0.0)
+                H[name] = H[name] * whiten[..., None]
+        e = np.where(self.padded.mask[rows][..., None], e, 0.0)
         cost = 0.5 * (e**2).sum(axis=(1, 2))
         # Robust noise models reweight a factor as a block (mEstimator::reweight, Block):
         # its whitened residual norm u gives cost rho(u) and weight sqrt(w(u)).
-        for i in self.robust_rows:
+        first, stop, _ = rows.indices(len(self.factors))
+        for r in self.robust_rows:
+            if not first <= r < stop:
+                continue
+            i = r - first
             u = float(np.sqrt(2.0 * cost[i]))
-            est = self.estimators[i]
+            est = self.estimators[r]
             cost[i] = est.loss(u)
             if H is not None:
                 sw = np.sqrt(est.weight(u))
@@ -132,26 +148,28 @@ class _Group:
         return e, H, cost
 
     def linearize(self, values: gtsam.Values, out: gtsam.GaussianFactorGraph) -> None:
-        e, H, _ = self.evaluate(values, jacobians=True)
-        assert H is not None
-        for i, n in enumerate(self.padded.counts):
-            m = int(2 * n)
-            b = -e[i, :n].reshape(m)
-            A_pose = H["pose"][i, :n].reshape(m, 6)
-            A_plane = H["plane"][i, :n].reshape(m, 3)
-            if self.landmarks:
-                out.push_back(gtsam.JacobianFactor(
-                    self.pose_keys[i], A_pose, self.mirror_keys[i], A_plane,
-                    self.point_keys[i], H["point"][i, :n].reshape(m, 3), b, self.unit[m]))
-            elif self.intrinsics is not None:
-                out.push_back(gtsam.JacobianFactor(
-                    self.pose_keys[i], A_pose, self.mirror_keys[i], A_plane,
-                    self.intrinsics_key, H["intrinsics"][i, :n].reshape(m, -1), b,
-                    self.unit[m]))
-            else:
-                out.push_back(gtsam.JacobianFactor(self.pose_keys[i], A_pose,
-                                                   self.mirror_keys[i], A_plane, b,
-                                                   self.unit[m]))
+        for rows in self.chunks():
+            e, H, _ = self.evaluate(values, jacobians=True, rows=rows)
+            assert H is not None
+            for c, i in enumerate(range(*rows.indices(len(self.factors)))):
+                n = self.padded.counts[i]
+                m = int(2 * n)
+                b = -e[c, :n].reshape(m)
+                A_pose = H["pose"][c, :n].reshape(m, 6)
+                A_plane = H["plane"][c, :n].reshape(m, 3)
+                if self.landmarks:
+                    out.push_back(gtsam.JacobianFactor(
+                        self.pose_keys[i], A_pose, self.mirror_keys[i], A_plane,
+                        self.point_keys[i], H["point"][c, :n].reshape(m, 3), b, self.unit[m]))
+                elif self.intrinsics is not None:
+                    out.push_back(gtsam.JacobianFactor(
+                        self.pose_keys[i], A_pose, self.mirror_keys[i], A_plane,
+                        self.intrinsics_key, H["intrinsics"][c, :n].reshape(m, -1), b,
+                        self.unit[m]))
+                else:
+                    out.push_back(gtsam.JacobianFactor(self.pose_keys[i], A_pose,
+                                                       self.mirror_keys[i], A_plane, b,
+                                                       self.unit[m]))
 
 
 class BatchedGraph:
@@ -176,6 +194,65 @@ class BatchedGraph:
                 self._others.push_back(f)
         self._groups = [_Group(fs) for fs in groups.values()]
 
+    def _private_mirrors(self) -> set[int]:
+        """Mirror keys that no factor but the batched mirror factors touches, and only as
+        their mirror."""
+        private = {int(k) for g in self._groups for k in g.mirror_keys}
+        for g in self._groups:
+            private.difference_update(int(k) for k in g.pose_keys)
+            private.difference_update(int(k) for k in g.point_keys)
+            if g.intrinsics_key is not None:
+                private.discard(int(g.intrinsics_key))
+        if self._others.size():
+            private.difference_update(int(k) for k in self._others.keyVector())
+        return private
+
+    def elimination_ordering(self, linear: gtsam.GaussianFactorGraph) -> gtsam.Ordering:
+        """An elimination ordering for ``linear`` (this graph linearised): every mirror that
+        only the batched mirror factors touch first (eliminating one fills in only its own
+        factors' other variables: cam_from_base, intrinsics, unknown points), then the rest
+        by COLAMD where they are many, in key order where they are few. O(keys), where a
+        COLAMD of the whole graph grows faster and costs 0.3 s at 20 000 images."""
+        private = self._private_mirrors()
+        keys = [int(k) for k in linear.keyVector()]
+        first = [k for k in keys if k in private]
+        rest = [k for k in keys if k not in private]
+        if len(rest) > _FEW_KEYS and first:
+            return gtsam.Ordering.ColamdConstrainedFirstGaussianFactorGraph(linear, first)
+        if not first:
+            return gtsam.Ordering.ColamdGaussianFactorGraph(linear)
+        ordering = gtsam.Ordering()
+        for k in first + rest:
+            ordering.push_back(k)
+        return ordering
+
+    def reduced(self, values: gtsam.Values) -> ReducedSystem | None:
+        """The linearisation at ``values`` as normal equations with the mirrors eliminated
+        in bulk (:mod:`~mirror_factors.core.schur`), for ``graph``'s variables in
+        ``values``; None where that does not apply: a mirror that another factor also
+        touches, or more than ``MAX_SHARED_DIMS`` tangent dimensions besides the mirrors
+        (a long trajectory: use :meth:`linearize` and GTSAM's sparse elimination)."""
+        private = self._private_mirrors()
+        mirrors = {int(k) for g in self._groups for k in g.mirror_keys}
+        if not mirrors or mirrors - private:
+            return None
+        dims = {int(k): int(d) for k, d in values.dims().items()}
+        shared = [k for k in dims if k not in mirrors]
+        if sum(dims[k] for k in shared) > MAX_SHARED_DIMS or any(dims[k] != 3 for k in mirrors):
+            return None
+        order = sorted(mirrors)
+        system = ReducedSystem.empty(order, shared, [dims[k] for k in shared])
+        where = {k: i for i, k in enumerate(order)}
+        offset = {k: int(o) for k, o in zip(shared, system.offsets, strict=True)}
+        for g in self._groups:
+            for rows in g.chunks():
+                self._add_rows(system, g, values, rows, where, offset)
+        if self._others.size():
+            rest = self._others.linearize(values)
+            for i in range(rest.size()):
+                system.add_gaussian(rest.at(i), dims)
+        return system
+
     @property
     def batched_factors(self) -> int:
         """How many of the graph's factors are evaluated in bulk."""
@@ -183,7 +260,8 @@ class BatchedGraph:
 
     def error(self, values: gtsam.Values) -> float:
         """``graph.error(values)``."""
-        total = sum(float(g.evaluate(values, jacobians=False)[2].sum()) for g in self._groups)
+        total = sum(float(g.evaluate(values, jacobians=False, rows=rows)[2].sum())
+                    for g in self._groups for rows in g.chunks())
         return total + (self._others.error(values) if self._others.size() else 0.0)
 
     def linearize(self, values: gtsam.Values) -> gtsam.GaussianFactorGraph:
@@ -197,6 +275,39 @@ class BatchedGraph:
                 out.push_back(rest.at(i))
         return out
 
+    @staticmethod
+    def _add_rows(system: ReducedSystem, g: _Group, values: gtsam.Values, rows: slice,
+                  where: dict[int, int], offset: dict[int, int]) -> None:
+        """The normal equations of the factors ``rows`` of group ``g`` into ``system``."""
+        e, H, _ = g.evaluate(values, jacobians=True, rows=rows)
+        assert H is not None
+        F, P = e.shape[:2]
+        mask = g.padded.mask[rows][..., None, None]
+        blocks = [(H["pose"], [offset[int(k)] for k in g.pose_keys[rows]], 6)]
+        if g.landmarks:
+            blocks.append((H["point"], [offset[int(k)] for k in g.point_keys[rows]], 3))
+        if g.intrinsics is not None:
+            k = H["intrinsics"].shape[-1]
+            blocks.append((H["intrinsics"], [offset[int(g.intrinsics_key)]] * F, k))
+        A_o = np.concatenate([J * mask for J, _, _ in blocks], axis=-1).reshape(F, 2 * P, -1)
+        cols = np.concatenate([np.array(starts)[:, None] + np.arange(n)
+                               for _, starts, n in blocks], axis=1)
+        A_m = (H["plane"] * mask).reshape(F, 2 * P, 3)
+        b = -(e * mask[..., 0]).reshape(F, 2 * P)
+        mirror = np.array([where[int(k)] for k in g.mirror_keys[rows]], dtype=np.intp)
+        system.add_rows(mirror, A_m, cols, A_o, b)
+
     def marginals(self, values: gtsam.Values) -> gtsam.Marginals:
         """``gtsam.Marginals(graph, values)`` from the batched linearisation."""
         return gtsam.Marginals(self.linearize(values), values)
+
+    def marginal_covariances(self, values: gtsam.Values, keys: Sequence[int]
+                             ) -> dict[int, FloatArray]:
+        """The marginal covariance of each of ``keys`` (not mirrors) at ``values``: from
+        :meth:`reduced` where it applies, else from :meth:`marginals`. A singular system
+        raises ``RuntimeError`` (as ``gtsam.Marginals`` does)."""
+        system = self.reduced(values)
+        if system is not None:
+            return system.covariances(keys)
+        marginals = self.marginals(values)
+        return {int(k): marginals.marginalCovariance(k) for k in keys}

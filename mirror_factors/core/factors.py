@@ -20,6 +20,8 @@ are zero. With ``throw_cheirality=True`` a :class:`CheiralityError` is raised in
 
 from __future__ import annotations
 
+import functools
+
 import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,6 +57,30 @@ def _check_noise(noise_model: gtsam.noiseModel.Base, dim: int) -> None:
         raise ValueError(f"noise model has dimension {noise_model.dim()}, factor needs {dim}")
 
 
+@functools.lru_cache(maxsize=64)
+def _unit(dim: int) -> gtsam.noiseModel.Unit:
+    """One shared unit noise model per dimension (GTSAM models are immutable)."""
+    return gtsam.noiseModel.Unit.Create(dim)
+
+
+_PROJECTORS: dict[int, tuple[Calibration, BatchProjector]] = {}
+_MAX_PROJECTORS = 32
+
+
+def _projector(calibration: Calibration) -> BatchProjector:
+    """One :class:`BatchProjector` per calibration object, shared by the factors that use it
+    (a graph of 100 000 images has one calibration; the cache holds on to the object, so
+    its id cannot be reused while cached)."""
+    hit = _PROJECTORS.get(id(calibration))
+    if hit is not None and hit[0] is calibration:
+        return hit[1]
+    if len(_PROJECTORS) >= _MAX_PROJECTORS:
+        _PROJECTORS.pop(next(iter(_PROJECTORS)))
+    project = BatchProjector(calibration)
+    _PROJECTORS[id(calibration)] = (calibration, project)
+    return project
+
+
 class _MirrorFactor(gtsam.CustomFactor):
     """Shared evaluation and accessors of the three public factors."""
 
@@ -67,7 +93,7 @@ class _MirrorFactor(gtsam.CustomFactor):
         self._measured = measured
         self._points = points
         self._calibration = calibration
-        self._project = BatchProjector(calibration)
+        self._project = _projector(calibration)
         self._throw = throw_cheirality
 
     def measured(self) -> FloatArray:
@@ -187,10 +213,10 @@ class MirrorImageFactor(_MirrorFactor):
             keys.append(intrinsics_key)
         if point_kernel is not None:
             sigmas = np.asarray(noise_model.sigmas())
-            if not np.allclose(sigmas, sigmas[0]):
+            if sigmas.max() - sigmas.min() > 1e-9 * abs(sigmas[0]):
                 raise ValueError("point_kernel needs an isotropic noise model")
             self._kernel, self._sigma = point_kernel, float(sigmas[0])
-            noise_model = gtsam.noiseModel.Unit.Create(2 * len(points))
+            noise_model = _unit(2 * len(points))
         super().__init__(noise_model, keys, self._error)
 
     def points_in_base(self) -> FloatArray:

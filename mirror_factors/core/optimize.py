@@ -5,8 +5,9 @@ every Python factor callback receives the optimizer's internal ``Values``, which
 copy on each call (the argument is not a Python-owned object), so one iteration costs
 O(factors x variables): 0.4 s per iteration at 1000 images, 1.5 s at 2000. Here the Values
 are Python-owned, nothing is copied, and an iteration is linear in the number of images.
-The linear algebra (elimination, ordering) is still GTSAM's; the mirror factors are
-linearised for all images at once (:class:`~mirror_factors.core.batch.BatchedGraph`).
+The mirror factors are linearised for all images at once
+(:class:`~mirror_factors.core.batch.BatchedGraph`); a standalone calibration's mirrors are
+eliminated in bulk (:mod:`~mirror_factors.core.schur`), any other graph by GTSAM.
 
 Parameters are GTSAM's own ``gtsam.LevenbergMarquardtParams`` (max iterations, relative
 and absolute error tolerances, initial lambda, lambda factor and bounds); the result says
@@ -67,20 +68,33 @@ def default_params(max_iterations: int = 100, relative_tol: float = 1e-10
     return params
 
 
-def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
-            lam: float) -> gtsam.GaussianFactorGraph:
-    damped = linear.clone()
-    for key, dim in dims.items():
-        damped.add(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
-                                        gtsam.noiseModel.Unit.Create(dim)))
-    return damped
+class _Damping:
+    """``lambda * I`` on every variable's tangent as unit Jacobian factors, one graph per
+    lambda value kept for the whole run (lambda takes few values: powers of its factor)."""
+
+    def __init__(self, dims: dict[int, int]) -> None:
+        self._dims = dims
+        self._graphs: dict[float, gtsam.GaussianFactorGraph] = {}
+
+    def damped(self, linear: gtsam.GaussianFactorGraph, lam: float
+               ) -> gtsam.GaussianFactorGraph:
+        if lam not in self._graphs:
+            g = gtsam.GaussianFactorGraph()
+            for key, dim in self._dims.items():
+                g.push_back(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
+                                                 gtsam.noiseModel.Unit.Create(dim)))
+            self._graphs[lam] = g
+        out = gtsam.GaussianFactorGraph()
+        out.push_back(linear)
+        out.push_back(self._graphs[lam])
+        return out
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                         params: gtsam.LevenbergMarquardtParams | None = None,
                         batched: BatchedGraph | None = None,
-                        on_iteration: Callable[[int, float], object] | None = None
-                        ) -> OptimizerResult:
+                        on_iteration: Callable[[int, float], object] | None = None,
+                        ordering: gtsam.Ordering | None = None) -> OptimizerResult:
     """Minimise ``graph.error`` from ``values``.
 
     ``params``: GTSAM's LM parameters (:func:`default_params` when None); the damping is
@@ -89,21 +103,35 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     one or an indeterminate linear system. ``batched``: a :class:`BatchedGraph` of ``graph``
     already built, or one is made here. ``on_iteration(iteration, error)`` is called after
     every accepted step (progress display).
+
+    Each step solves the damped normal equations with the mirrors eliminated in bulk
+    (:meth:`BatchedGraph.reduced <mirror_factors.core.batch.BatchedGraph.reduced>`) where
+    that applies, else by GTSAM's sequential elimination of the damped linear graph in
+    ``ordering`` (by default :meth:`~mirror_factors.core.batch.BatchedGraph.
+    elimination_ordering`, computed once per run); giving ``ordering`` forces GTSAM's path.
     """
     params = default_params() if params is None else params
     evaluator = BatchedGraph(graph) if batched is None else batched
     error = initial_error = evaluator.error(values)
-    dims = {int(key): int(dim) for key, dim in values.dims().items()}
+    damping = _Damping({int(key): int(dim) for key, dim in values.dims().items()})
+    bulk = ordering is None  # an explicit ordering asks for GTSAM's sparse elimination
     lam, factor = params.getlambdaInitial(), params.getlambdaFactor()
     iterations = 0
     status = Status.MAX_ITERATIONS
     message = ""
     for _ in range(params.getMaxIterations()):
-        linear = evaluator.linearize(values)
+        reduced = evaluator.reduced(values) if bulk else None
+        linear = evaluator.linearize(values) if reduced is None else None
         accepted = False
         while lam <= params.getlambdaUpperBound():
             try:
-                delta = _damped(linear, dims, lam).optimize()
+                if reduced is not None:
+                    delta = reduced.solve(lam)
+                else:
+                    damped = damping.damped(linear, lam)
+                    if ordering is None:  # the structure does not change: one per run
+                        ordering = evaluator.elimination_ordering(damped)
+                    delta = damped.eliminateSequential(ordering).optimize()
             except RuntimeError as e:  # indeterminate at this damping: damp more, as GTSAM
                 message = message or first_line(e) or type(e).__name__
                 lam *= factor

@@ -297,3 +297,93 @@ def test_batched_graph_equals_plain_evaluation(camera):
     H1, _ = batched.linearize(moved).hessian()
     np.testing.assert_allclose(H1, graph.linearize(moved).hessian()[0], rtol=1e-10,
                                atol=1e-8 * np.abs(H0).max())
+
+
+@pytest.mark.parametrize("chunk", [4096, 2])
+@pytest.mark.parametrize("camera", CAMERAS[:2], ids=lambda c: c.model)
+def test_mirrors_eliminated_in_bulk_equal_gtsam_elimination(camera, chunk, monkeypatch):
+    """BatchedGraph.reduced: the damped step and the marginal covariances of the shared
+    variables equal GTSAM's elimination of the same linear graph, with images of different
+    point counts on two poses, robust kernels, projection factors sharing a mirror,
+    landmark factors sharing a point, and priors on shared variables; not offered where a
+    mirror is touched by another factor."""
+    from mirror_factors.core.batch import BatchedGraph
+    from mirror_factors.core.kernels import VectorKernel
+    from mirror_factors.core.optimize import levenberg_marquardt
+
+    monkeypatch.setattr("mirror_factors.core.batch.CHUNK_FACTORS", chunk)  # 2: many chunks
+    cal = camera.calibration()
+    sc, pts = scene(camera, 11, n_images=6)
+    rng = np.random.default_rng(12)
+    v = gtsam.Values()
+    for x in (0, 1):
+        v.insert(X(x), sc.cam_from_base.retract(1e-3 * rng.normal(size=6)))
+    v.insert(P(0), pts[0] + 1e-3)
+    cauchy = VectorKernel("cauchy", 2.3849)
+    graph = gtsam.NonlinearFactorGraph()
+    for j, plane in enumerate(sc.mirrors):
+        v.insert(M(j), plane.retract(1e-3 * rng.normal(size=3)))
+        k = 4 - j % 2
+        z = np.array(list(sc.observations[j].values()))[:k] + rng.normal(size=(k, 2))
+        noise = gtsam.noiseModel.Isotropic.Sigma(2 * k, 1.5)
+        graph.add(MirrorImageFactor(z, noise, X(j % 2), M(j), pts[:k], cal,
+                                    point_kernel=cauchy if j % 3 == 0 else None))
+        if j >= 4:  # extra single-point factors on the same mirror
+            graph.add(MirrorProjectionFactor(z[0] + 2.0, UNIT2, X(j % 2), M(j), pts[0], cal))
+            graph.add(MirrorLandmarkFactor(z[0], UNIT2, X(j % 2), M(j), P(0), cal))
+    graph.add(gtsam.PriorFactorPose3(X(1), sc.cam_from_base,
+                                     gtsam.noiseModel.Isotropic.Sigma(6, 1e-2)))
+    batched = BatchedGraph(graph)
+    system = batched.reduced(v)
+    assert system is not None
+    dims = {int(k): int(d) for k, d in v.dims().items()}
+    for lam in (0.0, 1e-3, 10.0):
+        linear = batched.linearize(v)
+        for key, dim in dims.items():
+            if lam:
+                linear.add(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
+                                                gtsam.noiseModel.Unit.Create(dim)))
+        expected = linear.optimize()
+        delta = system.solve(lam)
+        for key in dims:
+            np.testing.assert_allclose(delta.at(key), expected.at(key), rtol=1e-6,
+                                       atol=1e-9 * np.abs(expected.at(key)).max() + 1e-14)
+    marginals = gtsam.Marginals(graph, v)
+    for key, cov in batched.marginal_covariances(v, [X(0), X(1), P(0)]).items():
+        np.testing.assert_allclose(cov, marginals.marginalCovariance(key), rtol=1e-6,
+                                   atol=1e-9 * np.abs(cov).max())
+    # the optimizer's two paths (bulk and GTSAM's sparse elimination) reach the same optimum
+    ordering = batched.elimination_ordering(batched.linearize(v))
+    bulk = levenberg_marquardt(graph, v, batched=batched)
+    sparse = levenberg_marquardt(graph, v, batched=batched, ordering=ordering)
+    assert bulk.iterations > 0 and np.isclose(bulk.error, sparse.error, rtol=1e-8)
+    assert bulk.values.atPose3(X(0)).equals(sparse.values.atPose3(X(0)), 1e-8)
+    # a mirror another factor touches is a shared variable: no bulk elimination
+    graph.add(MirrorProjectionFactor(sc.observations[2][next(iter(sc.observations[2]))],
+                                     UNIT2, X(0), M(2), pts[0], cal, throw_cheirality=True))
+    assert BatchedGraph(graph).reduced(v) is None
+
+
+def test_singular_reduced_system_is_indeterminate():
+    """A mirror seen by two points only leaves its distance-normal direction free: the bulk
+    elimination says so (the LM then damps more; the marginals raise)."""
+    from mirror_factors.core.batch import BatchedGraph
+    from mirror_factors.core.schur import IndeterminateSystemError
+
+    camera = CAMERAS[0]
+    cal = camera.calibration()
+    sc, pts = scene(camera, 3, n_images=3)
+    v = gtsam.Values()
+    v.insert(X(0), sc.cam_from_base)
+    graph = gtsam.NonlinearFactorGraph()
+    for j, plane in enumerate(sc.mirrors):
+        v.insert(M(j), plane)
+        z = np.array(list(sc.observations[j].values()))[:1]
+        graph.add(MirrorImageFactor(z, gtsam.noiseModel.Unit.Create(2), X(0), M(j), pts[:1],
+                                    cal))
+    system = BatchedGraph(graph).reduced(v)
+    with pytest.raises(IndeterminateSystemError, match="not determined"):
+        system.solve(0.0)
+    system.solve(1e-3)  # damped: solvable
+    with pytest.raises(RuntimeError):
+        BatchedGraph(graph).marginal_covariances(v, [X(0)])

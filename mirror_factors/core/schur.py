@@ -1,0 +1,153 @@
+"""The normal equations of a mirror graph with every mirror eliminated in bulk.
+
+A standalone calibration is an arrow: thousands of mirror variables (3-dof each), each
+coupled only to a few shared variables (cam_from_base, intrinsics, unknown points). Handing
+GTSAM one ``JacobianFactor`` per image and eliminating them costs ~10 us of Python binding
+per image and per step, plus the factors' memory; the elimination of a 3x3 block itself is
+a few floating-point operations. :class:`ReducedSystem` instead accumulates each mirror's
+3x3 information block, its coupling to the shared variables and the shared variables' own
+information with numpy, and eliminates the mirrors by the Schur complement (the same
+elimination GTSAM performs with the mirrors ordered first, in normal-equation form):
+
+    S = H_oo - sum_m H_om H_mm^-1 H_mo,   r = g_o - sum_m H_om H_mm^-1 g_m,
+    delta_o = S^-1 r,                     delta_m = H_mm^-1 (g_m - H_mo delta_o).
+
+At the solution, ``S^-1`` is the marginal covariance of the shared variables (what
+``gtsam.Marginals`` gives for them). Shapes: M mirrors, D shared tangent dimensions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
+MIN_RELATIVE_EIGENVALUE = 1e-14  # below this (relative to the largest) a system is singular
+
+
+class IndeterminateSystemError(RuntimeError):
+    """The (undamped or damped) normal equations are singular: not all variables are
+    determined by the data."""
+
+
+def scatter_add(target: FloatArray, index: tuple[IntArray, ...], values: FloatArray) -> None:
+    """``target[index] += values`` with repeated indices summed (``np.add.at``)."""
+    np.add.at(target, index, values)
+
+
+@dataclass
+class ReducedSystem:
+    """The whitened normal equations ``H delta = g`` of a graph, split into mirrors and the
+    shared rest.
+
+    ``mirror_keys`` (M,) with ``H_mm`` (M, 3, 3), ``g_m`` (M, 3) and coupling ``H_mo``
+    (M, 3, D); ``keys`` / ``dims`` / ``offsets`` lay out the D shared dimensions, with ``H_oo``
+    (D, D) and ``g_o`` (D,). Damping ``lam`` adds ``lam * I`` to every variable's block, as
+    GTSAM's Levenberg-Marquardt (non-diagonal damping) does.
+    """
+
+    mirror_keys: list[int]
+    H_mm: FloatArray
+    g_m: FloatArray
+    H_mo: FloatArray
+    keys: list[int]
+    dims: list[int]
+    offsets: IntArray
+    H_oo: FloatArray
+    g_o: FloatArray
+
+    @classmethod
+    def empty(cls, mirror_keys: Sequence[int], keys: Sequence[int], dims: Sequence[int]
+              ) -> ReducedSystem:
+        M, D = len(mirror_keys), int(sum(dims))
+        offsets = np.concatenate([[0], np.cumsum(dims)[:-1]]).astype(np.intp)
+        return cls(list(mirror_keys), np.zeros((M, 3, 3)), np.zeros((M, 3)),
+                   np.zeros((M, 3, D)), list(keys), list(dims), offsets, np.zeros((D, D)),
+                   np.zeros(D))
+
+    def add_rows(self, mirror: IntArray, A_m: FloatArray, cols: IntArray, A_o: FloatArray,
+                 b: FloatArray) -> None:
+        """Add F row blocks ``|A_m dm + A_o do - b|^2``: mirror index ``mirror`` (F,),
+        ``A_m`` (F, R, 3), shared columns ``cols`` (F, q) with ``A_o`` (F, R, q), ``b``
+        (F, R)."""
+        Hmm = np.einsum("fri,frj->fij", A_m, A_m)
+        gm = np.einsum("fri,fr->fi", A_m, b)
+        W = np.einsum("fri,frj->fij", A_m, A_o)
+        OO = np.einsum("fri,frj->fij", A_o, A_o)
+        go = np.einsum("fri,fr->fi", A_o, b)
+        if len(np.unique(mirror)) == len(mirror):  # one block per mirror: no summing
+            self.H_mm[mirror] += Hmm
+            self.g_m[mirror] += gm
+            self.H_mo[mirror[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]] += W
+        else:
+            scatter_add(self.H_mm, (mirror,), Hmm)
+            scatter_add(self.g_m, (mirror,), gm)
+            scatter_add(self.H_mo, (mirror[:, None, None], np.arange(3)[None, :, None],
+                                    cols[:, None, :]), W)
+        if (cols == cols[0]).all():  # the same shared columns in every block: sum first
+            self.H_oo[np.ix_(cols[0], cols[0])] += OO.sum(axis=0)
+            self.g_o[cols[0]] += go.sum(axis=0)
+        else:
+            scatter_add(self.H_oo, (cols[:, :, None], cols[:, None, :]), OO)
+            scatter_add(self.g_o, (cols,), go)
+
+    def add_gaussian(self, factor: gtsam.GaussianFactor, dims: dict[int, int]) -> None:
+        """Add a linear factor over shared variables only (its augmented information)."""
+        keys = [int(k) for k in factor.keys()]
+        cols = np.concatenate([self.offsets[self.keys.index(k)] + np.arange(dims[k])
+                               for k in keys])
+        info = np.asarray(factor.augmentedInformation())
+        self.H_oo[np.ix_(cols, cols)] += info[:-1, :-1]
+        self.g_o[cols] += info[:-1, -1]
+
+    def _eliminate(self, lam: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(S, r, Y, y)`` with ``Y = H_mm^-1 H_mo``, ``y = H_mm^-1 g_m`` at damping lam."""
+        Hmm = self.H_mm + lam * np.eye(3)
+        _check_definite(Hmm, "a mirror")
+        Y = np.linalg.solve(Hmm, self.H_mo)
+        y = np.linalg.solve(Hmm, self.g_m[..., None])[..., 0]
+        S = self.H_oo + lam * np.eye(len(self.g_o)) - np.einsum("mik,mil->kl", self.H_mo, Y)
+        r = self.g_o - np.einsum("mik,mi->k", self.H_mo, y)
+        return 0.5 * (S + S.T), r, Y, y
+
+    def solve(self, lam: float = 0.0) -> gtsam.VectorValues:
+        """The (damped) Gauss-Newton step of every variable."""
+        S, r, Y, y = self._eliminate(lam)
+        _check_definite(S[None], "the shared variables")
+        d_o = np.linalg.solve(S, r)
+        d_m = y - np.einsum("mij,j->mi", Y, d_o)
+        delta = gtsam.VectorValues()
+        for k, dm in zip(self.mirror_keys, d_m, strict=True):
+            delta.insert(k, dm)
+        for k, off, dim in zip(self.keys, self.offsets, self.dims, strict=True):
+            delta.insert(k, d_o[off:off + dim])
+        return delta
+
+    def covariances(self, keys: Sequence[int]) -> dict[int, FloatArray]:
+        """Marginal covariance of shared variables ``keys`` (undamped)."""
+        S, _, _, _ = self._eliminate(0.0)
+        _check_definite(S[None], "the shared variables")
+        cov = np.linalg.inv(S)
+        out = {}
+        for k in keys:
+            i = self.keys.index(int(k))
+            sl = slice(self.offsets[i], self.offsets[i] + self.dims[i])
+            out[int(k)] = 0.5 * (cov[sl, sl] + cov[sl, sl].T)
+        return out
+
+
+def _check_definite(H: FloatArray, what: str) -> None:
+    """Raise :class:`IndeterminateSystemError` unless every (n, n) block of ``H`` (B, n, n)
+    is positive definite with a condition number below 1 / MIN_RELATIVE_EIGENVALUE."""
+    w = np.linalg.eigvalsh(H)
+    top = np.maximum(w[:, -1], 1e-300)
+    bad = ~np.isfinite(w).all(axis=1) | (w[:, 0] <= MIN_RELATIVE_EIGENVALUE * top)
+    if bad.any():
+        raise IndeterminateSystemError(f"indeterminate linear system: {what} "
+                                       f"({int(bad.sum())} of {len(H)} block(s)) not "
+                                       "determined by the data")
