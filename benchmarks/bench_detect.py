@@ -11,12 +11,14 @@ the same frames; and the mean / max distance of the detected corners to the corn
 
 from __future__ import annotations
 
+import os
 import time
 
 import cv2
 import numpy as np
 
 from mirror_factors.apps.datasets import takahashi2012, takahashi2012_dir
+from mirror_factors.frontend.detect import detect_chessboard
 from mirror_factors.frontend.targets import ChessboardTarget, board_view, find_chessboard
 from mirror_factors.io.camera_files import camera_from_mapping
 
@@ -47,6 +49,14 @@ def main() -> None:
     e = np.concatenate(errors)
     print(f"corners vs hand-checked: mean {e.mean():.3f} px, max {e.max():.3f} px "
           f"({e.size} corners)")
+    # the whole detection (every frame, orderings settled), on 1 thread and on one per core
+    named = [(f"input{k}", "", g) for k, g in enumerate(frames, start=1)]
+    for workers in sorted({1, os.cpu_count() or 1}):
+        t = time.perf_counter()
+        found = detect_chessboard(iter(named), target, camera, workers=workers)
+        dt = time.perf_counter() - t
+        print(f"detect_chessboard, {workers} thread(s): {1000 * dt / len(frames):7.1f} ms per "
+              f"frame ({len(found.frames)} of {len(frames)} frames kept)")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,10 @@ detection, the warnings, and a line saying how the correspondences were found.
 
 from __future__ import annotations
 
+import os
+from collections import deque
 from collections.abc import Callable, Iterable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -89,8 +92,10 @@ def _frame_size(frames: Iterable[Frame], seen: list[tuple[int, int]],
 
 
 def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
-                      camera: Camera | None, progress: Progress = None) -> Detection:
-    """Chessboard corners in every frame, ordered onto ``P1..`` (see ``targets``).
+                      camera: Camera | None, progress: Progress = None,
+                      workers: int | None = None) -> Detection:
+    """Chessboard corners in every frame, ordered onto ``P1..`` (see ``targets``), the
+    frames detected in parallel on ``workers`` threads (default: one per core).
 
     Without ``camera``, orderings are told apart with a rough pinhole guess (handedness does
     not depend on the focal length) and the intrinsics are then estimated from the views
@@ -99,17 +104,30 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
     views = []
     size: list[tuple[int, int]] = []
     guess = camera
-    for name, path, gray in _frame_size(frames, size, camera):
-        if guess is None:
-            guess = rough_camera(gray.shape[1], gray.shape[0])
-        view = board_view(name, path, gray, target, guess)
-        if view is None:
-            warnings.append(f"{name}: no mirror view of the {target.cols}x{target.rows} "
-                            "chessboard found")
-        else:
-            views.append(view)
-        if progress:
-            progress(1)
+    # OpenCV's detector releases the GIL: frames are detected on a thread each, at most
+    # 2 per worker decoded ahead, results taken in frame order
+    workers = workers or os.cpu_count() or 1
+    pending: deque[tuple[str, Future]] = deque()
+
+    def collect(limit: int) -> None:
+        while len(pending) > limit:
+            name, future = pending.popleft()
+            view = future.result()
+            if view is None:
+                warnings.append(f"{name}: no mirror view of the {target.cols}x{target.rows} "
+                                "chessboard found")
+            else:
+                views.append(view)
+            if progress:
+                progress(1)
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        for name, path, gray in _frame_size(frames, size, camera):
+            if guess is None:
+                guess = rough_camera(gray.shape[1], gray.shape[0])
+            pending.append((name, pool.submit(board_view, name, path, gray, target, guess)))
+            collect(2 * workers)
+        collect(0)
     kept = settle_orderings(views, target, guess, warnings) if views else []
     points = {pid: p.tolist() for pid, p in zip(target.ids, target.points(), strict=True)}
     found = [FrameDetection(v.name, v.path, dict(zip(target.ids, v.corners[order],
