@@ -34,6 +34,7 @@ from initializers.reflected_pnp import MIN_RANSAC_POINTS, reflected_candidates
 from initializers.rotations import average_rotations, so3_exp, so3_log
 from initializers.triplets import (
     TripletSolutions,
+    pair_axes,
     refine_triplets,
     reflect_project,
     solve_triplets,
@@ -216,7 +217,12 @@ def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
     valid = (cand < images.n_cand[tri]).all(-1)
     shape = tri.shape[:2]
     tri_f, cand_f = tri.reshape(-1, 3), cand.reshape(-1, 3)
-    sol = solve_triplets(images.A[tri_f, cand_f], images.b[tri_f, cand_f])
+    axes = None
+    if combos is None:  # each image pair's 16 candidate pairs solved once, not 4 times
+        pairs = pair_axes(images.A[triplets])  # (K, 4, 4, 3) per pair of images
+        axes = {(j, k): m[np.arange(K)[:, None], grid[None, :, j], grid[None, :, k]]
+                .reshape(-1, 3) for (j, k), m in pairs.items()}
+    sol = solve_triplets(images.A[tri_f, cand_f], images.b[tri_f, cand_f], axes)
     pts, xy = images.probe_points(tri_f)
     cost = _reprojection_cost(sol.R[:, None], sol.t[:, None], sol.n, sol.d,
                               pts, xy, np.ones(pts.shape[:-1], dtype=bool)).sum(-1)

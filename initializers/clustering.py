@@ -10,7 +10,11 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from initializers.rotations import so3_log
+from initializers.rotations import (
+    quaternion_log,
+    quaternions_from_matrices,
+    relative_quaternions,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -22,7 +26,8 @@ def mahalanobis_distances(R: FloatArray, t: FloatArray, cov: FloatArray) -> Floa
     """
     K = len(R)
     i, j = np.triu_indices(K, k=1)
-    dtheta = so3_log(R[i] @ np.swapaxes(R[j], -1, -2))
+    q = quaternions_from_matrices(R)  # K conversions instead of K^2 / 2 matrix products
+    dtheta = quaternion_log(relative_quaternions(q[i], q[j]))
     delta = np.concatenate([dtheta, t[i] - t[j]], axis=-1)
     S = cov[i] + cov[j] + 1e-15 * np.eye(6)
     L = np.zeros((K, K))

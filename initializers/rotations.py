@@ -69,7 +69,21 @@ def average_rotations(R: ArrayLike, weights: ArrayLike | None = None) -> FloatAr
 
 def so3_log(R: ArrayLike) -> FloatArray:
     """Rotation vectors (..., 3) of rotation matrices (..., 3, 3) (angles below pi)."""
-    q = quaternions_from_matrices(R)
+    return quaternion_log(quaternions_from_matrices(R))
+
+
+def relative_quaternions(qa: FloatArray, qb: FloatArray) -> FloatArray:
+    """``qa * conj(qb)`` (..., 4), the quaternion of ``R(qa) R(qb)^T`` (Hamilton product)."""
+    w1, x1, y1, z1 = np.moveaxis(qa, -1, 0)
+    w2, x2, y2, z2 = np.moveaxis(qb, -1, 0)
+    return np.stack([w1 * w2 + x1 * x2 + y1 * y2 + z1 * z2,
+                     -w1 * x2 + x1 * w2 - y1 * z2 + z1 * y2,
+                     -w1 * y2 + x1 * z2 + y1 * w2 - z1 * x2,
+                     -w1 * z2 - x1 * y2 + y1 * x2 + z1 * w2], axis=-1)
+
+
+def quaternion_log(q: FloatArray) -> FloatArray:
+    """Rotation vectors (..., 3) of unit quaternions ``[w, x, y, z]`` (..., 4)."""
     q = np.where(q[..., :1] < 0, -q, q)
     v = q[..., 1:]
     s = np.linalg.norm(v, axis=-1)

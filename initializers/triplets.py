@@ -56,11 +56,23 @@ def _rotation_axis(Q: FloatArray) -> FloatArray:
     return vecs[..., :, -1]
 
 
-def solve_triplets(A: FloatArray, b: FloatArray) -> TripletSolutions:
-    """cam_from_base and three mirrors from ``{A_j, b_j}`` (C, 3, 3, 3), (C, 3, 3)."""
+def pair_axes(A: FloatArray) -> dict[tuple[int, int], FloatArray]:
+    """Eq. (13) for every pair of candidates of every pair of images of K triplets: ``A``
+    (K, 3, k, 3, 3) (k candidates per image) gives ``m[j, j']`` (K, k, k, 3), the axis of
+    candidate a of image j with candidate a' of image j' (each pair solved once, not once
+    per combination of all three images)."""
+    return {(j, k): _rotation_axis(A[:, j, :, None] @ np.swapaxes(A[:, k, None, :], -1, -2))
+            for j, k in _PAIRS}
+
+
+def solve_triplets(A: FloatArray, b: FloatArray,
+                   axes: dict[tuple[int, int], FloatArray] | None = None) -> TripletSolutions:
+    """cam_from_base and three mirrors from ``{A_j, b_j}`` (C, 3, 3, 3), (C, 3, 3);
+    ``axes`` the eq. (13) axes ``m[j, j']`` (C, 3) where already known (:func:`pair_axes`)."""
     m = {}
     for j, k in _PAIRS:
-        m[j, k] = _rotation_axis(A[:, j] @ np.swapaxes(A[:, k], -1, -2))
+        m[j, k] = (axes[j, k] if axes is not None
+                   else _rotation_axis(A[:, j] @ np.swapaxes(A[:, k], -1, -2)))
     # eq. (14); m_21 = -m_12 up to the sign each axis already has, so only the line matters.
     raw = np.stack([np.cross(m[0, 2], m[0, 1]), np.cross(m[0, 1], m[1, 2]),
                     np.cross(m[0, 2], m[1, 2])], axis=1)

@@ -81,3 +81,15 @@ def test_mirror_rotating_about_one_axis_is_degenerate():
         data["images"][j]["observations"] = {f"P{i + 1}": uv[i].tolist() for i in range(3)}
     with pytest.raises(DegenerateGeometryError, match="two"):
         analytic_solution(parse_observations(data))
+
+
+def test_relative_quaternion_log_equals_log_of_matrix_product():
+    """The clustering's relative rotations by quaternion products equal so3_log(Ra Rb^T)."""
+    from initializers.rotations import quaternion_log, relative_quaternions, so3_log
+
+    rng = np.random.default_rng(1)
+    Ra, Rb = so3_exp(rng.normal(size=(500, 3))), so3_exp(rng.normal(size=(500, 3)))
+    expected = so3_log(Ra @ np.swapaxes(Rb, -1, -2))
+    got = quaternion_log(relative_quaternions(quaternions_from_matrices(Ra),
+                                              quaternions_from_matrices(Rb)))
+    np.testing.assert_allclose(got, expected, atol=1e-12)
