@@ -202,10 +202,21 @@ class _Solved:
     cost: FloatArray
 
 
+_BLOCK_TRIPLETS = 32  # triplets solved together (x64 combinations: small temporaries)
+
+
 def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
                         combos: NDArray[np.intp] | None) -> _Solved:
     """Solve triplets (K, 3); with ``combos`` None try all 64 P3P combinations and keep the
     one of least reprojection error, otherwise use candidate ``combos`` (K, 3)."""
+    if combos is None and len(triplets) > _BLOCK_TRIPLETS:
+        parts = [_solve_combinations(images, triplets[k:k + _BLOCK_TRIPLETS], None)
+                 for k in range(0, len(triplets), _BLOCK_TRIPLETS)]
+        fields = ("R", "t", "n", "d", "conditioning")
+        return _Solved(TripletSolutions(*(np.concatenate([getattr(p.solutions, f)
+                                                          for p in parts]) for f in fields)),
+                       np.concatenate([p.candidates for p in parts]),
+                       np.concatenate([p.cost for p in parts]))
     K = len(triplets)
     if combos is None:
         grid = np.array(np.meshgrid(range(4), range(4), range(4), indexing="ij"))
@@ -297,9 +308,15 @@ def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
     order = np.argsort(-score)
     cap = max(3, int(math.ceil(3 * K / U)) + 1)
     used = [0] * U
-    chosen = []
-    triplets, scores = T[order].tolist(), score[order].tolist()
-    for idx, (a, b, c), sc in zip(order.tolist(), triplets, scores, strict=True):
+    chosen: list[int] = []
+
+    def candidates():  # best first, as Python lists a block at a time
+        for start in range(0, len(order), 1024):
+            block = order[start:start + 1024]
+            yield from zip(block.tolist(), T[block].tolist(), score[block].tolist(),
+                           strict=True)
+
+    for idx, (a, b, c), sc in candidates():
         if sc <= 0:
             break
         if used[a] < cap and used[b] < cap and used[c] < cap:

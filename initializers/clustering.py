@@ -17,6 +17,7 @@ from initializers.rotations import (
 )
 
 FloatArray = NDArray[np.float64]
+_PAIR_BLOCK = 4096  # pairs of solutions compared at a time
 
 
 def mahalanobis_distances(R: FloatArray, t: FloatArray, cov: FloatArray) -> FloatArray:
@@ -25,15 +26,18 @@ def mahalanobis_distances(R: FloatArray, t: FloatArray, cov: FloatArray) -> Floa
     ``R`` (K, 3, 3), ``t`` (K, 3), ``cov`` (K, 6, 6) in the ``[d_theta; d_t]`` convention.
     """
     K = len(R)
-    i, j = np.triu_indices(K, k=1)
+    i_all, j_all = np.triu_indices(K, k=1)
     q = quaternions_from_matrices(R)  # K conversions instead of K^2 / 2 matrix products
-    dtheta = quaternion_log(relative_quaternions(q[i], q[j]))
-    delta = np.concatenate([dtheta, t[i] - t[j]], axis=-1)
-    S = cov[i] + cov[j] + 1e-15 * np.eye(6)
     L = np.zeros((K, K))
-    vals = np.einsum("ki,ki->k", delta, np.linalg.solve(S, delta[..., None])[..., 0])
-    L[i, j] = vals
-    L[j, i] = vals
+    # in blocks of pairs: the temporaries stay small (fresh pages cost more than the math)
+    for start in range(0, len(i_all), _PAIR_BLOCK):
+        i, j = i_all[start:start + _PAIR_BLOCK], j_all[start:start + _PAIR_BLOCK]
+        dtheta = quaternion_log(relative_quaternions(q[i], q[j]))
+        delta = np.concatenate([dtheta, t[i] - t[j]], axis=-1)
+        S = cov[i] + cov[j] + 1e-15 * np.eye(6)
+        vals = np.einsum("ki,ki->k", delta, np.linalg.solve(S, delta[..., None])[..., 0])
+        L[i, j] = vals
+        L[j, i] = vals
     return L
 
 
