@@ -225,23 +225,29 @@ def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
         cand = np.broadcast_to(grid, (K, 64, 3))
     else:
         tri, cand = triplets[:, None, :], combos[:, None, :]
-    valid = (cand < images.n_cand[tri]).all(-1)
     shape = tri.shape[:2]
-    tri_f, cand_f = tri.reshape(-1, 3), cand.reshape(-1, 3)
+    # only the combinations of existing candidates (images mostly have 2 P3P solutions: 8
+    # of the 64); combination (0, 0, 0) always exists, so every triplet keeps one
+    solved = np.flatnonzero((cand < images.n_cand[tri]).all(-1).reshape(-1))
+    tri_f, cand_f = tri.reshape(-1, 3)[solved], cand.reshape(-1, 3)[solved]
     axes = None
     if combos is None:  # each image pair's 16 candidate pairs solved once, not 4 times
         pairs = pair_axes(images.A[triplets])  # (K, 4, 4, 3) per pair of images
         axes = {(j, k): m[np.arange(K)[:, None], grid[None, :, j], grid[None, :, k]]
-                .reshape(-1, 3) for (j, k), m in pairs.items()}
+                .reshape(-1, 3)[solved] for (j, k), m in pairs.items()}
     sol = solve_triplets(images.A[tri_f, cand_f], images.b[tri_f, cand_f], axes)
     pts, xy = images.probe_points(tri_f)
     cost = _reprojection_cost(sol.R[:, None], sol.t[:, None], sol.n, sol.d,
                               pts, xy, np.ones(pts.shape[:-1], dtype=bool)).sum(-1)
-    cost = np.where(valid.reshape(-1) & (sol.conditioning > _MIN_CONDITIONING)
-                    & np.isfinite(cost), cost, np.inf).reshape(shape)
-    best = np.argmin(cost, axis=1)
-    flat = np.arange(K) * shape[1] + best
-    return _Solved(sol.take(flat), cand[np.arange(K), best], cost[np.arange(K), best])
+    full = np.full(shape[0] * shape[1], np.inf)
+    full[solved] = np.where((sol.conditioning > _MIN_CONDITIONING) & np.isfinite(cost),
+                            cost, np.inf)
+    full = full.reshape(shape)
+    best = np.argmin(full, axis=1)
+    where = np.full(shape[0] * shape[1], -1, dtype=np.intp)
+    where[solved] = np.arange(len(solved))
+    return _Solved(sol.take(where[np.arange(K) * shape[1] + best]), cand[np.arange(K), best],
+                   full[np.arange(K), best])
 
 
 def _fuse(R: FloatArray, t: FloatArray, cov: FloatArray) -> tuple[FloatArray, FloatArray,

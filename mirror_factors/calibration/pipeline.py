@@ -19,6 +19,7 @@ Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unk
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -57,6 +58,7 @@ ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
 SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the residuals' estimate is replaced
 AUTO_REPEAT_SIGMA = 0.5  # px: the repeat test's sigma where the file says "auto"
 HYPOTHESIS_IMAGES = 20  # below this many usable images, several starts are tried
+_COLLECT_IMAGES = 2000  # from this many images, dropped graphs are collected at once
 
 
 @dataclass
@@ -298,6 +300,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         if kernel is not None:
             values, iterations = _robust_stage(problem, values, kernel, stated, notes,
                                                progress)
+            _release(problem)
             say("outlier test")
             outliers = _robust.reinstate(problem, values,
                                          _robust.reject_outliers(problem, values))
@@ -347,6 +350,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             marginal = {k: scale * c for k, c in batched.marginal_covariances(
                 values, wanted + ([K(0)] if model is not None else [])).items()}
             graph = batched = None  # free the graph before the self-check builds another
+            _release(problem)
             J = tangent_to_camera_frame(pose)
             covariance = J @ marginal[X(0)] @ J.T
             for pid, i in problem.unknown_index.items():
@@ -394,6 +398,14 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         refined_parameters=list(model.names) if model is not None and not init_only else [],
         quality=quality, pixel_sigma_used=problem.pixel_sigma,
         pixel_sigma_robust=notes.robust)
+
+
+def _release(problem: Problem) -> None:
+    """Free the graphs no longer referenced. A Python factor and its GTSAM callback form a
+    reference cycle, so a dropped graph of a large problem waits for the cyclic collector:
+    its memory (about 1 kB per image) would add to the next graph's."""
+    if len(problem.obs.images) >= _COLLECT_IMAGES:
+        gc.collect()
 
 
 def _focal_check(problem: Problem, values: gtsam.Values, quality: Quality) -> None:
