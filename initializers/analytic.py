@@ -110,7 +110,18 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
             f"{len(known)}" + ("" if len(known) < 3 else " (collinear)"))
     reasons: list[str] = [""] * len(obs.images)
     spread: dict[tuple[str, ...], bool] = {}
-    rows, A, b, nc, pts, xys = [], [], [], [], [], []
+    # filled in place, one row per usable image (lists of small arrays cost ~1 kB an image)
+    N = len(obs.images)
+    P = max([sum(pid in known for pid in img.point_ids) for img in obs.images] + [3])
+    rows = np.zeros(N, dtype=np.intp)
+    A = np.tile(np.eye(3), (N, 4, 1, 1))
+    b = np.zeros((N, 4, 3))
+    nc = np.zeros(N, dtype=np.intp)
+    points = np.zeros((N, P, 3))
+    xy_all = np.zeros((N, P, 2))
+    mask = np.zeros((N, P), dtype=bool)
+    probe = np.zeros((N, 3), dtype=np.intp)
+    U = 0
     all_px = [img.pixels for img in obs.images]
     offsets = np.cumsum([0] + [len(p) for p in all_px])
     normalized = obs.camera.normalized_from_pixels(np.concatenate(all_px)) if offsets[-1] else None
@@ -137,17 +148,13 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
             continue
         if cand.inliers is not None:
             p, xy = p[cand.inliers], xy[cand.inliers]
-        rows.append(j)
         k = min(len(cand), 4)
-        Aj = np.tile(np.eye(3), (4, 1, 1))
-        bj = np.zeros((4, 3))
-        Aj[:k], bj[:k] = cand.A[:k], cand.b[:k]
-        A.append(Aj)
-        b.append(bj)
-        nc.append(k)
-        pts.append(p)
-        xys.append(xy)
-    if len(rows) < 3:
+        rows[U], nc[U] = j, k
+        A[U, :k], b[U, :k] = cand.A[:k], cand.b[:k]
+        points[U, : len(p)], xy_all[U, : len(p)], mask[U, : len(p)] = p, xy, True
+        probe[U] = _probe(p)
+        U += 1
+    if U < 3:
         by_reason: dict[str, list[str]] = {}
         for j, r in enumerate(reasons):
             if r:
@@ -155,19 +162,12 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
         parts = [f"{len(names)} image(s) {r} ({', '.join(names[:3])}"
                  + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
                  for r, names in by_reason.items()]
-        raise DegenerateGeometryError(f"need at least 3 usable images, have {len(rows)}: "
+        raise DegenerateGeometryError(f"need at least 3 usable images, have {U}: "
                                       + "; ".join(parts))
-    P = max(len(p) for p in pts)
-    U = len(rows)
-    points = np.zeros((U, P, 3))
-    xy = np.zeros((U, P, 2))
-    mask = np.zeros((U, P), dtype=bool)
-    probe = np.zeros((U, 3), dtype=np.intp)
-    for u, (p, q) in enumerate(zip(pts, xys, strict=True)):
-        points[u, : len(p)], xy[u, : len(p)], mask[u, : len(p)] = p, q, True
-        probe[u] = _probe(p)
-    return _Images(np.array(rows), np.array(A), np.array(b), np.array(nc), points, xy, mask,
-                   probe), reasons
+    P = int(mask[:U].sum(axis=1).max())
+    keep = (slice(None, U),)
+    return _Images(rows[keep], A[keep], b[keep], nc[keep], points[:U, :P], xy_all[:U, :P],
+                   mask[:U, :P], probe[keep]), reasons
 
 
 def _random_triplets(U: int, K: int, rng: np.random.Generator) -> NDArray[np.intp]:

@@ -32,7 +32,7 @@ from gtsam.symbol_shorthand import K, M, X
 from mirror_factors.apps.plotting import pyplot, save
 from mirror_factors.apps.simulation import Scenario, perturbed, simulate
 from mirror_factors.calibration.observations import parse_observations
-from mirror_factors.calibration.problem import Problem, build_graph
+from mirror_factors.calibration.problem import Problem, build_batched, build_graph
 from mirror_factors.core.geometry import (
     plane_from_normal_distance,
     pose_error,
@@ -69,21 +69,29 @@ def scenario_graph(sc: Scenario, intrinsics: Sequence[str] = ()
     """The Gaussian factor graph of a simulated scene (the pipeline's own graph, every
     observation active), and its true values; ``intrinsics`` (groups of camera parameters)
     makes those parameters a variable ``K(0)`` too."""
+    problem, truth = _scenario_problem(sc, intrinsics)
+    return build_graph(problem, None, truth), truth
+
+
+def _scenario_problem(sc: Scenario, intrinsics: Sequence[str]) -> tuple[Problem, gtsam.Values]:
     truth = sc.values()
     problem = Problem.of(parse_observations(sc.observation_dict()))
     if intrinsics:
         problem.intrinsics = IntrinsicsModel(sc.camera, intrinsics)
         truth.insert(K(0), problem.intrinsics.initial())
-    return build_graph(problem, None, truth), truth
+    return problem, truth
 
 
 def cramer_rao(sc: Scenario, intrinsics: Sequence[str] = ()) -> np.ndarray:
     """6x6 bound for ``[d_theta; d_t]`` (camera frame) at the scene's pixel sigma: inverse
     Fisher information at the truth with every mirror (and the free ``intrinsics``)
     marginalised, by ``gtsam.Marginals``."""
-    graph, truth = scenario_graph(sc, intrinsics)
+    problem, truth = _scenario_problem(sc, intrinsics)
+    # GTSAM's elimination of the linearised graph (not the pipeline's bulk elimination),
+    # from terms: a study of thousands of trials would keep every factor object it made
+    marginals = build_batched(problem, None).marginals(truth)
     J = tangent_to_camera_frame(sc.cam_from_base)
-    return J @ gtsam.Marginals(graph, truth).marginalCovariance(X(0)) @ J.T
+    return J @ marginals.marginalCovariance(X(0)) @ J.T
 
 
 def naive_start(sc: Scenario, seed: int, distance: float) -> gtsam.Values:

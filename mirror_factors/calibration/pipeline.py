@@ -19,7 +19,6 @@ Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unk
 
 from __future__ import annotations
 
-import gc
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -33,7 +32,12 @@ from numpy.typing import NDArray
 from initializers import analytic_solution
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.observations import ObservationSet
-from mirror_factors.calibration.problem import Problem, build_graph, image_residuals, restrict
+from mirror_factors.calibration.problem import (
+    Problem,
+    build_batched,
+    image_residuals,
+    restrict,
+)
 from mirror_factors.calibration.quality import (
     MAX_AUTO_SIGMA_PX,
     MAX_DROPPED_FRACTION,
@@ -58,7 +62,6 @@ ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
 SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the residuals' estimate is replaced
 AUTO_REPEAT_SIGMA = 0.5  # px: the repeat test's sigma where the file says "auto"
 HYPOTHESIS_IMAGES = 20  # below this many usable images, several starts are tried
-_COLLECT_IMAGES = 2000  # from this many images, dropped graphs are collected at once
 
 
 @dataclass
@@ -88,15 +91,15 @@ class CalibrationResult:
 Progress = Callable[[str], object] | None
 
 
-def optimize(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
-             relative_tol: float = 1e-10, batched: BatchedGraph | None = None,
+def optimize(batched: BatchedGraph, values: gtsam.Values, relative_tol: float = 1e-10,
              progress: Progress = None, stage: str = "") -> OptimizerResult:
     """Levenberg-Marquardt; an indeterminate system is a :class:`DegenerateGeometryError`.
     ``progress`` gets a line per iteration (``stage``: what is being solved)."""
     hook = None if progress is None else (
         lambda k, e: progress(f"{stage}: iteration {k}, cost {e:.6g}"))
-    result = levenberg_marquardt(graph, values, default_params(relative_tol=relative_tol),
-                                 batched=batched, on_iteration=hook)
+    result = levenberg_marquardt(batched.graph, values,
+                                 default_params(relative_tol=relative_tol), batched=batched,
+                                 on_iteration=hook)
     if not result.succeeded:
         raise DegenerateGeometryError("the calibration is not determined by the data ("
                                       f"{result.message})")
@@ -166,9 +169,9 @@ def _robust_stage(problem: Problem, values: gtsam.Values, kernel: Any,
     the stated one is far too small; then the mirrors of suspicious images refitted."""
     iterations = 0
     for _ in range(8):  # from a sigma far too small the estimate grows over a few rounds
-        robust_graph = BatchedGraph(build_graph(problem, kernel, values))
-        step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph,
-                        progress=progress, stage="robust stage")
+        robust_graph = build_batched(problem, kernel)
+        step = optimize(robust_graph, values, relative_tol=1e-4, progress=progress,
+                        stage="robust stage")
         values, iterations = step.values, iterations + step.iterations
         _update_camera(problem, values)
         estimate = _robust.robust_sigma(problem, values)
@@ -184,8 +187,8 @@ def _robust_stage(problem: Problem, values: gtsam.Values, kernel: Any,
     used_before = sum(problem.used)
     if _robust.refit_mirrors(problem, values, kernel):
         if sum(problem.used) != used_before:  # images given a mirror: their factors
-            robust_graph = BatchedGraph(build_graph(problem, kernel, values))
-        step = optimize(robust_graph.graph, values, relative_tol=1e-4, batched=robust_graph)
+            robust_graph = build_batched(problem, kernel)
+        step = optimize(robust_graph, values, relative_tol=1e-4)
         values, iterations = step.values, iterations + step.iterations
         _update_camera(problem, values)
     return values, iterations
@@ -219,7 +222,7 @@ def _best_start(problem: Problem, values: gtsam.Values, alternatives: list[gtsam
     kernel = _robust.robust_kernel(robust if robust != "none" else "auto")
     best, best_error, chosen = values, np.inf, 0
     for k, v in enumerate(starts):
-        g = BatchedGraph(build_graph(problem, kernel, v))
+        g = build_batched(problem, kernel)
         r = levenberg_marquardt(g.graph, v, default_params(relative_tol=1e-6), batched=g)
         if r.succeeded and r.error < best_error * (1 - 1e-9):
             best, best_error, chosen = r.values, r.error, k
@@ -300,15 +303,13 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         if kernel is not None:
             values, iterations = _robust_stage(problem, values, kernel, stated, notes,
                                                progress)
-            _release(problem)
             say("outlier test")
             outliers = _robust.reinstate(problem, values,
                                          _robust.reject_outliers(problem, values))
             _robust.drop_weak_images(problem, values, warnings, outliers)
             values = restrict(values, problem)
-        graph = build_graph(problem, None, values)
-        batched, batched_sigma = BatchedGraph(graph), problem.pixel_sigma
-        step = optimize(graph, values, relative_tol=1e-8, batched=batched, progress=progress,
+        batched, batched_sigma = build_batched(problem, None), problem.pixel_sigma
+        step = optimize(batched, values, relative_tol=1e-8, progress=progress,
                         stage="maximum likelihood")
         values, iterations = step.values, iterations + step.iterations
         _update_camera(problem, values)
@@ -349,8 +350,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             scale = (problem.pixel_sigma / batched_sigma) ** 2
             marginal = {k: scale * c for k, c in batched.marginal_covariances(
                 values, wanted + ([K(0)] if model is not None else [])).items()}
-            graph = batched = None  # free the graph before the self-check builds another
-            _release(problem)
+            batched = None  # free the evaluator before the self-check builds another
             J = tangent_to_camera_frame(pose)
             covariance = J @ marginal[X(0)] @ J.T
             for pid, i in problem.unknown_index.items():
@@ -400,14 +400,6 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         pixel_sigma_robust=notes.robust)
 
 
-def _release(problem: Problem) -> None:
-    """Free the graphs no longer referenced. A Python factor and its GTSAM callback form a
-    reference cycle, so a dropped graph of a large problem waits for the cyclic collector:
-    its memory (about 1 kB per image) would add to the next graph's."""
-    if len(problem.obs.images) >= _COLLECT_IMAGES:
-        gc.collect()
-
-
 def _focal_check(problem: Problem, values: gtsam.Values, quality: Quality) -> None:
     """Do the data agree with the given focal length? One Gauss-Newton step with the focal
     length(s) free from the solution: the Wald statistic of the step against its marginal
@@ -419,7 +411,7 @@ def _focal_check(problem: Problem, values: gtsam.Values, quality: Quality) -> No
     try:
         trial = gtsam.Values(values)
         trial.insert(K(0), model.initial())
-        batched = BatchedGraph(build_graph(problem, None, trial))
+        batched = build_batched(problem, None)
         system = batched.reduced(trial)
         if system is None:
             linear = batched.linearize(trial)

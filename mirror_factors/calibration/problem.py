@@ -16,7 +16,15 @@ from gtsam.symbol_shorthand import K, L, M, X
 from numpy.typing import NDArray
 
 from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.batch import BatchedGraph, MirrorTerm
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.factors import (
+    MirrorImageFactor,
+    MirrorLandmarkFactor,
+    isotropic_noise,
+    shared_projector,
+    unit_noise,
+)
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.kernels import Kernel, VectorKernel
 from mirror_factors.core.projection import BatchProjector, reproject_images
@@ -101,6 +109,39 @@ def build_graph(problem: Problem, kernel: Kernel | VectorKernel | None,
             point_kernel=kernel, intrinsics=problem.intrinsics,
             intrinsics_key=None if problem.intrinsics is None else K(0))
     return graph
+
+
+def build_batched(problem: Problem, kernel: VectorKernel | None) -> BatchedGraph:
+    """The evaluator of :func:`build_graph`'s graph, from the observations directly: the
+    same terms, no GTSAM factor objects (a program that calibrates many times would keep
+    every factor it ever built: :class:`~mirror_factors.core.batch.MirrorTerm`)."""
+    obs = problem.obs
+    sigma = problem.pixel_sigma
+    project = shared_projector(problem.calibration)
+    intrinsics = problem.intrinsics
+    landmark_noise = isotropic_noise(2, sigma)
+    if kernel is not None:
+        landmark_noise = gtsam.noiseModel.Robust.Create(kernel.gtsam_kernel, landmark_noise)
+    terms = []
+    for j, img in enumerate(obs.images):
+        if not problem.used[j]:
+            continue
+        rows = problem.known_rows(j)
+        if len(rows):
+            n = len(rows)
+            keys = (X(0), M(j)) if intrinsics is None else (X(0), M(j), K(0))
+            noise = unit_noise(2 * n) if kernel is not None else isotropic_noise(2 * n, sigma)
+            terms.append(MirrorTerm(
+                MirrorImageFactor, img.pixels[rows],
+                np.array([obs.points_in_base[img.point_ids[i]] for i in rows]), keys, noise,
+                problem.calibration, project, kernel, sigma if kernel is not None else 1.0,
+                intrinsics))
+        for i in problem.unknown_rows(j):
+            terms.append(MirrorTerm(
+                MirrorLandmarkFactor, img.pixels[i].reshape(1, 2), np.zeros((1, 3)),
+                (X(0), M(j), L(problem.unknown_index[img.point_ids[i]])), landmark_noise,
+                problem.calibration, project))
+    return BatchedGraph.of_terms(terms)
 
 
 def image_residuals(problem: Problem, values: gtsam.Values) -> list[FloatArray]:

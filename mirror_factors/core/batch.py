@@ -17,6 +17,7 @@ cheirality (``throw_cheirality=True``), that use a GTSAM m-estimator object as
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import gtsam
@@ -60,35 +61,87 @@ def batchable(factor: gtsam.NonlinearFactor) -> bool:
     return _noise_parts(factor.noiseModel()) is not None
 
 
+@dataclass(frozen=True, slots=True)
+class MirrorTerm:
+    """What :class:`BatchedGraph` needs of one mirror factor, without the GTSAM factor.
+
+    ``kind``: the factor class it stands for (its model and keys); ``measured`` (N, 2)
+    pixels; ``points`` (N, 3) base points (zeros (1, 3) for a landmark, whose point is the
+    third key); ``keys``: pose, mirror and (landmark) point or (free intrinsics) intrinsics;
+    ``noise``: a diagonal or robust-over-diagonal GTSAM model of dimension 2N; ``kernel`` and
+    ``sigma``: the per-point kernel of an image term and the sigma it whitens with (the noise
+    model is then unit); ``intrinsics``: the free-intrinsics model of the third key.
+
+    Building terms instead of factors (:meth:`BatchedGraph.of_terms`) matters for programs
+    that build many graphs: a Python subclass of ``gtsam.CustomFactor`` and its callback form
+    a reference cycle through C++ that Python's collector cannot see, so every factor object
+    lives until the process ends (about 1 kB each).
+    """
+
+    kind: type
+    measured: FloatArray
+    points: FloatArray
+    keys: tuple[int, ...]
+    noise: gtsam.noiseModel.Base
+    calibration: Any
+    projector: Any
+    kernel: VectorKernel | None = None
+    sigma: float = 1.0
+    intrinsics: Any = None
+
+    @classmethod
+    def of(cls, factor: Any) -> MirrorTerm:
+        """The term of a batchable mirror factor."""
+        kind = next(k for k in _MIRROR_FACTORS if isinstance(factor, k))
+        if kind is MirrorLandmarkFactor:
+            points = np.zeros((1, 3))
+        elif kind is MirrorImageFactor:
+            points = np.atleast_2d(factor.points_in_base())
+        else:
+            points = np.atleast_2d(factor.point_in_base())
+        return cls(kind, factor.measured().reshape(-1, 2), points,
+                   tuple(int(k) for k in factor.keys()), factor.noiseModel(),
+                   factor.calibration(), factor.projector(), factor.point_kernel(),
+                   factor.pixel_sigma(),
+                   factor.intrinsics() if kind is MirrorImageFactor else None)
+
+    def group(self) -> tuple[Any, ...]:
+        """Terms evaluated together share this: kind, calibration, kernel, sigma and free
+        intrinsics (model and key)."""
+        free = self.kind is MirrorImageFactor and self.intrinsics is not None
+        return (self.kind, id(self.calibration), id(self.kernel), self.sigma,
+                id(self.intrinsics) if free else 0, self.keys[2] if free else 0)
+
+
 class _Group:
     """Mirror factors of one kind sharing a calibration, a kernel and a pixel sigma: F
     factors with up to P points each (one point, a ``Point3`` variable, for landmarks)."""
 
-    def __init__(self, factors: list[Any]) -> None:
-        self.factors = factors
-        first = factors[0]
-        self.landmarks = isinstance(first, MirrorLandmarkFactor)
-        self.project = first.projector()
-        self.kernel, self.sigma = first.point_kernel(), first.pixel_sigma()
-        self.intrinsics = None if self.landmarks else first.intrinsics()
-        points = [np.zeros((1, 3)) if self.landmarks else np.atleast_2d(
-            f.points_in_base() if isinstance(f, MirrorImageFactor) else f.point_in_base())
-            for f in factors]
-        self.padded = PaddedImages.of(points, [f.measured().reshape(-1, 2) for f in factors])
+    def __init__(self, terms: list[MirrorTerm]) -> None:
+        self.terms = terms
+        first = terms[0]
+        self.landmarks = first.kind is MirrorLandmarkFactor
+        self.project = first.projector
+        self.kernel, self.sigma = first.kernel, first.sigma
+        self.intrinsics = None if self.landmarks else first.intrinsics
+        self.padded = PaddedImages.of([t.points for t in terms], [t.measured for t in terms])
         F, P = self.padded.points.shape[:2]
         self.whiten = np.ones((F, P, 2))
         self.estimators: list[Any] = []
-        for i, f in enumerate(factors):
-            inv_sigmas, estimator = _noise_parts(f.noiseModel())
+        noise_parts: dict[int, tuple[FloatArray, Any]] = {}  # terms mostly share a model
+        for i, t in enumerate(terms):
+            parts = noise_parts.get(id(t.noise))
+            if parts is None:
+                parts = noise_parts[id(t.noise)] = _noise_parts(t.noise)
+            inv_sigmas, estimator = parts
             n = self.padded.counts[i]
             self.whiten[i, :n] = inv_sigmas.reshape(n, 2)
             self.estimators.append(estimator)
         self.robust_rows = [i for i, e in enumerate(self.estimators) if e is not None]
-        keys = [f.keys() for f in factors]
-        self.pose_keys = [k[0] for k in keys]
-        self.mirror_keys = [k[1] for k in keys]
-        self.point_keys = [k[2] for k in keys] if self.landmarks else []
-        self.intrinsics_key = keys[0][2] if self.intrinsics is not None else None
+        self.pose_keys = [t.keys[0] for t in terms]
+        self.mirror_keys = [t.keys[1] for t in terms]
+        self.point_keys = [t.keys[2] for t in terms] if self.landmarks else []
+        self.intrinsics_key = first.keys[2] if self.intrinsics is not None else None
         self.unique_pose_keys, self.pose_index = np.unique(
             np.array(self.pose_keys, dtype=np.uint64), return_inverse=True)
         self.unit = {int(2 * n): gtsam.noiseModel.Unit.Create(int(2 * n))
@@ -97,7 +150,7 @@ class _Group:
     def chunks(self) -> list[slice]:
         """Ranges of at most ``CHUNK_FACTORS`` factors: evaluated one at a time, so that the
         temporaries of a large graph stay small."""
-        F = len(self.factors)
+        F = len(self.terms)
         return [slice(i, min(i + CHUNK_FACTORS, F)) for i in range(0, F, CHUNK_FACTORS)]
 
     def evaluate(self, values: gtsam.Values, jacobians: bool, rows: slice = slice(None)
@@ -132,7 +185,7 @@ class _Group:
         cost = 0.5 * (e**2).sum(axis=(1, 2))
         # Robust noise models reweight a factor as a block (mEstimator::reweight, Block):
         # its whitened residual norm u gives cost rho(u) and weight sqrt(w(u)).
-        first, stop, _ = rows.indices(len(self.factors))
+        first, stop, _ = rows.indices(len(self.terms))
         for r in self.robust_rows:
             if not first <= r < stop:
                 continue
@@ -151,7 +204,7 @@ class _Group:
         for rows in self.chunks():
             e, H, _ = self.evaluate(values, jacobians=True, rows=rows)
             assert H is not None
-            for c, i in enumerate(range(*rows.indices(len(self.factors)))):
+            for c, i in enumerate(range(*rows.indices(len(self.terms)))):
                 n = self.padded.counts[i]
                 m = int(2 * n)
                 b = -e[c, :n].reshape(m)
@@ -178,21 +231,28 @@ class BatchedGraph:
     Holds on to the graph's factors as they are now: build it after the graph is complete.
     """
 
-    def __init__(self, graph: gtsam.NonlinearFactorGraph) -> None:
+    def __init__(self, graph: gtsam.NonlinearFactorGraph | None,
+                 terms: Sequence[MirrorTerm] = ()) -> None:
         self.graph = graph
         self._others = gtsam.NonlinearFactorGraph()
-        groups: dict[tuple[Any, ...], list[Any]] = {}
-        for i in range(graph.size()):
+        all_terms = list(terms)
+        for i in range(graph.size() if graph is not None else 0):
             f = graph.at(i)
             if batchable(f):
-                key = (type(f), id(f.calibration()), id(f.point_kernel()), f.pixel_sigma(),
-                       id(f.intrinsics()) if isinstance(f, MirrorImageFactor) else 0,
-                       f.keys()[2] if isinstance(f, MirrorImageFactor)
-                       and f.intrinsics() is not None else 0)
-                groups.setdefault(key, []).append(f)
+                all_terms.append(MirrorTerm.of(f))
             else:
                 self._others.push_back(f)
-        self._groups = [_Group(fs) for fs in groups.values()]
+        groups: dict[tuple[Any, ...], list[MirrorTerm]] = {}
+        for t in all_terms:
+            groups.setdefault(t.group(), []).append(t)
+        self._groups = [_Group(ts) for ts in groups.values()]
+        self._layout: Any = None  # see _mirror_layout
+
+    @classmethod
+    def of_terms(cls, terms: Sequence[MirrorTerm]) -> BatchedGraph:
+        """The same evaluation for mirror terms given directly (no GTSAM factor objects are
+        made, see :class:`MirrorTerm`); ``graph`` is then None."""
+        return cls(None, terms)
 
     def _private_mirrors(self) -> set[int]:
         """Mirror keys that no factor but the batched mirror factors touches, and only as
@@ -226,27 +286,43 @@ class BatchedGraph:
             ordering.push_back(k)
         return ordering
 
+    def _mirror_layout(self) -> tuple[list[int], dict[int, int], list[NDArray[np.intp]]] | None:
+        """The mirrors in elimination order, their positions, and each group's mirror
+        positions (structure only: computed once); None where a mirror is not private."""
+        if self._layout is None:
+            private = self._private_mirrors()
+            mirrors = {int(k) for g in self._groups for k in g.mirror_keys}
+            if not mirrors or mirrors - private:
+                self._layout = False
+            else:
+                order = sorted(mirrors)
+                where = {k: i for i, k in enumerate(order)}
+                self._layout = (order, where, [
+                    np.array([where[int(k)] for k in g.mirror_keys], dtype=np.intp)
+                    for g in self._groups])
+        return self._layout or None
+
     def reduced(self, values: gtsam.Values) -> ReducedSystem | None:
         """The linearisation at ``values`` as normal equations with the mirrors eliminated
         in bulk (:mod:`~mirror_factors.core.schur`), for ``graph``'s variables in
         ``values``; None where that does not apply: a mirror that another factor also
         touches, or more than ``MAX_SHARED_DIMS`` tangent dimensions besides the mirrors
         (a long trajectory: use :meth:`linearize` and GTSAM's sparse elimination)."""
-        private = self._private_mirrors()
-        mirrors = {int(k) for g in self._groups for k in g.mirror_keys}
-        if not mirrors or mirrors - private:
+        layout = self._mirror_layout()
+        if layout is None:
             return None
-        dims = {int(k): int(d) for k, d in values.dims().items()}
-        shared = [k for k in dims if k not in mirrors]
-        if sum(dims[k] for k in shared) > MAX_SHARED_DIMS or any(dims[k] != 3 for k in mirrors):
+        order, where, positions = layout
+        dims = values.dims()
+        shared = [k for k in dims if k not in where]
+        if (sum(dims[k] for k in shared) > MAX_SHARED_DIMS
+                or len(dims) - len(shared) != len(order)
+                or any(dims[k] != 3 for k in order)):
             return None
-        order = sorted(mirrors)
         system = ReducedSystem.empty(order, shared, [dims[k] for k in shared])
-        where = {k: i for i, k in enumerate(order)}
         offset = {k: int(o) for k, o in zip(shared, system.offsets, strict=True)}
-        for g in self._groups:
+        for g, mirror in zip(self._groups, positions, strict=True):
             for rows in g.chunks():
-                self._add_rows(system, g, values, rows, where, offset)
+                self._add_rows(system, g, values, rows, mirror[rows], offset)
         if self._others.size():
             rest = self._others.linearize(values)
             for i in range(rest.size()):
@@ -256,7 +332,7 @@ class BatchedGraph:
     @property
     def batched_factors(self) -> int:
         """How many of the graph's factors are evaluated in bulk."""
-        return sum(len(g.factors) for g in self._groups)
+        return sum(len(g.terms) for g in self._groups)
 
     def error(self, values: gtsam.Values) -> float:
         """``graph.error(values)``."""
@@ -277,8 +353,9 @@ class BatchedGraph:
 
     @staticmethod
     def _add_rows(system: ReducedSystem, g: _Group, values: gtsam.Values, rows: slice,
-                  where: dict[int, int], offset: dict[int, int]) -> None:
-        """The normal equations of the factors ``rows`` of group ``g`` into ``system``."""
+                  mirror: NDArray[np.intp], offset: dict[int, int]) -> None:
+        """The normal equations of the factors ``rows`` of group ``g`` (mirror positions
+        ``mirror``) into ``system``."""
         e, H, _ = g.evaluate(values, jacobians=True, rows=rows)
         assert H is not None
         F, P = e.shape[:2]
@@ -294,7 +371,6 @@ class BatchedGraph:
                                for _, starts, n in blocks], axis=1)
         A_m = (H["plane"] * mask).reshape(F, 2 * P, 3)
         b = -(e * mask[..., 0]).reshape(F, 2 * P)
-        mirror = np.array([where[int(k)] for k in g.mirror_keys[rows]], dtype=np.intp)
         system.add_rows(mirror, A_m, cols, A_o, b)
 
     def marginals(self, values: gtsam.Values) -> gtsam.Marginals:

@@ -58,16 +58,23 @@ def _check_noise(noise_model: gtsam.noiseModel.Base, dim: int) -> None:
 
 
 @functools.lru_cache(maxsize=64)
-def _unit(dim: int) -> gtsam.noiseModel.Unit:
+def unit_noise(dim: int) -> gtsam.noiseModel.Unit:
     """One shared unit noise model per dimension (GTSAM models are immutable)."""
     return gtsam.noiseModel.Unit.Create(dim)
+
+
+@functools.lru_cache(maxsize=64)
+def isotropic_noise(dim: int, sigma: float) -> gtsam.noiseModel.Isotropic:
+    """One shared noise model per (dimension, sigma): a graph of 100 000 images of 3 points
+    needs one, not 100 000 (GTSAM models are immutable, so sharing is safe)."""
+    return gtsam.noiseModel.Isotropic.Sigma(dim, sigma)
 
 
 _PROJECTORS: dict[int, tuple[Calibration, BatchProjector]] = {}
 _MAX_PROJECTORS = 32
 
 
-def _projector(calibration: Calibration) -> BatchProjector:
+def shared_projector(calibration: Calibration) -> BatchProjector:
     """One :class:`BatchProjector` per calibration object, shared by the factors that use it
     (a graph of 100 000 images has one calibration; the cache holds on to the object, so
     its id cannot be reused while cached)."""
@@ -93,7 +100,7 @@ class _MirrorFactor(gtsam.CustomFactor):
         self._measured = measured
         self._points = points
         self._calibration = calibration
-        self._project = _projector(calibration)
+        self._project = shared_projector(calibration)
         self._throw = throw_cheirality
 
     def measured(self) -> FloatArray:
@@ -216,7 +223,7 @@ class MirrorImageFactor(_MirrorFactor):
             if sigmas.max() - sigmas.min() > 1e-9 * abs(sigmas[0]):
                 raise ValueError("point_kernel needs an isotropic noise model")
             self._kernel, self._sigma = point_kernel, float(sigmas[0])
-            noise_model = _unit(2 * len(points))
+            noise_model = unit_noise(2 * len(points))
         super().__init__(noise_model, keys, self._error)
 
     def points_in_base(self) -> FloatArray:

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
 MIN_RELATIVE_EIGENVALUE = 1e-14  # below this (relative to the largest) a system is singular
+BLOCK_MIRRORS = 8192  # mirrors eliminated together
 
 
 class IndeterminateSystemError(RuntimeError):
@@ -105,32 +106,48 @@ class ReducedSystem:
         self.H_oo[np.ix_(cols, cols)] += info[:-1, :-1]
         self.g_o[cols] += info[:-1, -1]
 
-    def _eliminate(self, lam: float) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-        """``(S, r, Y, y)`` with ``Y = H_mm^-1 H_mo``, ``y = H_mm^-1 g_m`` at damping lam."""
-        Hmm = self.H_mm + lam * np.eye(3)
+    def _blocks(self) -> list[slice]:
+        """Ranges of at most ``BLOCK_MIRRORS`` mirrors, eliminated one range at a time so
+        that the temporaries stay small for 100 000 mirrors."""
+        M = len(self.mirror_keys)
+        return [slice(i, min(i + BLOCK_MIRRORS, M)) for i in range(0, max(M, 1), BLOCK_MIRRORS)]
+
+    def _mirror_solve(self, lam: float, rows: slice) -> tuple[FloatArray, FloatArray]:
+        """``(H_mm^-1 H_mo, H_mm^-1 g_m)`` of the mirrors ``rows`` at damping lam."""
+        Hmm = self.H_mm[rows] + lam * np.eye(3)
         _check_definite(Hmm, "a mirror")
-        Y = np.linalg.solve(Hmm, self.H_mo)
-        y = np.linalg.solve(Hmm, self.g_m[..., None])[..., 0]
-        S = self.H_oo + lam * np.eye(len(self.g_o)) - np.einsum("mik,mil->kl", self.H_mo, Y)
-        r = self.g_o - np.einsum("mik,mi->k", self.H_mo, y)
-        return 0.5 * (S + S.T), r, Y, y
+        Y = np.linalg.solve(Hmm, self.H_mo[rows])
+        y = np.linalg.solve(Hmm, self.g_m[rows][..., None])[..., 0]
+        return Y, y
+
+    def _eliminate(self, lam: float) -> tuple[FloatArray, FloatArray]:
+        """The Schur complement ``S`` of the shared variables and its right side ``r``."""
+        S = self.H_oo + lam * np.eye(len(self.g_o))
+        r = self.g_o.copy()
+        for rows in self._blocks():
+            Y, y = self._mirror_solve(lam, rows)
+            S -= np.einsum("mik,mil->kl", self.H_mo[rows], Y)
+            r -= np.einsum("mik,mi->k", self.H_mo[rows], y)
+        return 0.5 * (S + S.T), r
 
     def solve(self, lam: float = 0.0) -> gtsam.VectorValues:
         """The (damped) Gauss-Newton step of every variable."""
-        S, r, Y, y = self._eliminate(lam)
+        S, r = self._eliminate(lam)
         _check_definite(S[None], "the shared variables")
         d_o = np.linalg.solve(S, r)
-        d_m = y - np.einsum("mij,j->mi", Y, d_o)
         delta = gtsam.VectorValues()
-        for k, dm in zip(self.mirror_keys, d_m, strict=True):
-            delta.insert(k, dm)
+        for rows in self._blocks():
+            Y, y = self._mirror_solve(lam, rows)
+            d_m = y - np.einsum("mij,j->mi", Y, d_o)
+            for k, dm in zip(self.mirror_keys[rows], d_m, strict=True):
+                delta.insert(k, dm)
         for k, off, dim in zip(self.keys, self.offsets, self.dims, strict=True):
             delta.insert(k, d_o[off:off + dim])
         return delta
 
     def covariances(self, keys: Sequence[int]) -> dict[int, FloatArray]:
         """Marginal covariance of shared variables ``keys`` (undamped)."""
-        S, _, _, _ = self._eliminate(0.0)
+        S, _ = self._eliminate(0.0)
         _check_definite(S[None], "the shared variables")
         cov = np.linalg.inv(S)
         out = {}

@@ -14,7 +14,6 @@ Conventions (the keys are the user's; any ``gtsam.symbol_shorthand`` will do):
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Mapping, Sequence
 
 import gtsam
@@ -22,7 +21,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mirror_factors.core.cameras import Calibration
-from mirror_factors.core.factors import MirrorImageFactor, MirrorLandmarkFactor, VectorKernel
+from mirror_factors.core.factors import (
+    MirrorImageFactor,
+    MirrorLandmarkFactor,
+    VectorKernel,
+    isotropic_noise,
+)
 from mirror_factors.core.geometry import plane_from_normal_distance, transform_points
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.mirror_fit import ray_residuals, robust_mirror
@@ -67,13 +71,6 @@ def initial_mirror(cam_from_base: gtsam.Pose3, pixels: ArrayLike, points_in_base
     return plane_from_normal_distance(n, d)
 
 
-@functools.lru_cache(maxsize=64)
-def _isotropic(dim: int, sigma: float) -> gtsam.noiseModel.Isotropic:
-    """One shared noise model per (dimension, sigma): a graph of 100 000 images of 3 points
-    needs one, not 100 000 (GTSAM models are immutable, so sharing is safe)."""
-    return gtsam.noiseModel.Isotropic.Sigma(dim, sigma)
-
-
 def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      pixels: ArrayLike, points_in_base: ArrayLike, calibration: Calibration,
                      noise_model: gtsam.noiseModel.Base, cam_from_base_key: int,
@@ -101,7 +98,7 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         raise ValueError("unknown_pixels and point_keys must have the same length")
     sigma = float(np.asarray(noise_model.sigmas())[0])
     if len(px):
-        image_noise = _isotropic(2 * len(px), sigma)
+        image_noise = isotropic_noise(2 * len(px), sigma)
         graph.add(MirrorImageFactor(px, image_noise, cam_from_base_key, mirror_key, pts,
                                     calibration, point_kernel=point_kernel,
                                     intrinsics=intrinsics, intrinsics_key=intrinsics_key))

@@ -312,6 +312,7 @@ def test_mirrors_eliminated_in_bulk_equal_gtsam_elimination(camera, chunk, monke
     from mirror_factors.core.optimize import levenberg_marquardt
 
     monkeypatch.setattr("mirror_factors.core.batch.CHUNK_FACTORS", chunk)  # 2: many chunks
+    monkeypatch.setattr("mirror_factors.core.schur.BLOCK_MIRRORS", chunk)
     cal = camera.calibration()
     sc, pts = scene(camera, 11, n_images=6)
     rng = np.random.default_rng(12)

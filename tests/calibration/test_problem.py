@@ -1,0 +1,71 @@
+"""The calibration's graph: the evaluator built from the observations equals the one built
+from GTSAM factors, and calibrating leaves no factor objects behind."""
+
+import gc
+
+import gtsam
+import numpy as np
+import pytest
+from gtsam.symbol_shorthand import K, L, M, X
+
+from mirror_factors.apps.simulation import simulate
+from mirror_factors.calibration import _robust
+from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.calibration.pipeline import calibrate
+from mirror_factors.calibration.problem import Problem, build_batched, build_graph
+from mirror_factors.core.batch import BatchedGraph
+from mirror_factors.core.factors import MirrorImageFactor, MirrorLandmarkFactor
+from mirror_factors.core.intrinsics import IntrinsicsModel
+
+
+def _problem_and_values(n_unknown: int, intrinsics: bool):
+    sc = simulate(np.random.default_rng(5), n_images=12, pixel_sigma=1.0, n_unknown=n_unknown)
+    problem = Problem.of(parse_observations(sc.observation_dict()))
+    rng = np.random.default_rng(6)
+    v = gtsam.Values()
+    v.insert(X(0), sc.cam_from_base.retract(1e-3 * rng.normal(size=6)))
+    for j, plane in enumerate(sc.mirrors):
+        v.insert(M(j), plane.retract(1e-3 * rng.normal(size=3)))
+    for pid, i in problem.unknown_index.items():
+        v.insert(L(i), sc.points_in_base[pid] + 1e-3)
+    if intrinsics:
+        problem.intrinsics = IntrinsicsModel(problem.camera, ("focal", "principal"))
+        v.insert(K(0), problem.intrinsics.initial() + 0.5)
+    return problem, v
+
+
+@pytest.mark.parametrize("robust", [False, True])
+@pytest.mark.parametrize("n_unknown, intrinsics", [(0, False), (2, False), (0, True)])
+def test_batched_from_observations_equals_batched_from_factors(n_unknown, intrinsics, robust):
+    problem, v = _problem_and_values(n_unknown, intrinsics)
+    kernel = _robust.robust_kernel("auto") if robust else None
+    direct = build_batched(problem, kernel)
+    assert direct.graph is None
+    graph = build_graph(problem, kernel, v)
+    from_factors = BatchedGraph(graph)
+    assert direct.batched_factors == from_factors.batched_factors == graph.size()
+    assert np.isclose(direct.error(v), graph.error(v), rtol=1e-12)
+    H, eta = direct.linearize(v).hessian()
+    H0, eta0 = graph.linearize(v).hessian()
+    np.testing.assert_allclose(H, H0, rtol=1e-10, atol=1e-8 * np.abs(H0).max())
+    np.testing.assert_allclose(eta, eta0, rtol=1e-10, atol=1e-8 * np.abs(eta0).max())
+    a, b = direct.reduced(v).solve(1e-3), from_factors.reduced(v).solve(1e-3)
+    np.testing.assert_allclose(a.at(X(0)), b.at(X(0)), rtol=1e-9, atol=1e-15)
+
+
+def test_calibrating_leaves_no_factor_objects_behind():
+    """A Python factor and its GTSAM callback form a cycle through C++ that the collector
+    cannot free: the pipeline must not make factor objects (one calibration of 100 000
+    images would otherwise keep ~1 kB per image, every further one as much again)."""
+    sc = simulate(np.random.default_rng(9), n_images=30, pixel_sigma=1.0, n_unknown=1)
+    obs = parse_observations(sc.observation_dict())
+
+    def alive() -> int:
+        gc.collect()
+        return sum(isinstance(o, (MirrorImageFactor, MirrorLandmarkFactor))
+                   for o in gc.get_objects())
+
+    before = alive()
+    for _ in range(2):
+        calibrate(obs)
+    assert alive() == before
