@@ -6,7 +6,8 @@
 Each run is a fresh process (start-up, load, initializer, LM, marginals, write), timed from
 outside; peak memory is that child's maximum resident set (from os.wait4). The result
 file's ``timing_s`` gives the initializer and the refinement (LM + marginals) separately.
-Prints the fitted growth exponent of each time in the varied size. Run it on an idle machine.
+Prints the fitted growth exponent of each time in the varied size; ``--repeats`` gives the
+median of several runs per size. Run it on an idle machine.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--images", type=int, nargs="+", default=[10, 30, 100, 300, 1000, 2000])
     p.add_argument("--points", type=int, nargs="+", default=[3])
+    p.add_argument("--repeats", type=int, default=1, help="runs per size (median reported)")
     a = p.parse_args()
     if len(a.images) > 1 and len(a.points) > 1:
         p.error("vary either --images or --points")
@@ -51,8 +53,12 @@ def main() -> None:
                 subprocess.run(cli + ["simulate", "-o", str(obs), "--truth", str(truth),
                                       "--images", str(n), *extra], check=True,
                                capture_output=True)
-                wall, peak = run(cli + ["calibrate", str(obs), "-o", str(res)])
-                timing = json.loads(res.read_text())["timing_s"]
+                runs = []
+                for _ in range(a.repeats):
+                    res.unlink(missing_ok=True)
+                    wall, peak = run(cli + ["calibrate", str(obs), "-o", str(res)])
+                    runs.append((wall, peak, json.loads(res.read_text())["timing_s"]))
+                wall, peak, timing = sorted(runs, key=lambda r: r[0])[len(runs) // 2]
                 sizes.append(n if len(a.images) > 1 else k)
                 rows.append((wall, timing["initializer"], timing["refinement"]))
                 print(f"{n:5d} images x {k:3d} points: command {wall:6.2f} s (initializer "

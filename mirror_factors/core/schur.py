@@ -81,7 +81,8 @@ class ReducedSystem:
         W = np.einsum("fri,frj->fij", A_m, A_o)
         OO = np.einsum("fri,frj->fij", A_o, A_o)
         go = np.einsum("fri,fr->fi", A_o, b)
-        if len(np.unique(mirror)) == len(mirror):  # one block per mirror: no summing
+        ordered = np.sort(mirror)
+        if not (ordered[1:] == ordered[:-1]).any():  # one block per mirror: no summing
             self.H_mm[mirror] += Hmm
             self.g_m[mirror] += gm
             self.H_mo[mirror[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]] += W
