@@ -12,6 +12,12 @@ stays usable with any GTSAM call. ``BatchedGraph(graph).linearize(values)`` equa
 Left to their own evaluation (through GTSAM, one Python call each): factors that raise on
 cheirality (``throw_cheirality=True``), that use a GTSAM m-estimator object as
 ``point_kernel``, or whose noise model is neither diagonal nor robust over a diagonal one.
+
+Each batched factor is read once into a :class:`MirrorTerm`; :meth:`BatchedGraph.of_terms`
+takes such records directly (no factor objects). :meth:`BatchedGraph.reduced` gives the
+normal equations with the mirrors eliminated in bulk (:mod:`~mirror_factors.core.schur`),
+what the Levenberg-Marquardt of :mod:`~mirror_factors.core.optimize` solves for a
+standalone calibration. The evaluation runs over ``CHUNK_FACTORS`` factors at a time.
 """
 
 from __future__ import annotations

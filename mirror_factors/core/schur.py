@@ -134,8 +134,7 @@ class ReducedSystem:
     def solve(self, lam: float = 0.0) -> gtsam.VectorValues:
         """The (damped) Gauss-Newton step of every variable."""
         S, r = self._eliminate(lam)
-        _check_definite(S[None], "the shared variables")
-        d_o = np.linalg.solve(S, r)
+        d_o = _solve_scaled(S, r, "the shared variables")
         delta = gtsam.VectorValues()
         for rows in self._blocks():
             Y, y = self._mirror_solve(lam, rows)
@@ -149,8 +148,7 @@ class ReducedSystem:
     def covariances(self, keys: Sequence[int]) -> dict[int, FloatArray]:
         """Marginal covariance of shared variables ``keys`` (undamped)."""
         S, _ = self._eliminate(0.0)
-        _check_definite(S[None], "the shared variables")
-        cov = np.linalg.inv(S)
+        cov = _solve_scaled(S, np.eye(len(S)), "the shared variables")
         out = {}
         for k in keys:
             i = self.keys.index(int(k))
@@ -159,13 +157,28 @@ class ReducedSystem:
         return out
 
 
-def _check_definite(H: FloatArray, what: str) -> None:
+def _check_definite(H: FloatArray, what: str) -> FloatArray:
     """Raise :class:`IndeterminateSystemError` unless every (n, n) block of ``H`` (B, n, n)
-    is positive definite with a condition number below 1 / MIN_RELATIVE_EIGENVALUE."""
-    w = np.linalg.eigvalsh(H)
-    top = np.maximum(w[:, -1], 1e-300)
-    bad = ~np.isfinite(w).all(axis=1) | (w[:, 0] <= MIN_RELATIVE_EIGENVALUE * top)
+    is positive definite with a condition number below 1 / MIN_RELATIVE_EIGENVALUE once
+    scaled to a unit diagonal (so that the units of the variables, radians against
+    millimetres 30 m away, do not count as indeterminacy); returns the scales (B, n),
+    ``1 / sqrt(diag(H))``."""
+    diag = np.diagonal(H, axis1=-2, axis2=-1)
+    positive = (diag > 0).all(axis=-1) & np.isfinite(H).all(axis=(-2, -1))
+    scale = 1.0 / np.sqrt(np.where(diag > 0, diag, 1.0))
+    w = np.linalg.eigvalsh(H * scale[:, :, None] * scale[:, None, :])
+    bad = ~positive | ~np.isfinite(w).all(axis=1) | (
+        w[:, 0] <= MIN_RELATIVE_EIGENVALUE * np.maximum(w[:, -1], 1e-300))
     if bad.any():
         raise IndeterminateSystemError(f"indeterminate linear system: {what} "
                                        f"({int(bad.sum())} of {len(H)} block(s)) not "
                                        "determined by the data")
+    return scale
+
+
+def _solve_scaled(S: FloatArray, r: FloatArray, what: str) -> FloatArray:
+    """``S^-1 r`` for r (D,) or (D, k), solved on the unit-diagonal scaling of S."""
+    scale = _check_definite(S[None], what)[0]
+    rs = r * (scale if r.ndim == 1 else scale[:, None])
+    x = np.linalg.solve(S * scale[:, None] * scale[None, :], rs)
+    return x * (scale if r.ndim == 1 else scale[:, None])

@@ -69,3 +69,23 @@ def test_calibrating_leaves_no_factor_objects_behind():
     for _ in range(2):
         calibrate(obs)
     assert alive() == before
+
+
+def test_points_far_off_in_millimetres_are_not_called_indeterminate():
+    """Radians against millimetres 30 m away scale the information matrix by ~1e9: the
+    bulk elimination must judge determinacy on the unit-diagonal scaling (as GTSAM's
+    elimination effectively does), not call this well-posed problem singular."""
+    sc = simulate(np.random.default_rng(21), n_images=200, pixel_sigma=1.0)
+    data = sc.observation_dict()
+    offset = np.full(3, -30.0)
+    data["points"] = {k: (1000.0 * (np.array(p) + offset)).tolist()
+                      for k, p in data["points"].items()}
+    res = calibrate(parse_observations(data))
+    R = sc.cam_from_base.rotation().matrix()
+    t_mm = 1000.0 * (sc.cam_from_base.translation() - R @ offset)
+    err_deg = np.degrees(np.linalg.norm(gtsam.Rot3.Logmap(
+        res.cam_from_base.rotation().between(sc.cam_from_base.rotation()))))
+    sd_deg = np.degrees(np.sqrt(np.trace(res.covariance[:3, :3])))
+    assert err_deg < 5 * sd_deg
+    assert np.linalg.norm(res.cam_from_base.translation() - t_mm) < 5 * np.sqrt(
+        np.trace(res.covariance[3:, 3:]))
