@@ -89,3 +89,21 @@ def test_points_far_off_in_millimetres_are_not_called_indeterminate():
     assert err_deg < 5 * sd_deg
     assert np.linalg.norm(res.cam_from_base.translation() - t_mm) < 5 * np.sqrt(
         np.trace(res.covariance[3:, 3:]))
+
+
+def test_bulk_and_sparse_elimination_give_the_same_calibration(monkeypatch):
+    """The pipeline through the bulk elimination and through GTSAM's sparse elimination
+    (forced: no bulk above 0 shared dimensions) reaches the same pose, covariance and
+    reconstructed point."""
+    sc = simulate(np.random.default_rng(17), n_images=40, pixel_sigma=1.0, n_unknown=1)
+    obs = parse_observations(sc.observation_dict())
+    bulk = calibrate(obs)
+    monkeypatch.setattr("mirror_factors.core.batch.MAX_SHARED_DIMS", 0)
+    sparse = calibrate(obs)
+    assert bulk.cam_from_base.equals(sparse.cam_from_base, 1e-7)
+    np.testing.assert_allclose(bulk.covariance, sparse.covariance, rtol=1e-5,
+                               atol=1e-9 * np.abs(bulk.covariance).max())
+    assert list(bulk.points) == list(sparse.points) and len(bulk.points) == 1
+    (pb, cb), (ps, cs) = (next(iter(r.points.values())) for r in (bulk, sparse))
+    np.testing.assert_allclose(pb, ps, atol=1e-7)
+    np.testing.assert_allclose(cb, cs, rtol=1e-5, atol=1e-12)
