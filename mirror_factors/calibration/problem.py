@@ -27,7 +27,12 @@ from mirror_factors.core.factors import (
 )
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.kernels import Kernel, VectorKernel
-from mirror_factors.core.projection import BatchProjector, reproject_images
+from mirror_factors.core.projection import (
+    BatchProjector,
+    PaddedImages,
+    reflected_projection,
+    reproject_images,
+)
 from mirror_factors.core.slam import add_mirror_image
 
 FloatArray = NDArray[np.float64]
@@ -55,6 +60,7 @@ class Problem:
     intrinsics: IntrinsicsModel | None = None
     pixel_sigma: float = 1.0  # the per-axis pixel sigma in use (stated, or estimated)
     excluded: set[int] = field(default_factory=set)  # images never to use (repeats)
+    _padded: PaddedImages | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def of(cls, obs: ObservationSet, used: list[bool] | None = None,
@@ -66,6 +72,15 @@ class Problem:
                    [np.ones(len(img.point_ids), dtype=bool) for img in obs.images],
                    [True] * len(obs.images) if used is None else list(used),
                    {pid: i for i, pid in enumerate(obs.unknown_ids)}, pixel_sigma=sigma)
+
+    def padded_images(self) -> PaddedImages:
+        """Every image's base points and pixels in padded arrays (all points known)."""
+        if self._padded is None:
+            pts = self.obs.points_in_base
+            self._padded = PaddedImages.of(
+                [np.array([pts[pid] for pid in img.point_ids]).reshape(-1, 3)
+                 for img in self.obs.images], [img.pixels for img in self.obs.images])
+        return self._padded
 
     def set_camera(self, camera: Camera) -> None:
         """Use ``camera`` (refined intrinsics) from now on."""
@@ -151,6 +166,17 @@ def image_residuals(problem: Problem, values: gtsam.Values) -> list[FloatArray]:
     out = [np.full(len(img.point_ids), np.nan) for img in obs.images]
     used = [j for j in range(len(obs.images)) if problem.used[j]]
     if not used:
+        return out
+    if not obs.unknown_ids:  # every point known: all images in one padded array, kept
+        padded = problem.padded_images()
+        planes = np.array([values.atOrientedPlane3(M(j)).planeCoefficients() for j in used])
+        uv, _, _ = reflected_projection(values.atPose3(X(0)).matrix(), planes,
+                                        padded.points[used], shared_projector(
+                                            problem.calibration))
+        err = np.linalg.norm(uv - padded.pixels[used], axis=-1)
+        err = np.where(np.isfinite(err), err, np.inf)
+        for u, j in enumerate(used):
+            out[j][:] = err[u, : len(out[j])]
         return out
     placed = {pid: values.atPoint3(L(i)) for pid, i in problem.unknown_index.items()
               if values.exists(L(i))}

@@ -162,7 +162,9 @@ class _Group:
     def evaluate(self, values: gtsam.Values, jacobians: bool, rows: slice = slice(None)
                  ) -> tuple[FloatArray, dict[str, FloatArray] | None, FloatArray]:
         """Whitened residuals (F, P, 2), whitened Jacobians (or None) and each factor's cost
-        ``0.5 |e|^2`` (or its robust noise model's loss) (F,), of the factors ``rows``."""
+        (F,): ``0.5 |e|^2``, its robust noise model's loss, or the sum of its per-point
+        kernel's losses (with Jacobians, ``e`` is then the reweighted residual of the linear
+        system), of the factors ``rows``."""
         poses = np.array([values.atPose3(int(k)).matrix() for k in self.unique_pose_keys])
         T = poses[0] if len(poses) == 1 else poses[self.pose_index[rows]]
         planes = [values.atOrientedPlane3(k) for k in self.mirror_keys[rows]]
@@ -182,13 +184,20 @@ class _Group:
             if self.intrinsics is not None:
                 H["intrinsics"] = np.where(valid[..., None, None], project.d_theta, 0.0)
         whiten = self.whiten[rows]
-        e = mirror_residuals(uv, valid, self.padded.pixels[rows], self.project.fx, self.kernel,
-                             self.sigma, H) * whiten
+        mask = self.padded.mask[rows][..., None]
+        pixels = self.padded.pixels[rows]
+        exact = None
+        if H is not None and self.kernel is not None:
+            # the linearised residual is the IRLS one (sqrt-weighted); the cost is the loss
+            exact = np.where(mask, mirror_residuals(uv, valid, pixels, self.project.fx,
+                                                    self.kernel, self.sigma, None) * whiten, 0.0)
+        e = mirror_residuals(uv, valid, pixels, self.project.fx, self.kernel, self.sigma,
+                             H) * whiten
         if H is not None:
             for name in H:
                 H[name] = H[name] * whiten[..., None]
-        e = np.where(self.padded.mask[rows][..., None], e, 0.0)
-        cost = 0.5 * (e**2).sum(axis=(1, 2))
+        e = np.where(mask, e, 0.0)
+        cost = 0.5 * ((e if exact is None else exact) ** 2).sum(axis=(1, 2))
         # Robust noise models reweight a factor as a block (mEstimator::reweight, Block):
         # its whitened residual norm u gives cost rho(u) and weight sqrt(w(u)).
         first, stop, _ = rows.indices(len(self.terms))
@@ -330,6 +339,7 @@ class BatchedGraph:
             for rows in g.chunks():
                 self._add_rows(system, g, values, rows, mirror[rows], offset)
         if self._others.size():
+            system.error += self._others.error(values)
             rest = self._others.linearize(values)
             for i in range(rest.size()):
                 system.add_gaussian(rest.at(i), dims)
@@ -360,9 +370,9 @@ class BatchedGraph:
     @staticmethod
     def _add_rows(system: ReducedSystem, g: _Group, values: gtsam.Values, rows: slice,
                   mirror: NDArray[np.intp], offset: dict[int, int]) -> None:
-        """The normal equations of the factors ``rows`` of group ``g`` (mirror positions
-        ``mirror``) into ``system``."""
-        e, H, _ = g.evaluate(values, jacobians=True, rows=rows)
+        """The normal equations and the cost of the factors ``rows`` of group ``g`` (mirror
+        positions ``mirror``) into ``system``."""
+        e, H, cost = g.evaluate(values, jacobians=True, rows=rows)
         assert H is not None
         F, P = e.shape[:2]
         mask = g.padded.mask[rows][..., None, None]
@@ -378,6 +388,7 @@ class BatchedGraph:
         A_m = (H["plane"] * mask).reshape(F, 2 * P, 3)
         b = -(e * mask[..., 0]).reshape(F, 2 * P)
         system.add_rows(mirror, A_m, cols, A_o, b)
+        system.error += float(cost.sum())
 
     def marginals(self, values: gtsam.Values) -> gtsam.Marginals:
         """``gtsam.Marginals(graph, values)`` from the batched linearisation."""

@@ -112,16 +112,19 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     """
     params = default_params() if params is None else params
     evaluator = BatchedGraph(graph) if batched is None else batched
-    error = initial_error = evaluator.error(values)
     damping = _Damping({int(key): int(dim) for key, dim in values.dims().items()})
     bulk = ordering is None  # an explicit ordering asks for GTSAM's sparse elimination
+    # the bulk system of a point carries its error: a candidate is evaluated and linearised
+    # in one pass, and an accepted one is not linearised again
+    reduced = evaluator.reduced(values) if bulk else None
+    error = initial_error = reduced.error if reduced is not None else evaluator.error(values)
     lam, factor = params.getlambdaInitial(), params.getlambdaFactor()
     iterations = 0
     status = Status.MAX_ITERATIONS
     message = ""
     for _ in range(params.getMaxIterations()):
-        reduced = evaluator.reduced(values) if bulk else None
         linear = evaluator.linearize(values) if reduced is None else None
+        next_reduced = None
         accepted = False
         while lam <= params.getlambdaUpperBound():
             try:
@@ -137,7 +140,9 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 lam *= factor
                 continue
             candidate = values.retract(delta)
-            new_error = evaluator.error(candidate)
+            next_reduced = evaluator.reduced(candidate) if reduced is not None else None
+            new_error = (next_reduced.error if next_reduced is not None
+                         else evaluator.error(candidate))
             if np.isfinite(new_error) and new_error <= error:
                 accepted = True
                 break
@@ -147,7 +152,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                       else Status.NO_DECREASE)
             break
         decrease = error - new_error
-        values, error = candidate, new_error
+        values, error, reduced = candidate, new_error, next_reduced
         iterations += 1
         if on_iteration is not None:
             on_iteration(iterations, float(error))

@@ -48,8 +48,9 @@ class ReducedSystem:
 
     ``mirror_keys`` (M,) with ``H_mm`` (M, 3, 3), ``g_m`` (M, 3) and coupling ``H_mo``
     (M, 3, D); ``keys`` / ``dims`` / ``offsets`` lay out the D shared dimensions, with ``H_oo``
-    (D, D) and ``g_o`` (D,). Damping ``lam`` adds ``lam * I`` to every variable's block, as
-    GTSAM's Levenberg-Marquardt (non-diagonal damping) does.
+    (D, D) and ``g_o`` (D,); ``error`` the graph's error there. Damping ``lam`` adds
+    ``lam * I`` to every variable's block, as GTSAM's Levenberg-Marquardt (non-diagonal
+    damping) does.
     """
 
     mirror_keys: list[int]
@@ -61,6 +62,7 @@ class ReducedSystem:
     offsets: IntArray
     H_oo: FloatArray
     g_o: FloatArray
+    error: float = 0.0  # the graph's error (cost) at the linearisation point
 
     @classmethod
     def empty(cls, mirror_keys: Sequence[int], keys: Sequence[int], dims: Sequence[int]

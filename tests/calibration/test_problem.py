@@ -107,3 +107,23 @@ def test_bulk_and_sparse_elimination_give_the_same_calibration(monkeypatch):
     (pb, cb), (ps, cs) = (next(iter(r.points.values())) for r in (bulk, sparse))
     np.testing.assert_allclose(pb, ps, atol=1e-7)
     np.testing.assert_allclose(cb, cs, rtol=1e-5, atol=1e-12)
+
+
+def test_image_residuals_of_known_points_equal_the_general_path():
+    """With every point known the residuals come from one padded array kept by the problem;
+    they equal the per-image path taken when some point is unknown."""
+    from mirror_factors.calibration.problem import image_residuals
+
+    sc = simulate(np.random.default_rng(4), n_images=30, pixel_sigma=1.0, outlier_fraction=0.05)
+    data = sc.observation_dict()
+    data["images"][3]["observations"].pop(next(iter(data["images"][3]["observations"])))
+    known = Problem.of(parse_observations(data))
+    with_unknown_id = parse_observations(data)
+    with_unknown_id.points_in_base["never_seen"] = None
+    general = Problem.of(with_unknown_id)
+    for p in (known, general):
+        p.used[5] = False
+    fast, slow = image_residuals(known, sc.values()), image_residuals(general, sc.values())
+    assert len(fast) == len(slow) == 30 and np.isnan(fast[5]).all()
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_array_equal(a, b)

@@ -337,6 +337,8 @@ def test_mirrors_eliminated_in_bulk_equal_gtsam_elimination(camera, chunk, monke
     batched = BatchedGraph(graph)
     system = batched.reduced(v)
     assert system is not None
+    # the error it carries is the graph's (the robust losses, not the reweighted residuals)
+    assert np.isclose(system.error, graph.error(v), rtol=1e-12)
     dims = {int(k): int(d) for k, d in v.dims().items()}
     for lam in (0.0, 1e-3, 10.0):
         linear = batched.linearize(v)
