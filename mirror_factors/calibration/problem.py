@@ -137,20 +137,26 @@ def build_batched(problem: Problem, kernel: VectorKernel | None) -> BatchedGraph
     landmark_noise = isotropic_noise(2, sigma)
     if kernel is not None:
         landmark_noise = gtsam.noiseModel.Robust.Create(kernel.gtsam_kernel, landmark_noise)
+    padded = problem.padded_images() if not obs.unknown_ids else None
     terms = []
     for j, img in enumerate(obs.images):
         if not problem.used[j]:
             continue
-        rows = problem.known_rows(j)
-        if len(rows):
-            n = len(rows)
+        if padded is not None and problem.active[j].all():  # the kept arrays, no copies
+            px, pts = img.pixels, padded.points[j, : len(img.point_ids)]
+        else:
+            rows = problem.known_rows(j)
+            px = img.pixels[rows]
+            pts = np.array([obs.points_in_base[img.point_ids[i]] for i in rows])
+        if len(px):
+            n = len(px)
             keys = (X(0), M(j)) if intrinsics is None else (X(0), M(j), K(0))
             noise = unit_noise(2 * n) if kernel is not None else isotropic_noise(2 * n, sigma)
             terms.append(MirrorTerm(
-                MirrorImageFactor, img.pixels[rows],
-                np.array([obs.points_in_base[img.point_ids[i]] for i in rows]), keys, noise,
-                problem.calibration, project, kernel, sigma if kernel is not None else 1.0,
-                intrinsics))
+                MirrorImageFactor, px, pts, keys, noise, problem.calibration, project, kernel,
+                sigma if kernel is not None else 1.0, intrinsics))
+        if padded is not None:
+            continue
         for i in problem.unknown_rows(j):
             terms.append(MirrorTerm(
                 MirrorLandmarkFactor, img.pixels[i].reshape(1, 2), np.zeros((1, 3)),
