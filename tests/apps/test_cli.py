@@ -115,3 +115,37 @@ def test_existing_result_is_not_overwritten(tmp_path):
     assert r.returncode == 2
     assert run("calibrate", str(obs), "-o", str(obs), "--force").returncode == 2
     assert run("calibrate").returncode == 2
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="pseudo-terminals are POSIX")
+def test_calibrate_shows_progress_on_a_terminal_and_nothing_off_one(tmp_path):
+    """Stages and LM iterations with their cost on a terminal (stderr a pty); silent when
+    stderr is a pipe."""
+    import os
+    import pty
+
+    obs, res = tmp_path / "obs.json", tmp_path / "res.json"
+    assert run("simulate", "-o", str(obs), "--truth", str(tmp_path / "truth.json"),
+               "--images", "300").returncode == 0
+    cmd = [sys.executable, "-m", "mirror_factors.apps.cli", "calibrate", str(obs), "-o",
+           str(res)]
+    master, slave = pty.openpty()
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 4096)
+        except OSError:  # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    assert proc.wait(timeout=120) == 0
+    shown = b"".join(chunks).decode(errors="replace")
+    assert "analytical solution (300 images)" in shown
+    assert "robust stage: iteration 1, cost" in shown
+    res.unlink()
+    quiet = run("calibrate", str(obs), "-o", str(res))
+    assert quiet.returncode == 0 and "iteration" not in quiet.stderr
