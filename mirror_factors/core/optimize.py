@@ -68,26 +68,15 @@ def default_params(max_iterations: int = 100, relative_tol: float = 1e-10
     return params
 
 
-class _Damping:
-    """``lambda * I`` on every variable's tangent as unit Jacobian factors, one graph per
-    lambda value kept for the whole run (lambda takes few values: powers of its factor)."""
-
-    def __init__(self, dims: dict[int, int]) -> None:
-        self._dims = dims
-        self._graphs: dict[float, gtsam.GaussianFactorGraph] = {}
-
-    def damped(self, linear: gtsam.GaussianFactorGraph, lam: float
-               ) -> gtsam.GaussianFactorGraph:
-        if lam not in self._graphs:
-            g = gtsam.GaussianFactorGraph()
-            for key, dim in self._dims.items():
-                g.push_back(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
-                                                 gtsam.noiseModel.Unit.Create(dim)))
-            self._graphs[lam] = g
-        out = gtsam.GaussianFactorGraph()
-        out.push_back(linear)
-        out.push_back(self._graphs[lam])
-        return out
+def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
+            lam: float) -> gtsam.GaussianFactorGraph:
+    """``linear`` (its factors shared, not copied) and ``lambda * I`` on every variable."""
+    damped = gtsam.GaussianFactorGraph()
+    damped.push_back(linear)
+    for key, dim in dims.items():
+        damped.push_back(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
+                                              gtsam.noiseModel.Unit.Create(dim)))
+    return damped
 
 
 def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -112,7 +101,7 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     """
     params = default_params() if params is None else params
     evaluator = BatchedGraph(graph) if batched is None else batched
-    damping = _Damping({int(key): int(dim) for key, dim in values.dims().items()})
+    dims: dict[int, int] | None = None  # the sparse path's damping, made when needed
     bulk = ordering is None  # an explicit ordering asks for GTSAM's sparse elimination
     # the bulk system of a point carries its error: a candidate is evaluated and linearised
     # in one pass, and an accepted one is not linearised again
@@ -131,7 +120,9 @@ def levenberg_marquardt(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                 if reduced is not None:
                     delta = reduced.solve(lam)
                 else:
-                    damped = damping.damped(linear, lam)
+                    if dims is None:
+                        dims = {int(key): int(dim) for key, dim in values.dims().items()}
+                    damped = _damped(linear, dims, lam)
                     if ordering is None:  # the structure does not change: one per run
                         ordering = evaluator.elimination_ordering(damped)
                     delta = damped.eliminateSequential(ordering).optimize()
