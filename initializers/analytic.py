@@ -41,6 +41,7 @@ from initializers.triplets import (
 )
 from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.core.geometry import normal_distance_from_plane, plane_from_normal_distance
+from mirror_factors.core.schur import blocks
 from mirror_factors.errors import DegenerateGeometryError
 
 FloatArray = NDArray[np.float64]
@@ -210,8 +211,8 @@ def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
     """Solve triplets (K, 3); with ``combos`` None try all 64 P3P combinations and keep the
     one of least reprojection error, otherwise use candidate ``combos`` (K, 3)."""
     if combos is None and len(triplets) > _BLOCK_TRIPLETS:
-        parts = [_solve_combinations(images, triplets[k:k + _BLOCK_TRIPLETS], None)
-                 for k in range(0, len(triplets), _BLOCK_TRIPLETS)]
+        parts = [_solve_combinations(images, triplets[k], None)
+                 for k in blocks(len(triplets), _BLOCK_TRIPLETS)]
         fields = ("R", "t", "n", "d", "conditioning")
         return _Solved(TripletSolutions(*(np.concatenate([getattr(p.solutions, f)
                                                           for p in parts]) for f in fields)),
@@ -285,8 +286,7 @@ def _resolve_images(images: _Images, R: FloatArray, t: FloatArray) -> _Resolved:
     symmetric part) and ``n . (b + t) = 2 d``.
     """
     parts = []
-    for start in range(0, len(images.index), _CHUNK_IMAGES):
-        u = slice(start, start + _CHUNK_IMAGES)
+    for u in blocks(len(images.index), _CHUNK_IMAGES):
         Mh = images.A[u] @ R.T  # (U, 4, 3, 3)
         _, vecs = np.linalg.eigh(0.5 * (Mh + np.swapaxes(Mh, -1, -2)))
         n = vecs[..., :, 0]
@@ -317,8 +317,8 @@ def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
     chosen: list[int] = []
 
     def candidates():  # best first, as Python lists a block at a time
-        for start in range(0, len(order), 1024):
-            block = order[start:start + 1024]
+        for rows in blocks(len(order), 1024):
+            block = order[rows]
             yield from zip(block.tolist(), T[block].tolist(), score[block].tolist(),
                            strict=True)
 

@@ -15,6 +15,7 @@ from initializers.rotations import (
     quaternions_from_matrices,
     relative_quaternions,
 )
+from mirror_factors.core.schur import blocks
 
 FloatArray = NDArray[np.float64]
 _PAIR_BLOCK = 4096  # pairs of solutions compared at a time
@@ -30,8 +31,8 @@ def mahalanobis_distances(R: FloatArray, t: FloatArray, cov: FloatArray) -> Floa
     q = quaternions_from_matrices(R)  # K conversions instead of K^2 / 2 matrix products
     L = np.zeros((K, K))
     # in blocks of pairs: the temporaries stay small (fresh pages cost more than the math)
-    for start in range(0, len(i_all), _PAIR_BLOCK):
-        i, j = i_all[start:start + _PAIR_BLOCK], j_all[start:start + _PAIR_BLOCK]
+    for rows in blocks(len(i_all), _PAIR_BLOCK):
+        i, j = i_all[rows], j_all[rows]
         dtheta = quaternion_log(relative_quaternions(q[i], q[j]))
         delta = np.concatenate([dtheta, t[i] - t[j]], axis=-1)
         S = cov[i] + cov[j] + 1e-15 * np.eye(6)

@@ -37,7 +37,7 @@ from mirror_factors.core.factors import (
 )
 from mirror_factors.core.kernels import VectorKernel, mirror_residuals
 from mirror_factors.core.projection import PaddedImages, reflected_projection
-from mirror_factors.core.schur import ReducedSystem
+from mirror_factors.core.schur import ReducedSystem, blocks
 
 FloatArray = NDArray[np.float64]
 _MIRROR_FACTORS = (MirrorImageFactor, MirrorProjectionFactor, MirrorLandmarkFactor)
@@ -156,8 +156,7 @@ class _Group:
     def chunks(self) -> list[slice]:
         """Ranges of at most ``CHUNK_FACTORS`` factors: evaluated one at a time, so that the
         temporaries of a large graph stay small."""
-        F = len(self.terms)
-        return [slice(i, min(i + CHUNK_FACTORS, F)) for i in range(0, F, CHUNK_FACTORS)]
+        return blocks(len(self.terms), CHUNK_FACTORS)
 
     def evaluate(self, values: gtsam.Values, jacobians: bool, rows: slice = slice(None)
                  ) -> tuple[FloatArray, dict[str, FloatArray] | None, FloatArray]:

@@ -36,9 +36,9 @@ class IndeterminateSystemError(RuntimeError):
     determined by the data."""
 
 
-def scatter_add(target: FloatArray, index: tuple[IntArray, ...], values: FloatArray) -> None:
-    """``target[index] += values`` with repeated indices summed (``np.add.at``)."""
-    np.add.at(target, index, values)
+def blocks(count: int, size: int) -> list[slice]:
+    """``range(count)`` cut into slices of at most ``size`` (bulk work in bounded pieces)."""
+    return [slice(i, min(i + size, count)) for i in range(0, count, size)]
 
 
 @dataclass
@@ -89,16 +89,16 @@ class ReducedSystem:
             self.g_m[mirror] += gm
             self.H_mo[mirror[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]] += W
         else:
-            scatter_add(self.H_mm, (mirror,), Hmm)
-            scatter_add(self.g_m, (mirror,), gm)
-            scatter_add(self.H_mo, (mirror[:, None, None], np.arange(3)[None, :, None],
+            np.add.at(self.H_mm, (mirror,), Hmm)
+            np.add.at(self.g_m, (mirror,), gm)
+            np.add.at(self.H_mo, (mirror[:, None, None], np.arange(3)[None, :, None],
                                     cols[:, None, :]), W)
         if (cols == cols[0]).all():  # the same shared columns in every block: sum first
             self.H_oo[np.ix_(cols[0], cols[0])] += OO.sum(axis=0)
             self.g_o[cols[0]] += go.sum(axis=0)
         else:
-            scatter_add(self.H_oo, (cols[:, :, None], cols[:, None, :]), OO)
-            scatter_add(self.g_o, (cols,), go)
+            np.add.at(self.H_oo, (cols[:, :, None], cols[:, None, :]), OO)
+            np.add.at(self.g_o, (cols,), go)
 
     def add_gaussian(self, factor: gtsam.GaussianFactor, dims: dict[int, int]) -> None:
         """Add a linear factor over shared variables only (its augmented information)."""
@@ -109,12 +109,6 @@ class ReducedSystem:
         self.H_oo[np.ix_(cols, cols)] += info[:-1, :-1]
         self.g_o[cols] += info[:-1, -1]
 
-    def _blocks(self) -> list[slice]:
-        """Ranges of at most ``BLOCK_MIRRORS`` mirrors, eliminated one range at a time so
-        that the temporaries stay small for 100 000 mirrors."""
-        M = len(self.mirror_keys)
-        return [slice(i, min(i + BLOCK_MIRRORS, M)) for i in range(0, max(M, 1), BLOCK_MIRRORS)]
-
     def _mirror_solve(self, lam: float, rows: slice) -> tuple[FloatArray, FloatArray]:
         """``(H_mm^-1 H_mo, H_mm^-1 g_m)`` of the mirrors ``rows`` at damping lam."""
         Hmm = self.H_mm[rows] + lam * np.eye(3)
@@ -123,23 +117,27 @@ class ReducedSystem:
         y = np.linalg.solve(Hmm, self.g_m[rows][..., None])[..., 0]
         return Y, y
 
-    def _eliminate(self, lam: float) -> tuple[FloatArray, FloatArray]:
-        """The Schur complement ``S`` of the shared variables and its right side ``r``."""
+    def _eliminate(self, lam: float
+                   ) -> tuple[FloatArray, FloatArray, list[tuple[slice, FloatArray, FloatArray]]]:
+        """The Schur complement ``S`` of the shared variables, its right side ``r`` and, per
+        block of at most ``BLOCK_MIRRORS`` mirrors (small temporaries for 100 000 mirrors),
+        ``(rows, H_mm^-1 H_mo, H_mm^-1 g_m)`` for the back-substitution."""
         S = self.H_oo + lam * np.eye(len(self.g_o))
         r = self.g_o.copy()
-        for rows in self._blocks():
+        parts = []
+        for rows in blocks(len(self.mirror_keys), BLOCK_MIRRORS):
             Y, y = self._mirror_solve(lam, rows)
             S -= np.einsum("mik,mil->kl", self.H_mo[rows], Y)
             r -= np.einsum("mik,mi->k", self.H_mo[rows], y)
-        return 0.5 * (S + S.T), r
+            parts.append((rows, Y, y))
+        return 0.5 * (S + S.T), r, parts
 
     def solve(self, lam: float = 0.0) -> gtsam.VectorValues:
         """The (damped) Gauss-Newton step of every variable."""
-        S, r = self._eliminate(lam)
+        S, r, parts = self._eliminate(lam)
         d_o = _solve_scaled(S, r, "the shared variables")
         delta = gtsam.VectorValues()
-        for rows in self._blocks():
-            Y, y = self._mirror_solve(lam, rows)
+        for rows, Y, y in parts:
             d_m = y - np.einsum("mij,j->mi", Y, d_o)
             for k, dm in zip(self.mirror_keys[rows], d_m, strict=True):
                 delta.insert(k, dm)
@@ -149,7 +147,7 @@ class ReducedSystem:
 
     def covariances(self, keys: Sequence[int]) -> dict[int, FloatArray]:
         """Marginal covariance of shared variables ``keys`` (undamped)."""
-        S, _ = self._eliminate(0.0)
+        S, _, _ = self._eliminate(0.0)
         cov = _solve_scaled(S, np.eye(len(S)), "the shared variables")
         out = {}
         for k in keys:
