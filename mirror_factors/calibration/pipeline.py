@@ -411,15 +411,8 @@ def _focal_check(problem: Problem, values: gtsam.Values, quality: Quality) -> No
     try:
         trial = gtsam.Values(values)
         trial.insert(K(0), model.initial())
-        batched = build_batched(problem, None)
-        system = batched.reduced(trial)
-        if system is None:
-            linear = batched.linearize(trial)
-            step = linear.optimize().at(K(0))
-            cov = gtsam.Marginals(linear, trial).marginalCovariance(K(0))
-        else:
-            step = system.solve().at(K(0))
-            cov = system.covariances([K(0)])[K(0)]
+        delta, covariances = build_batched(problem, None).gauss_newton(trial, [K(0)])
+        step, cov = delta.at(K(0)), covariances[K(0)]
         wald = float(step @ np.linalg.solve(cov, step))
     except (RuntimeError, np.linalg.LinAlgError):
         return  # the focal length is not determined by these data: nothing to test

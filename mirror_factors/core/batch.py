@@ -398,8 +398,17 @@ class BatchedGraph:
         """The marginal covariance of each of ``keys`` (not mirrors) at ``values``: from
         :meth:`reduced` where it applies, else from :meth:`marginals`. A singular system
         raises ``RuntimeError`` (as ``gtsam.Marginals`` does)."""
+        return self.gauss_newton(values, keys, step=False)[1]
+
+    def gauss_newton(self, values: gtsam.Values, keys: Sequence[int], step: bool = True
+                     ) -> tuple[gtsam.VectorValues | None, dict[int, FloatArray]]:
+        """From one linearisation at ``values``: the undamped Gauss-Newton step (None
+        without ``step``) and the marginal covariance of each of ``keys`` (not mirrors), by
+        :meth:`reduced` where it applies, else by GTSAM. Singular: ``RuntimeError``."""
         system = self.reduced(values)
         if system is not None:
-            return system.covariances(keys)
-        marginals = self.marginals(values)
-        return {int(k): marginals.marginalCovariance(k) for k in keys}
+            return (system.solve() if step else None), system.covariances(keys)
+        linear = self.linearize(values)
+        marginals = gtsam.Marginals(linear, values)
+        return ((linear.optimize() if step else None),
+                {int(k): marginals.marginalCovariance(k) for k in keys})
