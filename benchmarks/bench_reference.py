@@ -65,10 +65,10 @@ def _reference_inputs(obs: dict, truth: dict) -> dict:
     ids = list(obs["points"])
     Xp = [obs["points"][k] for k in ids]
     q = [[img["observations"][k] for k in ids] for img in obs["images"]]
-    fx, fy, cx, cy = obs["camera"]["params"][:4]
-    if obs["camera"]["model"] == "SIMPLE_PINHOLE":
-        fx, cx, cy = obs["camera"]["params"][:3]
-        fy = fx
+    model, params = obs["camera"]["model"], obs["camera"]["params"]
+    if model not in ("SIMPLE_PINHOLE", "PINHOLE"):
+        raise SystemExit(f"the reference takes a pinhole K; the simulated camera is {model}")
+    fx, fy, cx, cy = (params[0], *params) if model == "SIMPLE_PINHOLE" else params
     K = [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]
     pose = truth["cam_from_base"]
     n = -np.array([m["normal"] for m in truth["mirrors"]])

@@ -166,9 +166,8 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
         raise DegenerateGeometryError(f"need at least 3 usable images, have {U}: "
                                       + "; ".join(parts))
     P = int(mask[:U].sum(axis=1).max())
-    keep = (slice(None, U),)
-    return _Images(rows[keep], A[keep], b[keep], nc[keep], points[:U, :P], xy_all[:U, :P],
-                   mask[:U, :P], probe[keep]), reasons
+    return _Images(rows[:U], A[:U], b[:U], nc[:U], points[:U, :P], xy_all[:U, :P],
+                   mask[:U, :P], probe[:U]), reasons
 
 
 def _random_triplets(U: int, K: int, rng: np.random.Generator) -> NDArray[np.intp]:
