@@ -174,11 +174,14 @@ def _random_triplets(U: int, K: int, rng: np.random.Generator) -> NDArray[np.int
     """Up to K distinct sorted triplets of range(U), all of them when there are few."""
     if math.comb(U, 3) <= K:
         return np.array(list(combinations(range(U), 3)), dtype=np.intp)
-    T = np.sort(rng.integers(0, U, size=(2 * K + 16, 3)), axis=1)
-    T = T[(T[:, 0] != T[:, 1]) & (T[:, 1] != T[:, 2])]
-    # distinct rows, by a 1-D code (np.unique on rows sorts structured records: slow)
-    _, first = np.unique((T[:, 0] * U + T[:, 1]) * U + T[:, 2], return_index=True)
-    T = T[first]
+    a, b, c = rng.integers(0, U, size=(2 * K + 16, 3)).T
+    lo, hi = np.minimum(np.minimum(a, b), c), np.maximum(np.maximum(a, b), c)
+    mid = a + b + c - lo - hi  # each row sorted elementwise: np.sort(axis=1) is slower
+    # distinct rows by a 1-D code, sorted (np.unique on rows sorts records: slow; on the
+    # codes it is still 10x slower than np.sort here)
+    code = np.sort(((lo * U + mid) * U + hi)[(lo != mid) & (mid != hi)])
+    code = code[np.concatenate(([True], code[1:] != code[:-1]))]
+    T = np.stack([code // (U * U), code // U % U, code % U], axis=1).astype(np.intp)
     return T[rng.permutation(len(T))[:K]]
 
 
@@ -309,7 +312,8 @@ def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
     """Up to K triplets whose normals span the most volume, each image in few of them."""
     U = len(normals)
     T = _random_triplets(U, pool, rng)
-    score = np.abs(np.linalg.det(normals[T]))
+    a, b, c = (normals[T[:, k]] for k in range(3))
+    score = np.abs(np.einsum("ki,ki->k", a, np.cross(b, c)))  # |det|, 4x faster
     order = np.argsort(-score)
     cap = max(3, int(math.ceil(3 * K / U)) + 1)
     used = [0] * U

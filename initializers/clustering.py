@@ -25,21 +25,48 @@ def mahalanobis_distances(R: FloatArray, t: FloatArray, cov: FloatArray) -> Floa
     """Eq. (17): ``L_kk' = [dtheta; dp]^T (Sigma_k + Sigma_k')^-1 [dtheta; dp]``, (K, K).
 
     ``R`` (K, 3, 3), ``t`` (K, 3), ``cov`` (K, 6, 6) in the ``[d_theta; d_t]`` convention.
+    Where the sum of two covariances is not positive definite their distance is NaN.
     """
     K = len(R)
     i_all, j_all = np.triu_indices(K, k=1)
     q = quaternions_from_matrices(R)  # K conversions instead of K^2 / 2 matrix products
+    # the lower triangles, one row per entry (21, K): gathered along the contiguous axis
+    lower = np.tril_indices(6)
+    packed = np.ascontiguousarray(cov[:, lower[0], lower[1]].T)
+    diagonal = np.flatnonzero(lower[0] == lower[1])
     L = np.zeros((K, K))
     # in blocks of pairs: the temporaries stay small (fresh pages cost more than the math)
     for rows in blocks(len(i_all), _PAIR_BLOCK):
         i, j = i_all[rows], j_all[rows]
         dtheta = quaternion_log(relative_quaternions(q[i], q[j]))
-        delta = np.concatenate([dtheta, t[i] - t[j]], axis=-1)
-        S = cov[i] + cov[j] + 1e-15 * np.eye(6)
-        vals = np.einsum("ki,ki->k", delta, np.linalg.solve(S, delta[..., None])[..., 0])
-        L[i, j] = vals
-        L[j, i] = vals
+        delta = np.concatenate([dtheta, t[i] - t[j]], axis=-1).T  # (6, pairs)
+        S = np.take(packed, i, axis=1) + np.take(packed, j, axis=1)
+        S[diagonal] += 1e-15
+        L.flat[i * K + j] = L.flat[j * K + i] = _whitened_squared_norms(S, delta)
     return L
+
+
+def _whitened_squared_norms(S: FloatArray, delta: FloatArray) -> FloatArray:
+    """``delta^T S^-1 delta`` for delta (n, N) and S (n (n + 1) / 2, N): the lower triangles
+    of N symmetric matrices, row by row (``np.tril_indices`` order).
+
+    ``|L^-1 delta|^2`` with the Cholesky factor ``S = L L^T`` unrolled over the entries,
+    each a contiguous vector over the N matrices: 3x faster than numpy's batched solve,
+    which pays ~0.35 us per 6 x 6 system. NaN where S is not positive definite.
+    """
+    n = len(delta)
+    chol = np.empty_like(S)  # L, packed like S
+    y = np.empty_like(delta)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for a in range(n):
+            row_a = chol[a * (a + 1) // 2:][:a]  # L[a, :a]
+            inv = 1.0 / np.sqrt(S[a * (a + 3) // 2] - (row_a**2).sum(axis=0))
+            chol[a * (a + 3) // 2] = 1.0 / inv
+            for b in range(a + 1, n):
+                k = b * (b + 1) // 2  # L[b, :a] starts at k, L[b, a] is at k + a
+                chol[k + a] = (S[k + a] - (chol[k:k + a] * row_a).sum(axis=0)) * inv
+            y[a] = (delta[a] - (row_a * y[:a]).sum(axis=0)) * inv
+    return (y**2).sum(axis=0)
 
 
 def spectral_clusters(L: FloatArray, rng: np.random.Generator, max_clusters: int = 8,

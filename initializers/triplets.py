@@ -48,12 +48,21 @@ _PAIRS = ((0, 1), (0, 2), (1, 2))
 def _rotation_axis(Q: FloatArray) -> FloatArray:
     """Unit eigenvector of eigenvalue 1 of rotations Q (..., 3, 3), up to sign (eq. 13).
 
-    The symmetric part of a rotation by theta has eigenvalues 1, cos theta, cos theta; its top
-    eigenvector is the axis, well-defined for theta away from 0 (unlike vee(Q - Q^T), which
-    vanishes again at theta = pi, i.e. for mirrors 90 deg apart).
+    In closed form (numpy's eigh is 8x slower on 3 x 3 matrices, and less accurate at
+    small angles): below 90 deg from ``vee(Q - Q^T) = 2 sin theta a``; beyond, where that
+    vanishes again at theta = pi (mirrors 90 deg apart), from the symmetric part
+    ``cos theta I + (1 - cos theta) a a^T``, which less ``cos theta I`` is rank one: its
+    column of largest diagonal is ``a`` scaled.
     """
-    _, vecs = np.linalg.eigh(0.5 * (Q + np.swapaxes(Q, -1, -2)))
-    return vecs[..., :, -1]
+    vee = np.stack([Q[..., 2, 1] - Q[..., 1, 2], Q[..., 0, 2] - Q[..., 2, 0],
+                    Q[..., 1, 0] - Q[..., 0, 1]], axis=-1)
+    cos = 0.5 * (np.trace(Q, axis1=-2, axis2=-1) - 1.0)
+    S = 0.5 * (Q + np.swapaxes(Q, -1, -2))
+    S[..., [0, 1, 2], [0, 1, 2]] -= cos[..., None]
+    col = np.argmax(S[..., [0, 1, 2], [0, 1, 2]], axis=-1)
+    rank_one = np.take_along_axis(S, col[..., None, None], axis=-1)[..., 0]
+    a = np.where(cos[..., None] > 0.0, vee, rank_one)
+    return a / np.maximum(np.linalg.norm(a, axis=-1, keepdims=True), 1e-300)
 
 
 def pair_axes(A: FloatArray) -> dict[tuple[int, int], FloatArray]:
@@ -166,40 +175,47 @@ def _normal_equations(H_pose: FloatArray, H_m: FloatArray) -> FloatArray:
 
 
 def refine_triplets(sol: TripletSolutions, points: FloatArray, xy: FloatArray,
-                    iterations: int = 6) -> TripletSolutions:
+                    iterations: int = 6, tolerance: float = 1e-6) -> TripletSolutions:
     """Gauss-Newton on each triplet's own 15 unknowns (18 measurements), batched.
 
     The closed form of eq. (13)-(16) ignores noise; a few Gauss-Newton steps make each
     triplet's solution its own maximum-likelihood estimate, so that the covariance of
     eq. (17) describes it and the information-weighted fusion of many triplets is sound.
-    A step that does not lower a triplet's cost is not taken.
+    A step that does not lower a triplet's cost is not taken; a triplet stops when a step
+    lowers its cost by less than ``tolerance`` of it (most do after 3 or 4 steps): the
+    step is then about ``sqrt(tolerance)`` of the cost's scale, 1e-3 sigma at 1e-6.
     """
     R, t, n, d = sol.R.copy(), sol.t.copy(), sol.n.copy(), sol.d.copy()
-    C, J = n.shape[:2]
+    J = n.shape[1]
     r, Hp, Hm, B = triplet_jacobians(R, t, n, d, points, xy)
     cost = (r**2).sum(axis=(1, 2))
+    act = np.arange(len(R))  # the triplets still moving
     for _ in range(iterations):
-        H = _normal_equations(Hp, Hm)
-        rr = r.reshape(C, -1)
+        if not len(act):
+            break
+        C = len(act)
+        H = _normal_equations(Hp[act], Hm[act])
         A = np.swapaxes(H, -1, -2) @ H
         A += 1e-9 * np.eye(A.shape[-1]) * np.trace(A, axis1=1, axis2=2)[:, None, None]
-        step = -np.linalg.solve(A, np.einsum("cri,cr->ci", H, rr)[..., None])[..., 0]
-        R_new = so3_exp(step[:, :3]) @ R
-        t_new = t + step[:, 3:6]
+        g = np.einsum("cri,cr->ci", H, r[act].reshape(C, -1))
+        step = -np.linalg.solve(A, g[..., None])[..., 0]
+        R_new = so3_exp(step[:, :3]) @ R[act]
+        t_new = t[act] + step[:, 3:6]
         mir = step[:, 6:].reshape(C, J, 3)
-        n_new = n + np.einsum("cjik,cjk->cji", B, mir[..., :2])
+        n_new = n[act] + np.einsum("cjik,cjk->cji", B[act], mir[..., :2])
         n_new /= np.linalg.norm(n_new, axis=-1, keepdims=True)
-        d_new = d + mir[..., 2]
-        r_new, Hp_new, Hm_new, B_new = triplet_jacobians(R_new, t_new, n_new, d_new, points, xy)
+        d_new = d[act] + mir[..., 2]
+        r_new, Hp_new, Hm_new, B_new = triplet_jacobians(R_new, t_new, n_new, d_new,
+                                                         points[act], xy[act])
         cost_new = (r_new**2).sum(axis=(1, 2))
-        better = np.isfinite(cost_new) & (cost_new < cost)
-        if not better.any():
-            break
-        R[better], t[better], n[better], d[better] = (R_new[better], t_new[better],
-                                                      n_new[better], d_new[better])
-        r[better], Hp[better], Hm[better], B[better] = (r_new[better], Hp_new[better],
-                                                        Hm_new[better], B_new[better])
-        cost[better] = cost_new[better]
+        better = np.isfinite(cost_new) & (cost_new < cost[act])
+        moving = better & (cost_new < (1.0 - tolerance) * cost[act])
+        k = act[better]
+        R[k], t[k], n[k], d[k] = R_new[better], t_new[better], n_new[better], d_new[better]
+        r[k], Hp[k], Hm[k], B[k] = (r_new[better], Hp_new[better], Hm_new[better],
+                                    B_new[better])
+        cost[k] = cost_new[better]
+        act = act[moving]
     return replace(sol, R=R, t=t, n=n, d=d, fit=cost, info=_pose_information(Hp, Hm))
 
 

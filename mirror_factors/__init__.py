@@ -55,23 +55,11 @@ _EXPORTS = {
     "DegenerateGeometryError": "mirror_factors.errors",
 }
 
+__version__ = "0.1.0"  # the package's version (pyproject.toml reads it from here)
 __all__ = sorted([*_EXPORTS, "__version__"])
 
 
-def _version() -> str:
-    # importlib.metadata costs ~30 ms of start-up: read only when asked for
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        return version("mirror-calib")
-    except PackageNotFoundError:  # running from a source tree that was not installed
-        return "0.0.0+unknown"
-
-
 def __getattr__(name: str) -> Any:
-    if name == "__version__":
-        globals()[name] = value = _version()
-        return value
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module 'mirror_factors' has no attribute {name!r}")

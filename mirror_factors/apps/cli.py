@@ -11,6 +11,7 @@ are never replaced without ``--force``.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from mirror_factors import __version__
 from mirror_factors.errors import InputError, OutputExistsError, escape_control, first_line
 from mirror_factors.io.jsonio import read_json
 from mirror_factors.io.output import check_output, write_json_atomic, write_text_atomic
@@ -40,16 +42,20 @@ def _say(*parts: object, file: Any = None) -> None:
     print(printable(text, lines=not one_line), file=file or sys.stdout, flush=True)
 
 
-def _version() -> str:
-    from mirror_factors import __version__
-
-    return __version__
+def _imports_done() -> None:
+    """Leave what the imports made (modules, classes, functions: alive until exit) out of
+    every later garbage collection. A collection of the oldest generation walks every
+    tracked object; with gtsam, numpy, cv2 and pycolmap loaded that took about 40 ms of a
+    0.5 s calibration of 200 images. :func:`main` undoes it on return."""
+    gc.freeze()
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from mirror_factors.calibration.observations import load_observations
     from mirror_factors.calibration.pipeline import calibrate
     from mirror_factors.calibration.results import result_dict, summary
+
+    _imports_done()
 
     out = check_output(args.output, args.force)
     if any(Path(o).resolve() == out.resolve() for o in args.observations):
@@ -155,6 +161,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from mirror_factors.calibration.pipeline import calibrate
     from mirror_factors.calibration.results import result_dict, summary
 
+    _imports_done()
     root = Path(args.output)
     names = ("observations_70.json", "result_70.json", "observations_3.json",
              "result_3.json", "summary.txt")
@@ -344,6 +351,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_study(args: argparse.Namespace) -> int:
     from mirror_factors.apps.study import SWEEPS, run_study, write_study
 
+    _imports_done()
     sweeps = [s.strip() for s in args.sweeps.split(",") if s.strip()]
     unknown = [s for s in sweeps if s not in SWEEPS]
     if unknown or not sweeps:
@@ -400,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="mirror-calib",
         description="Mirror-based extrinsic camera calibration (Hesch, Mourikis, Roumeliotis)"
                     " with GTSAM.")
-    p.add_argument("--version", action="version", version=f"mirror-calib {_version()}")
+    p.add_argument("--version", action="version", version=f"mirror-calib {__version__}")
     sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
 
     c = sub.add_parser("calibrate", help="calibrate cam_from_base from an observation file "
@@ -552,6 +560,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         signal.signal(signal.SIGTERM, previous)
+        gc.unfreeze()
 
 
 if __name__ == "__main__":

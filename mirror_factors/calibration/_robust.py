@@ -14,6 +14,7 @@ from gtsam.symbol_shorthand import M, X
 from numpy.typing import NDArray
 
 from mirror_factors.calibration.problem import Problem, image_residuals
+from mirror_factors.calibration.quality import median
 from mirror_factors.core.geometry import (
     normal_distance_from_plane,
     plane_from_normal_distance,
@@ -226,4 +227,4 @@ def robust_sigma(problem: Problem, values: gtsam.Values) -> float | None:
     dof = 2 * len(norms) - values.dim()
     if len(norms) < 10 or dof <= 0:
         return None
-    return float(np.median(norms) / RAYLEIGH_MEDIAN * math.sqrt(2 * len(norms) / dof))
+    return float(median(norms) / RAYLEIGH_MEDIAN * math.sqrt(2 * len(norms) / dof))

@@ -71,6 +71,22 @@ def chi2_survival(x: float, dof: int) -> float:
     return total
 
 
+def median(x: FloatArray) -> float:
+    """The median of the finite values ``x`` (any shape); NaN if there are none.
+
+    ``np.median`` would load ``numpy.ma`` for its NaN check: 8 ms of every calibration's
+    start-up, for one statistic."""
+    x = np.asarray(x, dtype=float).ravel()
+    x = x[np.isfinite(x)]
+    if not len(x):
+        return float("nan")
+    k = len(x) // 2
+    if len(x) % 2:
+        return float(np.partition(x, k)[k])
+    part = np.partition(x, (k - 1, k))
+    return float(0.5 * (part[k - 1] + part[k]))
+
+
 def chi2_upper(dof: int, tail: float = 1e-4) -> float:
     """The ``1 - tail`` quantile of chi-square(dof): exact (bisection) up to 200 dof, the
     Wilson-Hilferty approximation beyond (within 0.1 % there)."""
@@ -118,7 +134,7 @@ def _best_normal(direction: FloatArray, rotation: bool, cam_from_base: gtsam.Pos
     C = len(n)
     R = np.repeat(cam_from_base.rotation().matrix()[None], C, axis=0)
     t = np.repeat(cam_from_base.translation()[None], C, axis=0)
-    d = np.full((C, 1), float(np.median(distances)))
+    d = np.full((C, 1), median(distances))
     r, Hp, Hm, _ = triplet_jacobians(R, t, n[:, None, :], d, np.broadcast_to(
         points, (C, 1) + points.shape).copy())
     ok = np.isfinite(r).all(axis=(1, 2))

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from importlib.metadata import version
+from pathlib import Path
 from typing import Any
 
 import gtsam
@@ -83,11 +83,28 @@ def mirror_entries(result: CalibrationResult, obs: ObservationSet) -> list[dict[
     return out
 
 
+def installed_version(module: Any, distribution: str) -> str:
+    """The installed version of ``distribution``, whose package ``module`` is imported.
+
+    Read from the name of its ``{name}-{version}.dist-info`` folder beside the package (the
+    PyPA layout of installed projects) when there is exactly one; otherwise, as for
+    installs that do not follow it, from ``importlib.metadata``, whose import alone costs
+    about 13 ms of every command's start-up.
+    """
+    name = distribution.replace("-", "_")
+    found = list(Path(module.__file__).resolve().parent.parent.glob(f"{name}-*.dist-info"))
+    if len(found) == 1:
+        return found[0].name[len(name) + 1:-len(".dist-info")]
+    from importlib.metadata import version
+
+    return version(distribution)
+
+
 def versions() -> dict[str, str]:
     """The versions of this package and of GTSAM, recorded in every result."""
     from mirror_factors import __version__
 
-    return {"mirror_calib": __version__, "gtsam": version("gtsam")}
+    return {"mirror_calib": __version__, "gtsam": installed_version(gtsam, "gtsam")}
 def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any]:
     cov = result.covariance
     out: dict[str, Any] = {}

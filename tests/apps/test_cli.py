@@ -22,6 +22,21 @@ def test_help_and_version():
     assert run("--help").returncode == 0
 
 
+def test_calibrate_imports_only_what_it_uses(tmp_path):
+    obs, truth, res = tmp_path / "obs.json", tmp_path / "truth.json", tmp_path / "res.json"
+    assert main(["simulate", "-o", str(obs), "--truth", str(truth), "--images", "20"]) == 0
+    code = ("import sys; from mirror_factors.apps.cli import main; "
+            f"code = main(['calibrate', {str(obs)!r}, '-o', {str(res)!r}]); "
+            "print(code, ' '.join(sorted(sys.modules)))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    status, *loaded = r.stdout.split("\n")[-2].split()
+    assert status == "0", r.stderr
+    # start-up cost with nothing in return: scipy (its k-means), plots, progress bars off a
+    # terminal, numpy.ma (np.median's NaN check), importlib.metadata (versions)
+    unused = ("scipy", "matplotlib", "tqdm", "numpy.ma", "importlib.metadata")
+    assert not [m for m in loaded if m.split(".")[0] in unused or m in unused]
+
+
 def test_simulate_then_calibrate_with_outliers(tmp_path):
     obs, truth, res = tmp_path / "obs.json", tmp_path / "truth.json", tmp_path / "res.json"
     assert main(["simulate", "-o", str(obs), "--truth", str(truth), "--images", "60",

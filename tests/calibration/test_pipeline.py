@@ -91,3 +91,18 @@ def test_units_flow_to_robotics_outputs_in_metres():
         np.testing.assert_allclose(xyz, t_m, atol=0.02)  # metres whatever the unit
         assert out["units"] == units
     assert any("take the points as metres" in w for w in outs[(None, 1.0)]["warnings"])
+
+
+def test_result_versions_match_the_installed_distributions():
+    from importlib.metadata import version
+
+    import gtsam
+
+    import mirror_factors
+    from mirror_factors.calibration.results import installed_version, versions
+
+    assert versions() == {"mirror_calib": mirror_factors.__version__,
+                          "gtsam": version("gtsam")}
+    assert installed_version(np, "numpy") == version("numpy")
+    assert installed_version(gtsam, "gtsam") == version("gtsam")
+    assert mirror_factors.__version__ == version("mirror-calib")

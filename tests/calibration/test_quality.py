@@ -8,7 +8,7 @@ import pytest
 from mirror_factors import calibrate, parse_observations, pose_error
 from mirror_factors.apps.cli import main
 from mirror_factors.apps.simulation import simulate
-from mirror_factors.calibration.quality import axis_name, chi2_upper
+from mirror_factors.calibration.quality import axis_name, chi2_upper, median
 
 
 def test_chi2_upper_matches_known_quantiles():
@@ -16,6 +16,15 @@ def test_chi2_upper_matches_known_quantiles():
     for dof, q in ((2, 18.4207), (4, 23.5127), (6, 27.8563), (10, 35.5640), (101, 162.5803),
                    (100, 161.3187), (1000, 1174.9335)):
         assert abs(chi2_upper(dof) - q) < 1e-3 * q, dof
+
+
+def test_median_is_numpys_over_the_finite_values():
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 3, 10, 11, 1000):
+        x = rng.normal(size=n)
+        assert median(x) == np.median(x)
+        assert median(np.append(x, [np.nan, np.inf])) == np.median(x)
+    assert np.isnan(median(np.array([np.nan])))
 
 
 def test_clean_data_is_good():

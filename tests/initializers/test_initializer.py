@@ -93,3 +93,50 @@ def test_relative_quaternion_log_equals_log_of_matrix_product():
     got = quaternion_log(relative_quaternions(quaternions_from_matrices(Ra),
                                               quaternions_from_matrices(Rb)))
     np.testing.assert_allclose(got, expected, atol=1e-12)
+
+
+def test_mahalanobis_distances_solve_each_pair():
+    """Eq. (17) by the unrolled Cholesky equals a solve per pair; NaN where the summed
+    covariance is not positive definite."""
+    from initializers.clustering import mahalanobis_distances
+    from initializers.rotations import so3_log
+
+    rng = np.random.default_rng(2)
+    K = 40
+    R, t = so3_exp(0.1 * rng.normal(size=(K, 3))), rng.normal(size=(K, 3))
+    G = rng.normal(size=(K, 6, 6)) * np.exp(rng.uniform(-6, 0, size=(K, 1, 6)))
+    cov = G @ np.swapaxes(G, -1, -2)  # SPD, condition numbers up to ~1e5
+    L = mahalanobis_distances(R, t, cov)
+    for a, b in [(0, 1), (3, 17), (39, 5), (20, 21)]:
+        delta = np.concatenate([so3_log(R[a] @ R[b].T), t[a] - t[b]])
+        expected = delta @ np.linalg.solve(cov[a] + cov[b], delta)
+        assert L[a, b] == L[b, a]
+        assert abs(L[a, b] - expected) <= 1e-9 * expected
+    assert np.all(np.diag(L) == 0)
+    cov[7] = -np.eye(6) * 10  # summed with any other: not positive definite
+    L = mahalanobis_distances(R, t, cov)
+    assert np.isnan(np.delete(L[7], 7)).all() and np.isfinite(np.delete(L, 7, 0)[:, :7]).all()
+
+
+@pytest.mark.parametrize("degrees", [0.01, 1.0, 30.0, 44.9, 45.1, 89.0, 90.0])
+def test_pair_axes_are_the_normals_cross_product(degrees):
+    """Eq. (13): A_j A_k^T = H_j H_k rotates about n_j x n_k by twice the angle between the
+    mirror normals, up to 180 deg (normals 90 deg apart)."""
+    from initializers.triplets import pair_axes
+
+    rng = np.random.default_rng(3)
+    K = 50
+    n0 = rng.normal(size=(K, 3))
+    n0 /= np.linalg.norm(n0, axis=1, keepdims=True)
+    perp = np.cross(n0, rng.normal(size=(K, 3)))
+    perp /= np.linalg.norm(perp, axis=1, keepdims=True)
+    a = np.radians(degrees)
+    normals = np.stack([n0, np.cos(a) * n0 + np.sin(a) * perp, rng.normal(size=(K, 3))], 1)
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    R = so3_exp(rng.normal(size=(K, 3)))
+    H = np.eye(3) - 2 * normals[..., :, None] * normals[..., None, :]  # (K, 3, 3, 3)
+    A = (H @ R[:, None])[:, :, None]  # one candidate per image
+    m = pair_axes(A)[0, 1][:, 0, 0]
+    expected = np.cross(normals[:, 0], normals[:, 1])
+    expected /= np.linalg.norm(expected, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.abs((m * expected).sum(axis=1)), 1.0, atol=1e-12)
