@@ -205,7 +205,7 @@ class _Solved:
     cost: FloatArray
 
 
-_BLOCK_TRIPLETS = 32  # triplets solved together (x64 combinations: small temporaries)
+_BLOCK_TRIPLETS = 128  # triplets solved together (x64 combinations: small temporaries)
 
 
 def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
@@ -315,26 +315,26 @@ def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
     a, b, c = (normals[T[:, k]] for k in range(3))
     score = np.abs(np.einsum("ki,ki->k", a, np.cross(b, c)))  # |det|, 4x faster
     order = np.argsort(-score)
+    order = order[score[order] > 0]
     cap = max(3, int(math.ceil(3 * K / U)) + 1)
     used = [0] * U
+    full = np.zeros(U, dtype=bool)  # images in ``cap`` chosen triplets already
     chosen: list[int] = []
-
-    def candidates():  # best first, as Python lists a block at a time
-        for rows in blocks(len(order), 1024):
-            block = order[rows]
-            yield from zip(block.tolist(), T[block].tolist(), score[block].tolist(),
-                           strict=True)
-
-    for idx, (a, b, c), sc in candidates():
-        if sc <= 0:
-            break
-        if used[a] < cap and used[b] < cap and used[c] < cap:
-            chosen.append(idx)
-            used[a] += 1
-            used[b] += 1
-            used[c] += 1
-            if len(chosen) == K:
-                break
+    # greedy, best first; a block at a time, the triplets of a full image dropped in bulk
+    # first (the greedy would refuse them: most of the pool once many images are full)
+    for rows in blocks(len(order), 1024):
+        block = order[rows]
+        block = block[~full[T[block]].any(axis=1)]
+        for idx, (a, b, c) in zip(block.tolist(), T[block].tolist(), strict=True):
+            if used[a] < cap and used[b] < cap and used[c] < cap:
+                chosen.append(idx)
+                used[a] += 1
+                used[b] += 1
+                used[c] += 1
+                if cap in (used[a], used[b], used[c]):
+                    full[[a, b, c]] = [used[a] == cap, used[b] == cap, used[c] == cap]
+                if len(chosen) == K:
+                    return T[np.array(chosen, dtype=np.intp)]
     return T[np.array(chosen, dtype=np.intp)]
 
 

@@ -87,14 +87,13 @@ def spectral_clusters(L: FloatArray, rng: np.random.Generator, max_clusters: int
         deg = W.sum(axis=1)
     inv_sqrt = 1.0 / np.sqrt(deg)
     A = W * inv_sqrt[:, None] * inv_sqrt[None, :]
-    vals, vecs = np.linalg.eigh(A)
-    vals, vecs = vals[::-1], vecs[:, ::-1]
+    vals = np.linalg.eigvalsh(A)[::-1]  # the eigenvectors only when needed: 2x the time
     kmax = min(max_clusters, K - 1)
     gaps = vals[:kmax] - vals[1:kmax + 1]
     k = int(np.argmax(gaps)) + 1  # number of clusters by the largest eigengap
     if k == 1:
         return [np.arange(K)]
-    Y = vecs[:, :k]
+    Y = np.linalg.eigh(A)[1][:, ::-1][:, :k]
     Y = Y / np.maximum(np.linalg.norm(Y, axis=1, keepdims=True), 1e-300)
     # k-means++ on the embedding (OpenCV's; its generator seeded from ``rng``); an empty
     # cluster only means fewer groups than the eigengap said: the largest is the answer

@@ -112,13 +112,13 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
             return float(np.sum(np.where(finite, kernel.loss(scale * np.where(finite, r, 0.0)),
                                          1e30)))
     for j, img in enumerate(obs.images):
+        if problem.used[j] and not np.any(~(residuals[j] <= threshold) & problem.active[j]):
+            continue  # every active observation fits
         rows = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
         if len(rows) < 2:
             continue
         if j in problem.excluded or (not problem.used[j] and len(rows) >= 3):
             continue  # the initializer had a reason (collinear, no solution, a repeat)
-        if problem.used[j] and not np.any(~(residuals[j] <= threshold) & problem.active[j]):
-            continue
         pts = transform_points(pose, np.array([obs.points_in_base[img.point_ids[i]]
                                                for i in rows]))
         xy = problem.camera.normalized_from_pixels(img.pixels[rows])

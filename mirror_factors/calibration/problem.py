@@ -203,14 +203,13 @@ def image_residuals(problem: Problem, values: gtsam.Values) -> list[FloatArray]:
 
 
 def restrict(values: gtsam.Values, problem: Problem) -> gtsam.Values:
-    """Values without the mirrors of dropped images."""
-    out = gtsam.Values()
-    out.insert(X(0), values.atPose3(X(0)))
-    for j in range(len(problem.obs.images)):
-        if problem.used[j]:
-            out.insert(M(j), values.atOrientedPlane3(M(j)))
-    for i in problem.unknown_index.values():
-        out.insert(L(i), values.atPoint3(L(i)))
-    if values.exists(K(0)):
-        out.insert(K(0), values.atVector(K(0)))
+    """Values without the mirrors of dropped images (nor any variable the problem lost).
+    A copy less a few keys: inserting each kept plane anew costs 16 us apiece (pybind11
+    tries the other overloads of ``Values.insert`` first)."""
+    keep = {X(0), K(0), *(M(j) for j in range(len(problem.obs.images)) if problem.used[j]),
+            *(L(i) for i in problem.unknown_index.values())}
+    out = gtsam.Values(values)
+    for key in values.keys():
+        if key not in keep:
+            out.erase(key)
     return out

@@ -35,6 +35,7 @@ from mirror_factors.core.factors import (
     MirrorLandmarkFactor,
     MirrorProjectionFactor,
 )
+from mirror_factors.core.geometry import unit3_bases
 from mirror_factors.core.kernels import VectorKernel, mirror_residuals
 from mirror_factors.core.projection import PaddedImages, reflected_projection
 from mirror_factors.core.schur import ReducedSystem, blocks
@@ -168,7 +169,7 @@ class _Group:
         T = poses[0] if len(poses) == 1 else poses[self.pose_index[rows]]
         planes = [values.atOrientedPlane3(k) for k in self.mirror_keys[rows]]
         coefficients = np.array([p.planeCoefficients() for p in planes])
-        basis = np.array([p.normal().basis() for p in planes]) if jacobians else None
+        basis = unit3_bases(coefficients[:, :3]) if jacobians else None
         points = self.padded.points[rows]
         if self.landmarks:
             points = np.array([values.atPoint3(k) for k in self.point_keys[rows]])[:, None, :]

@@ -77,6 +77,24 @@ def normal_distance_from_plane(plane: gtsam.OrientedPlane3) -> tuple[FloatArray,
     return -m, delta
 
 
+def unit3_bases(m: FloatArray) -> FloatArray:
+    """``gtsam.Unit3(m).basis()`` for many unit vectors ``m`` (..., 3) at once: (..., 3, 2).
+
+    GTSAM's construction (``Unit3::basis``): ``b1`` is ``m`` crossed with the coordinate
+    axis of its smallest absolute component (ties to x, then y), normalised; ``b2 = m x
+    b1``. The tangent coordinates of an ``OrientedPlane3`` normal are in this basis; built in
+    bulk it saves two binding calls per mirror at every linearisation.
+    """
+    a = np.abs(m)
+    x = (a[..., 0] <= a[..., 1]) & (a[..., 0] <= a[..., 2])
+    y = ~x & (a[..., 1] <= a[..., 0]) & (a[..., 1] <= a[..., 2])
+    axis = np.zeros_like(m)
+    axis[..., 0], axis[..., 1], axis[..., 2] = x, y, ~(x | y)
+    b1 = np.cross(m, axis)
+    b1 /= np.sqrt((b1 * b1).sum(axis=-1, keepdims=True))
+    return np.stack([b1, np.cross(m, b1)], axis=-1)
+
+
 def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
     """Angle in degrees of the relative rotation ``R_a R_b^T`` (log map: exact near 0)."""
     Q = gtsam.Rot3(np.asarray(R_a) @ np.asarray(R_b).T)

@@ -12,7 +12,7 @@ from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.pipeline import calibrate
-from mirror_factors.calibration.problem import Problem, build_batched, build_graph
+from mirror_factors.calibration.problem import Problem, build_batched, build_graph, restrict
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.factors import MirrorImageFactor, MirrorLandmarkFactor
 from mirror_factors.core.intrinsics import IntrinsicsModel
@@ -127,3 +127,16 @@ def test_image_residuals_of_known_points_equal_the_general_path():
     assert len(fast) == len(slow) == 30 and np.isnan(fast[5]).all()
     for a, b in zip(fast, slow, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_restrict_keeps_the_pose_used_mirrors_placed_points_and_intrinsics():
+    problem, v = _problem_and_values(2, True)
+    problem.used[3] = problem.used[7] = False
+    dropped = next(iter(problem.unknown_index))
+    gone = L(problem.unknown_index.pop(dropped))
+    out = restrict(v, problem)
+    assert set(out.keys()) == set(v.keys()) - {M(3), M(7), gone}
+    assert np.array_equal(out.atOrientedPlane3(M(0)).planeCoefficients(),
+                          v.atOrientedPlane3(M(0)).planeCoefficients())
+    assert np.array_equal(out.atPose3(X(0)).matrix(), v.atPose3(X(0)).matrix())
+    assert v.exists(M(3)) and v.exists(gone)  # the input is left alone

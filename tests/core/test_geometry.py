@@ -52,3 +52,16 @@ def test_pose_error_matches_tangent_convention(rng):
     truth = pose.retract(xi)
     np.testing.assert_allclose(pose_error(pose, truth), tangent_to_camera_frame(pose) @ xi,
                                atol=1e-11)
+
+
+def test_unit3_bases_are_gtsams():
+    from mirror_factors.core.geometry import unit3_bases
+
+    rng = np.random.default_rng(8)
+    m = np.vstack([rng.normal(size=(500, 3)),  # and the ties of the axis choice
+                   [[0, 0, 1], [0, 1, 0], [1, 0, 0], [1, 1, 0], [1, 1, 1], [0, -1, -1]]])
+    m /= np.linalg.norm(m, axis=1, keepdims=True)
+    planes = [gtsam.OrientedPlane3(gtsam.Unit3(v), 1.0) for v in m]
+    unit = np.array([p.planeCoefficients()[:3] for p in planes])
+    expected = np.array([p.normal().basis() for p in planes])
+    np.testing.assert_allclose(unit3_bases(unit), expected, rtol=0, atol=1e-15)
