@@ -40,7 +40,7 @@ from initializers.triplets import (
     solve_triplets,
 )
 from mirror_factors.calibration.observations import ObservationSet
-from mirror_factors.core.geometry import normal_distance_from_plane, plane_from_normal_distance
+from mirror_factors.core.geometry import plane_from_normal_distance
 from mirror_factors.core.schur import blocks
 from mirror_factors.errors import DegenerateGeometryError
 
@@ -396,26 +396,20 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
     a warning in the result where the geometry is only ill-conditioned.
     """
     unit_obs, centre, scale = _normalised(obs)
-    sol = _solve(unit_obs, seed, max_triplets, bootstrap_triplets)
+    sol = _solve(unit_obs, seed, max_triplets, bootstrap_triplets, scale)
     R = sol.cam_from_base.rotation().matrix()
     t = scale * sol.cam_from_base.translation() - R @ centre
-    mirrors: list[gtsam.OrientedPlane3 | None] = []
-    for m in sol.mirrors:
-        if m is None:
-            mirrors.append(None)
-        else:
-            n, d = normal_distance_from_plane(m)
-            mirrors.append(plane_from_normal_distance(n, scale * d))
     J = np.diag([1.0, 1.0, 1.0, scale, scale, scale])
     alternatives = [gtsam.Pose3(a.rotation(), scale * a.translation()
                                 - a.rotation().matrix() @ centre) for a in sol.alternatives]
-    return AnalyticSolution(gtsam.Pose3(gtsam.Rot3(R), t), mirrors, J @ sol.covariance @ J,
-                            sol.diagnostics, sol.warnings, alternatives)
+    return AnalyticSolution(gtsam.Pose3(gtsam.Rot3(R), t), sol.mirrors,
+                            J @ sol.covariance @ J, sol.diagnostics, sol.warnings, alternatives)
 
 
-def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets: int
-           ) -> AnalyticSolution:
-    """:func:`analytic_solution` in the normalised base frame."""
+def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets: int,
+           scale: float = 1.0) -> AnalyticSolution:
+    """:func:`analytic_solution` in the normalised base frame, but for the mirrors: their
+    distances are multiplied by ``scale`` (back to the user's units)."""
     rng = np.random.default_rng(seed)
     warnings: list[str] = []
     fx, fy = obs.camera.focal_lengths
@@ -458,7 +452,7 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
     mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
     residual_px: list[float | None] = [None] * len(obs.images)
     for u, j in enumerate(images.index):
-        mirrors[j] = plane_from_normal_distance(res.n[u], float(res.d[u]))
+        mirrors[j] = plane_from_normal_distance(res.n[u], scale * float(res.d[u]))
         residual_px[j] = float(res.rms[u] * focal)
     pose = gtsam.Pose3(gtsam.Rot3(R), t)
     diagnostics = {
