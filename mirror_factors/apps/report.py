@@ -17,7 +17,7 @@ from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.core.geometry import plane_from_normal_distance
 from mirror_factors.core.projection import BatchProjector, reproject_images
 from mirror_factors.errors import InputError
-from mirror_factors.io.jsonio import read_json
+from mirror_factors.io.jsonio import is_number, read_json
 from mirror_factors.io.output import write_text_atomic
 
 
@@ -28,7 +28,7 @@ def _pose_matrix(entry: Any, where: str = "cam_from_base") -> np.ndarray:
     try:
         R = np.asarray(entry["rotation"], dtype=float).reshape(3, 3)
         t = np.asarray(entry["translation"], dtype=float).reshape(3)
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise InputError(f"{where}: rotation must be 3x3 and translation 3 numbers") from None
     if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))
             and np.allclose(R @ R.T, np.eye(3), atol=1e-6)):
@@ -83,7 +83,7 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
     for pid, entry in (result.get("points") or {}).items():
         try:
             points[pid] = np.asarray(entry["position"], dtype=float).reshape(3)
-        except (KeyError, TypeError, ValueError):
+        except (KeyError, TypeError, ValueError, OverflowError):
             raise InputError(f"result: points.{pid}: expected a position of 3 numbers") from None
     mirrors = result.get("mirrors", [])
     if not isinstance(mirrors, list) or not all(isinstance(m, dict) for m in mirrors):
@@ -102,7 +102,7 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
         planes = np.array([plane_from_normal_distance(
             np.asarray(mirrors[j]["normal"], dtype=float).reshape(3),
             float(mirrors[j]["distance"])).planeCoefficients() for j in shown]).reshape(-1, 4)
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise InputError("result: a used mirror needs a finite normal (3) and distance") from None
     predicted = reproject_images(T, planes, [
         np.array([points[obs.images[j].point_ids[i]] for i in rows[j]]).reshape(-1, 3)
@@ -125,7 +125,11 @@ def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: 
     result = read_json(result_path)
     if not isinstance(result, dict) or "cam_from_base" not in result:
         raise InputError(f"{result_path}: not a mirror-calib result (no cam_from_base)")
-    return report_from(result, obs, obs_path, folder, max_images)
+    try:
+        return report_from(result, obs, obs_path, folder, max_images)
+    except InputError as e:  # the result's fields: say which file
+        raise InputError(str(e) if str(e).startswith(str(result_path))
+                         else f"{result_path}: {e}") from None
 
 
 def make_rig_report(result_path: Path, sets: list[ObservationSet], obs_paths: list[Path],
@@ -353,9 +357,7 @@ def _residual_gain(observed: np.ndarray, predicted: np.ndarray, width: int) -> f
 
 def _fmt(value: Any, spec: str) -> str:
     """A number from the result file formatted, or '-' for anything else."""
-    if isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value):
-        return format(value, spec)
-    return "-"
+    return format(value, spec) if is_number(value) else "-"
 
 
 def _vec(values: Any, spec: str) -> str:

@@ -49,7 +49,14 @@ _COLMAP_MODELS: dict[str, int] = {
 }
 
 SUPPORTED_MODELS: tuple[str, ...] = (*_GTSAM_MODELS, *_COLMAP_MODELS)
+MAX_IMAGE_SIDE = 1 << 20  # pixels: no sensor is a million pixels across
 MIN_FOCAL_FRACTION = 0.01  # a focal length below 1 % of the image size is no lens (~179 deg)
+
+
+def _short(n: int) -> str:
+    """An integer for a message: JSON and YAML integers can have hundreds of digits."""
+    text = str(n)
+    return text if len(text) <= 12 else f"{text[:6]}...({len(text)} digits)"
 
 
 def _param_count(model: str) -> int:
@@ -124,9 +131,10 @@ class Camera:
                 f"({self.params_info}), got {len(self.params)}")
         if not all(math.isfinite(v) for v in self.params):
             raise InputError(f"camera params must be finite numbers, got {list(self.params)}")
-        if not (self.width > 0 and self.height > 0):
-            raise InputError(f"camera width and height must be positive, got "
-                             f"{self.width} x {self.height}")
+        if not (0 < self.width <= MAX_IMAGE_SIDE and 0 < self.height <= MAX_IMAGE_SIDE):
+            raise InputError(f"camera width and height must be positive, at most "
+                             f"{MAX_IMAGE_SIDE} px, got {_short(self.width)} x "
+                             f"{_short(self.height)}")
         if not self.colmap.verify_params():
             raise InputError(f"pycolmap rejects the {self.model} params {list(self.params)}")
         fx, fy = self.focal_lengths
@@ -155,14 +163,17 @@ class Camera:
         if not isinstance(params, list) or not all(
                 isinstance(v, (int, float)) and not isinstance(v, bool) for v in params):
             raise InputError(f"{where}.params: expected a list of numbers")
+        try:
+            params = [float(v) for v in params]
+        except OverflowError:  # JSON integers have no bound
+            raise InputError(f"{where}.params: a number beyond the float range") from None
         for key in ("width", "height"):
             if not isinstance(block[key], int) or isinstance(block[key], bool):
                 raise InputError(f"{where}.{key}: expected a positive integer")
         if not isinstance(block["model"], str):
             raise InputError(f"{where}.model: expected a COLMAP model name")
         try:
-            return cls(block["model"], block["width"], block["height"],
-                       tuple(float(v) for v in params))
+            return cls(block["model"], block["width"], block["height"], tuple(params))
         except InputError as e:
             raise InputError(f"{where}: {e}") from None
 

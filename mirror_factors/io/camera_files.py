@@ -68,6 +68,8 @@ def _matrix(value: Any, shape: tuple[int, ...] | None, where: str) -> np.ndarray
         m = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise InputError(f"{where}: expected numbers") from None
+    except OverflowError:  # JSON and YAML integers have no bound
+        raise InputError(f"{where}: a number beyond the float range") from None
     if shape is not None:
         if m.size != int(np.prod(shape)):
             raise InputError(f"{where}: expected {int(np.prod(shape))} numbers, got {m.size}")
@@ -140,7 +142,12 @@ def camera_from_mapping(data: Any, where: str, name: str | None = None) -> Camer
             name = next(iter(chain))
         if name not in chain:
             raise InputError(f"{where}: no camera '{name}' (has {', '.join(chain)})")
-        return _kalibr(chain[name], f"{where}: {name}")
+        try:
+            return _kalibr(chain[name], f"{where}: {name}")
+        except InputError as e:
+            text = str(e)
+            raise InputError(text if text.startswith(where) else f"{where}: {name}: {text}"
+                             ) from None
     key_K = next((k for k in ("camera_matrix", "K", "cameraMatrix") if k in data), None)
     if key_K is None:
         raise InputError(f"{where}: not a camera file (no 'model', Kalibr 'camera_model', or "

@@ -57,8 +57,14 @@ def parse_json(text: str, source: str) -> Any:
 
 
 def is_number(v: Any) -> bool:
-    """A finite JSON number (not a boolean)."""
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    """A finite JSON number (not a boolean; not an integer beyond the float range either,
+    which JSON allows: ``1000...0`` with 400 digits)."""
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:
+        return False
 
 
 def vector(v: Any, n: int, where: str) -> NDArray[np.float64]:

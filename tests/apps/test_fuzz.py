@@ -25,8 +25,10 @@ SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
 
 BASE = simulate(np.random.default_rng(0), n_images=8, pixel_sigma=0.5).observation_dict()
 
+# JSON integers have no bound: beyond the float range too
+big_integers = st.sampled_from([10**400, -10**400, 2**64, 2**63])
 json_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**6, 10**6)
+    st.none() | st.booleans() | st.integers(-10**6, 10**6) | big_integers
     | st.floats(allow_nan=True, allow_infinity=True) | st.text(max_size=8),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner,
                                                                  max_size=4),
@@ -98,6 +100,28 @@ def test_observation_file_fuzz(tmp_path, capsys, path, action, value):
     result.unlink(missing_ok=True)
     code, out = run_cli(["calibrate", str(obs), "-o", str(result)], capsys)
     check_outcome(code, out, result)
+
+
+NUMBER_PATHS = [p for p in ALL_PATHS if p and p[0] != "images" or p[:2] == ("images", 0)]
+
+
+@pytest.mark.parametrize("big", [10**400, -10**400])
+def test_integers_beyond_the_float_range_anywhere(tmp_path, capsys, big):
+    """Every number of the file (those of one image) in turn replaced by a huge integer."""
+    def number_at(path):
+        v = BASE
+        for k in path:
+            v = v[k]
+        return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+    result = tmp_path / "res.json"
+    for path in [p for p in NUMBER_PATHS if number_at(p)]:
+        obs = tmp_path / "obs.json"
+        obs.write_text(json.dumps(mutate(BASE, path, "replace", big)))
+        result.unlink(missing_ok=True)
+        code, out = run_cli(["calibrate", str(obs), "-o", str(result)], capsys)
+        assert code == 2, (path, code, out.err)
+        check_outcome(code, out, result)
 
 
 @SETTINGS
@@ -175,6 +199,19 @@ def test_result_file_fuzz_for_report(tmp_path, capsys, solved, data):
     if code == 2:
         lines = [ln for ln in out.err.splitlines() if ln.strip()]
         assert len(lines) == 1 and lines[0].startswith("error: "), out.err
+
+
+@pytest.mark.parametrize("path", [("cam_from_base", "translation", 0),
+                                  ("cam_from_base", "rotation", 0, 0),
+                                  ("mirrors", 0, "normal", 1), ("mirrors", 0, "distance")])
+def test_report_of_a_result_with_a_huge_integer(tmp_path, capsys, solved, path):
+    folder, result = solved
+    res = tmp_path / "res.json"
+    res.write_text(json.dumps(mutate(result, path, "replace", 10**400)))
+    code, out = run_cli(["report", str(res), str(folder / "obs.json"), "-o",
+                         str(tmp_path / "rep")], capsys)
+    lines = [ln for ln in out.err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {res}: "), out.err
 
 
 FLAGS = ["--robust", "--seed", "--init-only", "--force", "--refine-intrinsics", "-o",

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from mirror_factors.errors import InputError
-from mirror_factors.io.camera_files import read_colmap_cameras, read_opencv_yaml
+from mirror_factors.io.camera_files import read_camera, read_colmap_cameras, read_opencv_yaml
 
 
 def test_colmap_cameras_txt(tmp_path):
@@ -182,3 +182,34 @@ def test_colmap_text_round_trip_of_every_model(tmp_path):
     f.write_text("\n".join(lines) + "\n")
     for i, c in enumerate(MODEL_EXAMPLES.values()):
         assert read_colmap_cameras(f, i + 1) == c
+
+
+_HUGE = "1" + "0" * 400  # JSON and YAML integers have no bound; "@" below stands for it
+
+
+@pytest.mark.parametrize("name, text", [
+    ("c.json", '{"camera_matrix": {"data": [@, 0, 640, 0, 800, 480, 0, 0, 1]}, '
+               '"image_width": 1280, "image_height": 960}'),
+    ("c.json", '{"camera_matrix": {"data": [800, 0, 640, 0, 800, 480, 0, 0, 1]}, '
+               '"image_width": @, "image_height": 960}'),
+    ("c.yaml", "image_width: 1280\nimage_height: 960\ncamera_matrix:\n"
+               "  data: [@, 0, 640, 0, 800, 480, 0, 0, 1]\ndistortion_model: plumb_bob\n"
+               "distortion_coefficients:\n  data: [0, 0, 0, 0, 0]\n"),
+    ("c.yaml", "cam0:\n  camera_model: pinhole\n  intrinsics: [@, 800, 640, 480]\n"
+               "  resolution: [1280, 960]\n"),
+    ("c.yaml", "cam0:\n  camera_model: pinhole\n  intrinsics: [800, 800, 640, 480]\n"
+               "  resolution: [@, 960]\n"),
+    ("cameras.txt", "1 PINHOLE @ 960 800 800 640 480\n"),
+    ("cameras.txt", "1 PINHOLE 1280 960 @ 800 640 480\n"),
+    ("c.json", '{"model": "PINHOLE", "width": 1280, "height": 960, '
+               '"params": [@, 800, 640, 480]}'),
+    ("c.json", '{"model": "PINHOLE", "width": @, "height": 960, '
+               '"params": [800, 800, 640, 480]}'),
+])
+def test_integers_beyond_the_float_range_are_one_line_errors(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(text.replace("@", _HUGE))
+    with pytest.raises(InputError) as e:
+        read_camera(path)
+    assert str(e.value).startswith(str(path)) and "\n" not in str(e.value)
+    assert len(str(e.value)) < 200
