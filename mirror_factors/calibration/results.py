@@ -89,15 +89,19 @@ def installed_version(module: Any, distribution: str) -> str:
     Read from the name of its ``{name}-{version}.dist-info`` folder beside the package (the
     PyPA layout of installed projects) when there is exactly one; otherwise, as for
     installs that do not follow it, from ``importlib.metadata``, whose import alone costs
-    about 13 ms of every command's start-up.
+    about 13 ms of every command's start-up; "unknown" for a package that no installer
+    recorded (GTSAM built from source and put on the path).
     """
     name = distribution.replace("-", "_")
     found = list(Path(module.__file__).resolve().parent.parent.glob(f"{name}-*.dist-info"))
     if len(found) == 1:
         return found[0].name[len(name) + 1:-len(".dist-info")]
-    from importlib.metadata import version
+    from importlib.metadata import PackageNotFoundError, version
 
-    return version(distribution)
+    try:
+        return version(distribution)
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def versions() -> dict[str, str]:

@@ -106,3 +106,4 @@ def test_result_versions_match_the_installed_distributions():
     assert installed_version(np, "numpy") == version("numpy")
     assert installed_version(gtsam, "gtsam") == version("gtsam")
     assert mirror_factors.__version__ == version("mirror-calib")
+    assert installed_version(np, "no-such-distribution") == "unknown"
