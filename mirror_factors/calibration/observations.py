@@ -14,6 +14,7 @@ frame. Pixels are raw (distorted) image coordinates. Every error names where it 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,32 @@ def parse_points(data: Any, where: str) -> dict[str, NDArray[np.float64] | None]
     return points
 
 
+def _well_formed_pixels(obs: dict[str, Any], points: dict[str, Any]
+                        ) -> NDArray[np.float64] | None:
+    """The pixels (n, 2) of one image's ``observations`` when each is two finite JSON
+    numbers of a known point, else None. Plain comparisons and one array per image: the
+    per-observation checks of :func:`vector` cost 3 us apiece (0.1 s at 10 000 images)."""
+    uvs = list(obs.values())
+    for uv in uvs:
+        if type(uv) is not list or len(uv) != 2:
+            return None
+        u, v = uv
+        # exact types (type(True) is bool); NaN fails the comparisons, huge integers pass
+        # them and overflow below
+        if (type(u) not in _JSON_NUMBERS or type(v) not in _JSON_NUMBERS
+                or not (-math.inf < u < math.inf and -math.inf < v < math.inf)):
+            return None  # the caller checks each value and names what is wrong
+    if not obs.keys() <= points.keys():
+        return None
+    try:
+        return np.array(uvs, dtype=float).reshape(-1, 2)
+    except OverflowError:  # an integer beyond the float range
+        return None
+
+
+_JSON_NUMBERS = (int, float)
+
+
 def parse_observations(data: Any, source: str = "observations", consume: bool = False
                        ) -> ObservationSet:
     """Validate a decoded observation file; raises :class:`InputError` naming the place.
@@ -120,16 +147,18 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
         obs = img.get("observations")
         if not isinstance(obs, dict):
             raise InputError(f"{where}: observations: expected an object of id -> [u, v]")
-        ids, pix = [], []
-        for pid, uv in obs.items():
-            if pid not in points:
-                raise InputError(f"{where}: observes unknown point id '{pid}'")
-            pix.append(vector(uv, 2, f"{where}: observations.{pid}"))
-            ids.append(pid)
+        pixels = _well_formed_pixels(obs, points)
+        if pixels is None:  # something is wrong or unusual: each value checked, in order
+            rows = []
+            for pid, uv in obs.items():
+                if pid not in points:
+                    raise InputError(f"{where}: observes unknown point id '{pid}'")
+                rows.append(vector(uv, 2, f"{where}: observations.{pid}"))
+            pixels = np.array(rows).reshape(-1, 2)
         path = img.get("path")
         if path is not None and not isinstance(path, str):
             raise InputError(f"{where}: path must be a string")
-        images.append(ImageObservations(name, ids, np.array(pix).reshape(-1, 2), path))
+        images.append(ImageObservations(name, list(obs), pixels, path))
     if not images:
         raise InputError(f"{source}: images: the list is empty")
     refine = data.get("refine_intrinsics", [])
