@@ -45,8 +45,8 @@ def _say(*parts: object, file: Any = None) -> None:
 def _imports_done() -> None:
     """Leave what the imports made (modules, classes, functions: alive until exit) out of
     every later garbage collection. A collection of the oldest generation walks every
-    tracked object; with gtsam, numpy, cv2 and pycolmap loaded that took about 40 ms of a
-    0.5 s calibration of 200 images. :func:`main` undoes it on return."""
+    tracked object; with gtsam, numpy, cv2 and pycolmap loaded one took 12 ms of a 0.5 s
+    calibration of 200 images. :func:`main` undoes it on return."""
     gc.freeze()
 
 

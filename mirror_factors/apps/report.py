@@ -38,6 +38,11 @@ def _pose_matrix(entry: Any, where: str = "cam_from_base") -> np.ndarray:
     return T
 
 
+def _list(value: Any) -> list[Any]:
+    """A result file's list field for display; anything else shows as nothing."""
+    return value if isinstance(value, list) else []
+
+
 def safe_name(name: str) -> str:
     """An image name as a file name: anything but letters, digits, '.', '-', '_' as '_'."""
     return re.sub(r"[^A-Za-z0-9._-]", "_", name)[:120] or "_"
@@ -80,7 +85,10 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
     outliers = {tuple(o) for o in raw}
     points = {k: (np.asarray(v, dtype=float) if v is not None else None)
               for k, v in obs.points_in_base.items()}
-    for pid, entry in (result.get("points") or {}).items():
+    found = result.get("points") or {}
+    if not isinstance(found, dict):
+        raise InputError("result: points must be an object of id -> {position}")
+    for pid, entry in found.items():
         try:
             points[pid] = np.asarray(entry["position"], dtype=float).reshape(3)
         except (KeyError, TypeError, ValueError, OverflowError):
@@ -174,11 +182,11 @@ def make_rig_report(result_path: Path, sets: list[ObservationSet], obs_paths: li
     unit = f" ({result['units']})" if isinstance(result.get("units"), str) else ""
     lines = ["# Mirror calibration report: camera rig", "",
              f"- **quality: {result.get('quality', '-')}**"]
-    lines += [f"  - {r}" for r in result.get("quality_reasons") or []]
+    lines += [f"  - {r}" for r in _list(result.get("quality_reasons"))]
     lines += ["", "![rig](rig_3d.png)", "", f"## Pairwise transforms{unit}", "",
               "| to_from_from | translation | 3-sigma translation | 3-sigma rotation (deg) |",
               "|---|---|---|---|"]
-    for r in result.get("relative") or []:
+    for r in _list(result.get("relative")):
         if not isinstance(r, dict):
             continue
         s3 = r.get("sigma3") if isinstance(r.get("sigma3"), dict) else {}
@@ -374,7 +382,7 @@ def _markdown(result, obs, reps, per_image, res_in, written, overlays) -> str:
     quality = result.get("quality")
     if isinstance(quality, str):
         lines.append(f"- **quality: {quality}**")
-        for r in result.get("quality_reasons") or []:
+        for r in _list(result.get("quality_reasons")):
             lines.append(f"  - {r}")
     lines += [f"- cam_from_base translation: {_vec(T[:3, 3].tolist(), '.6g')}",
               f"- quaternion (x, y, z, w): {_vec([q.x(), q.y(), q.z(), q.w()], '.6f')}"]

@@ -93,7 +93,9 @@ def installed_version(module: Any, distribution: str) -> str:
     recorded (GTSAM built from source and put on the path).
     """
     name = distribution.replace("-", "_")
-    found = list(Path(module.__file__).resolve().parent.parent.glob(f"{name}-*.dist-info"))
+    where = getattr(module, "__file__", None)  # None for a namespace package
+    found = [] if where is None else list(
+        Path(where).resolve().parent.parent.glob(f"{name}-*.dist-info"))
     if len(found) == 1:
         return found[0].name[len(name) + 1:-len(".dist-info")]
     from importlib.metadata import PackageNotFoundError, version

@@ -214,6 +214,21 @@ def test_report_of_a_result_with_a_huge_integer(tmp_path, capsys, solved, path):
     assert code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {res}: "), out.err
 
 
+@pytest.mark.parametrize("key, value, code", [("quality_reasons", True, 0),
+                                             ("warnings", 3, 0), ("points", True, 2),
+                                             ("points", [1, 2], 2)])
+def test_report_of_a_result_with_odd_field_types(tmp_path, capsys, solved, key, value, code):
+    """Found by the long fuzz run: a boolean for quality_reasons was an internal error."""
+    folder, result = solved
+    res = tmp_path / "res.json"
+    res.write_text(json.dumps({**result, key: value}))
+    got, out = run_cli(["report", str(res), str(folder / "obs.json"), "-o",
+                        str(tmp_path / "rep")], capsys)
+    assert got == code, out.err
+    if code == 2:
+        assert out.err.startswith(f"error: {res}: ") and out.err.count("\n") == 1
+
+
 FLAGS = ["--robust", "--seed", "--init-only", "--force", "--refine-intrinsics", "-o",
          "--images", "--sigma", "--outliers", "--unknown", "--truth"]
 VALUES = st.sampled_from(["auto", "none", "-5", "0", "1e300", "nan", "focal", "x", "3",
