@@ -76,15 +76,21 @@ def spectral_clusters(L: FloatArray, rng: np.random.Generator, max_clusters: int
     if K <= 2:
         return [np.arange(K)]
     L = np.where(np.isfinite(L), np.maximum(L, 0.0), np.inf)
-    kth = min(neighbours, K - 1)
-    scale = np.sqrt(np.maximum(np.sort(L, axis=1)[:, kth], 1e-12))
+    # local width: the distance to the kth neighbour, or to the farthest one at a finite
+    # distance where fewer are (an infinite width would give NaN affinities)
+    finite = np.isfinite(L).sum(axis=1)  # >= 1: the solution itself
+    kth = np.minimum(min(neighbours, K - 1), finite - 1)
+    scale = np.sqrt(np.maximum(np.sort(L, axis=1)[np.arange(K), kth], 1e-12))
     W = np.exp(-L / np.outer(scale, scale))
     np.fill_diagonal(W, 0.0)
     deg = W.sum(axis=1)
-    if np.any(deg <= 0):  # isolated solutions: connect weakly so that they form singletons
-        W = W + 1e-12
-        np.fill_diagonal(W, 0.0)
-        deg = W.sum(axis=1)
+    if np.any(deg <= 0):  # isolated solutions (no affinity to any other): singletons
+        keep = np.flatnonzero(deg > 0)
+        alone = [np.array([i]) for i in np.flatnonzero(deg <= 0)]
+        if len(keep) < 2:
+            return [keep, *alone] if len(keep) else alone
+        groups = spectral_clusters(L[np.ix_(keep, keep)], rng, max_clusters, neighbours)
+        return [keep[g] for g in groups] + alone
     inv_sqrt = 1.0 / np.sqrt(deg)
     A = W * inv_sqrt[:, None] * inv_sqrt[None, :]
     vals = np.linalg.eigvalsh(A)[::-1]  # the eigenvectors only when needed: 2x the time

@@ -51,6 +51,7 @@ _COLMAP_MODELS: dict[str, int] = {
 SUPPORTED_MODELS: tuple[str, ...] = (*_GTSAM_MODELS, *_COLMAP_MODELS)
 MAX_IMAGE_SIDE = 1 << 20  # pixels: no sensor is a million pixels across
 MIN_FOCAL_FRACTION = 0.01  # a focal length below 1 % of the image size is no lens (~179 deg)
+MAX_FOCAL_FRACTION = 1000.0  # nor one above 1000x it (a field of view of 0.06 deg)
 
 
 def _short(n: int) -> str:
@@ -144,6 +145,10 @@ class Camera:
             raise InputError(f"camera focal lengths {fx:g}, {fy:g} px are not plausible for a "
                              f"{self.width}x{self.height} image (below "
                              f"{MIN_FOCAL_FRACTION:g} of its size): wrong units or model?")
+        if max(fx, fy) > MAX_FOCAL_FRACTION * max(self.width, self.height):
+            raise InputError(f"camera focal lengths {fx:g}, {fy:g} px are not plausible for a "
+                             f"{self.width}x{self.height} image (above {MAX_FOCAL_FRACTION:g}x "
+                             "its size, a field of view under 0.06 deg): wrong units or model?")
 
     # ----------------------------------------------------------------- constructors
     @classmethod

@@ -93,6 +93,12 @@ def test_from_opencv_matrix_and_distortion():
     ({"model": "PINHOLE", "width": 0, "height": 10, "params": [1, 1, 3, 4]}, "positive"),
     ({"model": "PINHOLE", "width": 10, "height": 10, "params": [-5, 1, 3, 4]}, "focal"),
     ({"model": "PINHOLE", "width": 10, "params": [1, 1, 3, 4]}, "missing field"),
+    ({"model": "PINHOLE", "width": 1024, "height": 768, "params": [5, 5, 512, 384]},
+     "below 0.01 of its size"),
+    ({"model": "PINHOLE", "width": 1024, "height": 768, "params": [1e9, 1e9, 512, 384]},
+     "above 1000x its size"),
+    ({"model": "PINHOLE", "width": 2**21, "height": 768, "params": [800, 800, 512, 384]},
+     "at most 1048576 px"),
 ])
 def test_bad_camera_blocks(block, message):
     with pytest.raises(InputError, match=message):

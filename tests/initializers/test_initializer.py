@@ -140,3 +140,21 @@ def test_pair_axes_are_the_normals_cross_product(degrees):
     expected = np.cross(normals[:, 0], normals[:, 1])
     expected /= np.linalg.norm(expected, axis=1, keepdims=True)
     np.testing.assert_allclose(np.abs((m * expected).sum(axis=1)), 1.0, atol=1e-12)
+
+
+def test_spectral_clusters_with_solutions_infinitely_far():
+    """Distances of inf or NaN (summed covariances not positive definite) are no affinity:
+    a solution with none to any other is a cluster of its own (it was once given an
+    infinite local width, NaN affinities and a LinAlgError)."""
+    from initializers.clustering import spectral_clusters
+
+    rng = np.random.default_rng(4)
+    X = np.vstack([rng.normal(size=(20, 6)), 100 + rng.normal(size=(8, 6))])
+    L = ((X[:, None] - X[None]) ** 2).sum(-1) / 2  # Mahalanobis, both covariances I
+    assert [len(g) for g in spectral_clusters(L.copy(), rng)] == [20, 8]
+    L[25, :] = L[:, 25] = np.inf
+    L[25, 25] = 0.0
+    L[3, 7] = L[7, 3] = np.nan
+    groups = spectral_clusters(L, rng)
+    assert [sorted(g.tolist()) for g in groups] == [
+        list(range(20)), [20, 21, 22, 23, 24, 26, 27], [25]]
