@@ -163,8 +163,8 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
         parts = [f"{len(names)} image(s) {r} ({', '.join(names[:3])}"
                  + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
                  for r, names in by_reason.items()]
-        raise DegenerateGeometryError(f"need at least 3 usable images, have {U}: "
-                                      + "; ".join(parts))
+        raise DegenerateGeometryError(f"need at least 3 usable images, have {U}"
+                                      + "".join(f": {'; '.join(parts)}" for _ in parts[:1]))
     P = int(mask[:U].sum(axis=1).max())
     return _Images(rows[:U], A[:U], b[:U], nc[:U], points[:U, :P], xy_all[:U, :P],
                    mask[:U, :P], probe[:U]), reasons

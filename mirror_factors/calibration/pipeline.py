@@ -149,13 +149,21 @@ def _update_camera(problem: Problem, values: gtsam.Values) -> None:
                                       "the views do not determine them") from None
 
 
-def _analytic_without_repeats(obs: ObservationSet, repeats: dict[int, int], seed: int):
-    """The analytical solution on the images that do not repeat an earlier mirror pose,
-    mirrors mapped back to every input image (None for the repeats)."""
+def _analytic_without_repeats(obs: ObservationSet, repeats: dict[int, int], seed: int,
+                              tolerance: float):
+    """The analytical solution on the images that do not repeat an earlier mirror pose
+    (every pixel within ``tolerance`` px), mirrors mapped back to every input image (None
+    for the repeats)."""
     if not repeats:
         return analytic_solution(obs, seed=seed)
     keep = [j for j in range(len(obs.images)) if j not in repeats]
-    init = analytic_solution(replace(obs, images=[obs.images[j] for j in keep]), seed=seed)
+    try:
+        init = analytic_solution(replace(obs, images=[obs.images[j] for j in keep]),
+                                 seed=seed)
+    except DegenerateGeometryError as e:
+        raise DegenerateGeometryError(
+            f"{e}; {len(repeats)} of {len(obs.images)} images were set aside as repeats of "
+            f"an earlier mirror pose (every pixel within {tolerance:.3g} px of it)") from None
     mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
     for k, j in enumerate(keep):
         mirrors[j] = init.mirrors[k]
@@ -268,8 +276,9 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     say = progress or (lambda text: None)
     say(f"analytical solution ({len(obs.images)} images)")
     stated = obs.pixel_sigma
-    repeats = repeated_images(obs, stated if stated is not None else AUTO_REPEAT_SIGMA)
-    init = _analytic_without_repeats(obs, repeats, seed)
+    repeat_sigma = stated if stated is not None else AUTO_REPEAT_SIGMA
+    repeats = repeated_images(obs, repeat_sigma)
+    init = _analytic_without_repeats(obs, repeats, seed, 0.5 * repeat_sigma)
     t_init = time.perf_counter() - start
     problem = Problem.of(obs, used=[m is not None for m in init.mirrors])
     problem.excluded = set(repeats)
@@ -307,6 +316,14 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
             outliers = _robust.reinstate(problem, values,
                                          _robust.reject_outliers(problem, values))
             _robust.drop_weak_images(problem, values, warnings, outliers)
+            if sum(problem.used) < 3:  # the fewest mirror poses that fix cam_from_base
+                total = sum(len(img.point_ids) for j, img in enumerate(obs.images)
+                            if j not in repeats)
+                raise DegenerateGeometryError(
+                    f"only {sum(problem.used)} image(s) left after the outlier test "
+                    f"({len(outliers)} of {total} observations rejected at "
+                    f"{problem.pixel_sigma:.3g} px): the model does not fit these data "
+                    "(wrong intrinsics, units or pixel coordinates?)")
             values = restrict(values, problem)
         batched, batched_sigma = build_batched(problem, None), problem.pixel_sigma
         step = optimize(batched, values, relative_tol=1e-8, progress=progress,

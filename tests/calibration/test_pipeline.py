@@ -107,3 +107,30 @@ def test_result_versions_match_the_installed_distributions():
     assert installed_version(gtsam, "gtsam") == version("gtsam")
     assert mirror_factors.__version__ == version("mirror-calib")
     assert installed_version(np, "no-such-distribution") == "unknown"
+
+
+def _scaled_pixels(factor: float):
+    doc = simulate(np.random.default_rng(12), n_images=12, pixel_sigma=0.5).observation_dict()
+    for img in doc["images"]:
+        img["observations"] = {k: [factor * u, factor * v]
+                               for k, (u, v) in img["observations"].items()}
+    return parse_observations(doc)
+
+
+def test_no_image_left_after_the_outlier_test_is_degenerate_not_a_crash():
+    """Pixels in the wrong unit (x1e6): every observation fails the test; this was an
+    IndexError from GTSAM's marginals on an empty graph."""
+    from mirror_factors.errors import DegenerateGeometryError
+
+    with pytest.raises(DegenerateGeometryError, match="left after the outlier test"):
+        calibrate(_scaled_pixels(1e6))
+
+
+def test_too_few_images_says_how_many_were_repeats():
+    """Pixels x1e-6: every image lies within sigma / 2 of the first, so all but one are set
+    aside as repeats; the refusal says so (it read 'have 1:' with nothing after)."""
+    from mirror_factors.errors import DegenerateGeometryError
+
+    with pytest.raises(DegenerateGeometryError, match="11 of 12 images were set aside as "
+                                                      "repeats"):
+        calibrate(_scaled_pixels(1e-6))
