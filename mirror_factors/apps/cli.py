@@ -82,11 +82,27 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         else 0
 
 
+def _camera_names(paths: list[Path]) -> list[str]:
+    """Each camera of a rig named by its observation file's stem; where stems repeat
+    (``left/obs.json``, ``right/obs.json``), by folder and stem; else by position."""
+    stems = [p.stem for p in paths]
+    if len(set(stems)) == len(stems):
+        return stems
+    names = [f"{p.parent.name}_{p.stem}" for p in paths]
+    return names if len(set(names)) == len(names) else [f"cam{k}_{n}" for k, n in
+                                                        enumerate(stems)]
+
+
 def _calibrate_rig(args: argparse.Namespace, out: Path, groups: list[str] | None) -> int:
     from mirror_factors.calibration.observations import load_observations
     from mirror_factors.calibration.rig import calibrate_rig, rig_dict, rig_summary
 
-    names = [Path(o).stem for o in args.observations]
+    resolved = [Path(o).resolve() for o in args.observations]
+    twice = next((o for k, o in enumerate(args.observations) if resolved[k] in resolved[:k]),
+                 None)
+    if twice is not None:
+        raise InputError(f"{twice} is given twice: one observation file per camera")
+    names = _camera_names(resolved)
     side = {"kalibr": out.with_name(f"{out.stem}_camchain.yaml"),
             "colmap": out.with_name(f"{out.stem}_colmap_rig.json")}
     for path in side.values():

@@ -96,3 +96,21 @@ def test_rig_command_on_the_two_camera_example(tmp_path):
     est = gtsam.Pose3(gtsam.Rot3(np.array(r["rotation"])), np.array(r["translation"]))
     e = pose_error(est, poses[1] * poses[0].inverse())
     assert e @ np.linalg.solve(np.array(r["covariance"]), e) < 22.5  # chi-square 6, 99.9 %
+
+
+def test_rig_files_named_alike_and_one_file_twice(tmp_path, capsys):
+    scenes = rig_scenes(2, n=2, images=20)
+    files = []
+    for side, sc in zip(("left", "right"), scenes, strict=True):
+        (tmp_path / side).mkdir()
+        f = tmp_path / side / "obs.json"
+        f.write_text(json.dumps(sc.observation_dict()))
+        files.append(str(f))
+    out = tmp_path / "rig.json"
+    assert main(["calibrate", *files, "-o", str(out)]) in (0, 3)
+    assert [c["name"] for c in json.loads(out.read_text())["cameras"]] == ["left_obs",
+                                                                          "right_obs"]
+    capsys.readouterr()
+    assert main(["calibrate", files[0], files[0], "-o", str(tmp_path / "twice.json")]) == 2
+    assert "given twice" in capsys.readouterr().err
+    assert not (tmp_path / "twice.json").exists()
