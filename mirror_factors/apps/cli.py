@@ -280,7 +280,9 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     bar.close()
     found.warnings[:0] = notes
     if not found.frames:
-        raise InputError(f"no usable detection in any of the {total} frame(s)")
+        more = f"; and {len(notes) - 1} more note(s)" if len(notes) > 1 else ""
+        raise InputError(f"no usable detection in any of the {total} frame(s)"
+                         + (f" ({notes[0]}{more})" if notes else ""))
     folder = out.parent if str(out.parent) else Path(".")
     units = args.units
     if units is None and args.fiducials is None:
@@ -320,7 +322,11 @@ def _cmd_pick(args: argparse.Namespace) -> int:
                          "with at least 3 points")
     plt = interactive_pyplot()
     # the first frame of the input: the one detect --fiducials starts tracking from
-    name, _, gray = next(iter(frames.frames(frames.expand_inputs(args.inputs))))
+    notes: list[str] = []
+    first_frame = next(iter(frames.frames(frames.expand_inputs(args.inputs), notes)), None)
+    if first_frame is None:
+        raise InputError("no frame to click in" + (f" ({notes[0]})" if notes else ""))
+    name, _, gray = first_frame
 
     def show(title: str) -> None:
         plt.imshow(gray, cmap="gray")

@@ -18,6 +18,7 @@ from mirror_factors.errors import InputError
 Frame = tuple[str, str, NDArray[np.uint8]]  # (name, path, grey image)
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
 VIDEO_SUFFIXES = {".avi", ".mp4", ".mov", ".mkv", ".webm", ".mpg", ".mpeg", ".m4v"}
+MIN_FRAME_SIDE = 32  # px: smaller shows no target (and breaks OpenCV's adaptive threshold)
 
 
 def expand_inputs(specs: Iterable[str]) -> list[Path]:
@@ -67,9 +68,19 @@ def _decoder_messages(where: str, notes: list[str] | None) -> Iterator[None]:
                              + " / ".join(ln.strip() for ln in text.splitlines()[:3]))
 
 
+def _big_enough(gray: NDArray[np.uint8], where: str, notes: list[str] | None) -> bool:
+    if min(gray.shape[:2]) >= MIN_FRAME_SIDE:
+        return True
+    if notes is not None:
+        notes.append(f"{where}: {gray.shape[1]}x{gray.shape[0]} px is too small to show a "
+                     f"target (under {MIN_FRAME_SIDE} px a side): skipped")
+    return False
+
+
 def frames(paths: list[Path], notes: list[str] | None = None) -> Iterator[Frame]:
     """``(name, path, gray image)`` for image files and every frame of video files; what the
-    decoders complain of (a truncated JPEG, a damaged video) goes to ``notes``."""
+    decoders complain of (a truncated JPEG, a damaged video) goes to ``notes``, as do frames
+    too small to show a target (skipped)."""
     for path in paths:
         if path.suffix.lower() in VIDEO_SUFFIXES:
             with _decoder_messages(str(path), notes):
@@ -83,7 +94,9 @@ def frames(paths: list[Path], notes: list[str] | None = None) -> Iterator[Frame]
                         ok, frame = cap.read()
                     if not ok:
                         break
-                    yield f"{path.stem}_{k:06d}", str(path), _gray(frame)
+                    gray = _gray(frame)
+                    if _big_enough(gray, f"{path}: frame {k}", notes):
+                        yield f"{path.stem}_{k:06d}", str(path), gray
                     k += 1
             finally:
                 cap.release()
@@ -94,7 +107,9 @@ def frames(paths: list[Path], notes: list[str] | None = None) -> Iterator[Frame]
                 img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise InputError(f"{path}: not an image OpenCV can read")
-            yield path.stem, str(path), _gray(img)
+            gray = _gray(img)
+            if _big_enough(gray, str(path), notes):
+                yield path.stem, str(path), gray
 
 
 def count_frames(paths: list[Path]) -> int:

@@ -346,3 +346,15 @@ def test_pick_clicks_become_first_frame_and_headless_is_one_line(tmp_path, monke
                  "-o", str(tmp_path / "other.json"), "--force"]) == 2
     assert "needs a display" in capsys.readouterr().err
     assert not (tmp_path / "other.json").exists()
+
+
+def test_detect_skips_frames_too_small_to_show_a_target(tmp_path, capsys):
+    """A 1x1 image was an internal error (OpenCV's adaptive threshold asserts); now it is
+    skipped with a note, and a run with nothing else says why nothing was found."""
+    tiny = tmp_path / "tiny.png"
+    cv2.imwrite(str(tiny), np.zeros((1, 1), np.uint8))
+    out = tmp_path / "obs.json"
+    assert main(["detect", str(tiny), "--chessboard", "7x6", "--square", "25", "-o",
+                 str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "1x1 px is too small" in err and not out.exists()
