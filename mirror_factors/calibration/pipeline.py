@@ -471,6 +471,12 @@ def _assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | Non
     if total and len(outliers) > MAX_OUTLIER_FRACTION * total:
         q.suspect(f"{len(outliers)} of {total} observations are outliers (over "
                   f"{100 * MAX_OUTLIER_FRACTION:.0f} %)")
+    outside, inliers_total = _outside_the_image(problem, margin=3.0 * problem.pixel_sigma + 1.0)
+    if outside >= 3 and outside > 0.01 * inliers_total:
+        cam = obs.camera
+        q.suspect(f"{outside} of {inliers_total} inlier observations lie outside the camera's "
+                  f"{cam.width}x{cam.height} image: a camera file for another resolution "
+                  "(scale its intrinsics to the images') or pixels in another unit")
     images = len(obs.images) - len(repeats)
     left_out = images - sum(problem.used)
     if images and left_out > MAX_DROPPED_FRACTION * images:
@@ -487,3 +493,19 @@ def _assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | Non
                                  np.array([n for n, _ in planes]),
                                  np.array([d for _, d in planes]), known)
     return q
+
+
+def _outside_the_image(problem: Problem, margin: float) -> tuple[int, int]:
+    """Active observations of used images more than ``margin`` px outside the camera's
+    image (no detector finds a point there), and the count of all active ones."""
+    cam = problem.obs.camera
+    outside = total = 0
+    for j, img in enumerate(problem.obs.images):
+        if not problem.used[j]:
+            continue
+        px = img.pixels[problem.active[j]]
+        total += len(px)
+        outside += int(np.count_nonzero(
+            (px[:, 0] < -margin) | (px[:, 0] > cam.width + margin)
+            | (px[:, 1] < -margin) | (px[:, 1] > cam.height + margin)))
+    return outside, total

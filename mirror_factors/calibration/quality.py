@@ -11,7 +11,10 @@ issue 10 and stated in the README):
   not fit (labels, intrinsics, a moving base);
 * more than 10 % of the observations are outliers, or more than 20 % of the images were
   left out;
-* fewer than 4 usable images (the problem is too nonlinear for the covariance to hold).
+* fewer than 4 usable images (the problem is too nonlinear for the covariance to hold);
+* more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
+  by more than 3 sigma + 1 px: the camera file is for another resolution (checked in the
+  pipeline's assessment, with the focal-length Wald test).
 
 Weak directions come from the reported covariance (not from noisy per-image normals): when
 the largest 1-sigma of the attitude (or position) is more than 3x the smallest and above

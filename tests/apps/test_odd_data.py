@@ -47,6 +47,12 @@ def _first(n):
     return change
 
 
+def _camera_size(width, height):
+    def change(doc):
+        doc["camera"] = dict(doc["camera"], width=width, height=height)
+    return change
+
+
 CASES = {  # name: (change, the exit codes allowed)
     "pixels x1e6": (_pixels(lambda uv: [1e6 * uv[0], 1e6 * uv[1]]), {2}),
     "pixels x1e-6": (_pixels(lambda uv: [1e-6 * uv[0], 1e-6 * uv[1]]), {2}),
@@ -62,6 +68,7 @@ CASES = {  # name: (change, the exit codes allowed)
     "one image 12 times": (_copies, {2}),
     "2 images": (_first(2), {2}),
     "3 images": (_first(3), {3}),
+    "camera file for a smaller image": (_camera_size(320, 240), {3}),
 }
 
 
