@@ -498,14 +498,13 @@ def _assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | Non
 def _outside_the_image(problem: Problem, margin: float) -> tuple[int, int]:
     """Active observations of used images more than ``margin`` px outside the camera's
     image (no detector finds a point there), and the count of all active ones."""
-    cam = problem.obs.camera
-    outside = total = 0
-    for j, img in enumerate(problem.obs.images):
-        if not problem.used[j]:
-            continue
-        px = img.pixels[problem.active[j]]
-        total += len(px)
-        outside += int(np.count_nonzero(
-            (px[:, 0] < -margin) | (px[:, 0] > cam.width + margin)
-            | (px[:, 1] < -margin) | (px[:, 1] > cam.height + margin)))
-    return outside, total
+    cam, images = problem.obs.camera, problem.obs.images
+    if not images:
+        return 0, 0
+    px = np.concatenate([img.pixels.reshape(-1, 2) for img in images])
+    keep = np.concatenate(problem.active) & np.repeat(
+        np.asarray(problem.used, dtype=bool), [len(img.point_ids) for img in images])
+    px = px[keep]
+    out = ((px[:, 0] < -margin) | (px[:, 0] > cam.width + margin)
+           | (px[:, 1] < -margin) | (px[:, 1] > cam.height + margin))
+    return int(np.count_nonzero(out)), len(px)
