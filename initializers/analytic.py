@@ -164,7 +164,7 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
                  + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
                  for r, names in by_reason.items()]
         raise DegenerateGeometryError(f"need at least 3 usable images, have {U}"
-                                      + "".join(f": {'; '.join(parts)}" for _ in parts[:1]))
+                                      + (f": {'; '.join(parts)}" if parts else ""))
     P = int(mask[:U].sum(axis=1).max())
     return _Images(rows[:U], A[:U], b[:U], nc[:U], points[:U, :P], xy_all[:U, :P],
                    mask[:U, :P], probe[:U]), reasons
@@ -312,8 +312,8 @@ def _well_conditioned(normals: FloatArray, K: int, rng: np.random.Generator,
     """Up to K triplets whose normals span the most volume, each image in few of them."""
     U = len(normals)
     T = _random_triplets(U, pool, rng)
-    a, b, c = (normals[T[:, k]] for k in range(3))
-    score = np.abs(np.einsum("ki,ki->k", a, np.cross(b, c)))  # |det|, 4x faster
+    n0, n1, n2 = (normals[T[:, k]] for k in range(3))
+    score = np.abs(np.einsum("ki,ki->k", n0, np.cross(n1, n2)))  # |det|, 4x faster
     order = np.argsort(-score)
     order = order[score[order] > 0]
     cap = max(3, int(math.ceil(3 * K / U)) + 1)

@@ -317,12 +317,10 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
                                          _robust.reject_outliers(problem, values))
             _robust.drop_weak_images(problem, values, warnings, outliers)
             if sum(problem.used) < 3:  # the fewest mirror poses that fix cam_from_base
-                total = sum(len(img.point_ids) for j, img in enumerate(obs.images)
-                            if j not in repeats)
                 raise DegenerateGeometryError(
                     f"only {sum(problem.used)} image(s) left after the outlier test "
-                    f"({len(outliers)} of {total} observations rejected at "
-                    f"{problem.pixel_sigma:.3g} px): the model does not fit these data "
+                    f"({len(outliers)} of {_observation_count(obs, repeats)} observations "
+                    f"rejected at {problem.pixel_sigma:.3g} px): the model does not fit these data "
                     "(wrong intrinsics, units or pixel coordinates?)")
             values = restrict(values, problem)
         batched, batched_sigma = build_batched(problem, None), problem.pixel_sigma
@@ -467,7 +465,7 @@ def _assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | Non
         q.suspect(f"the residuals need a pixel sigma of {sigma_hat:.3g} px, more than any "
                   f"point detector's error ({MAX_AUTO_SIGMA_PX:g} px): mislabelled points or "
                   "wrong intrinsics")
-    total = sum(len(img.point_ids) for j, img in enumerate(obs.images) if j not in repeats)
+    total = _observation_count(obs, repeats)
     if total and len(outliers) > MAX_OUTLIER_FRACTION * total:
         q.suspect(f"{len(outliers)} of {total} observations are outliers (over "
                   f"{100 * MAX_OUTLIER_FRACTION:.0f} %)")
@@ -495,16 +493,19 @@ def _assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | Non
     return q
 
 
+def _observation_count(obs: ObservationSet, repeats: dict[int, int]) -> int:
+    """Observations of the images that are not repeats (the outlier fractions' base)."""
+    return sum(len(img.point_ids) for j, img in enumerate(obs.images) if j not in repeats)
+
+
 def _outside_the_image(problem: Problem, margin: float) -> tuple[int, int]:
     """Active observations of used images more than ``margin`` px outside the camera's
     image (no detector finds a point there), and the count of all active ones."""
-    cam, images = problem.obs.camera, problem.obs.images
+    images = problem.obs.images
     if not images:
         return 0, 0
     px = np.concatenate([img.pixels.reshape(-1, 2) for img in images])
     keep = np.concatenate(problem.active) & np.repeat(
         np.asarray(problem.used, dtype=bool), [len(img.point_ids) for img in images])
-    px = px[keep]
-    out = ((px[:, 0] < -margin) | (px[:, 0] > cam.width + margin)
-           | (px[:, 1] < -margin) | (px[:, 1] > cam.height + margin))
-    return int(np.count_nonzero(out)), len(px)
+    inside = problem.obs.camera.in_image(px[keep], margin)
+    return int(np.count_nonzero(~inside)), len(inside)

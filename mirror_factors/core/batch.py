@@ -376,15 +376,15 @@ class BatchedGraph:
         assert H is not None
         F, P = e.shape[:2]
         mask = g.padded.mask[rows][..., None, None]
-        blocks = [(H["pose"], [offset[int(k)] for k in g.pose_keys[rows]], 6)]
+        shared = [(H["pose"], [offset[int(k)] for k in g.pose_keys[rows]], 6)]
         if g.landmarks:
-            blocks.append((H["point"], [offset[int(k)] for k in g.point_keys[rows]], 3))
+            shared.append((H["point"], [offset[int(k)] for k in g.point_keys[rows]], 3))
         if g.intrinsics is not None:
             k = H["intrinsics"].shape[-1]
-            blocks.append((H["intrinsics"], [offset[int(g.intrinsics_key)]] * F, k))
-        A_o = np.concatenate([J * mask for J, _, _ in blocks], axis=-1).reshape(F, 2 * P, -1)
+            shared.append((H["intrinsics"], [offset[int(g.intrinsics_key)]] * F, k))
+        A_o = np.concatenate([J * mask for J, _, _ in shared], axis=-1).reshape(F, 2 * P, -1)
         cols = np.concatenate([np.array(starts)[:, None] + np.arange(n)
-                               for _, starts, n in blocks], axis=1)
+                               for _, starts, n in shared], axis=1)
         A_m = (H["plane"] * mask).reshape(F, 2 * P, 3)
         b = -(e * mask[..., 0]).reshape(F, 2 * P)
         system.add_rows(mirror, A_m, cols, A_o, b)

@@ -271,9 +271,11 @@ class Camera:
         p = np.ascontiguousarray(np.atleast_2d(np.asarray(points_in_cam, dtype=float)))
         return np.asarray(self.colmap.img_from_cam(p), dtype=float)
 
-    def in_image(self, pixels: ArrayLike) -> NDArray[np.bool_]:
-        """Mask (N,) of finite pixels inside ``[0, width) x [0, height)``."""
+    def in_image(self, pixels: ArrayLike, margin: float = 0.0) -> NDArray[np.bool_]:
+        """Mask (N,) of finite pixels inside ``[0, width) x [0, height)`` widened by
+        ``margin`` px on every side."""
         px = np.atleast_2d(np.asarray(pixels, dtype=float))
         with np.errstate(invalid="ignore"):
-            return (np.isfinite(px).all(axis=1) & (px[:, 0] >= 0) & (px[:, 0] < self.width)
-                    & (px[:, 1] >= 0) & (px[:, 1] < self.height))
+            return (np.isfinite(px).all(axis=1)
+                    & (px[:, 0] >= -margin) & (px[:, 0] < self.width + margin)
+                    & (px[:, 1] >= -margin) & (px[:, 1] < self.height + margin))

@@ -24,6 +24,7 @@ import gtsam
 import numpy as np
 
 from mirror_factors.core.batch import BatchedGraph
+from mirror_factors.core.factors import unit_noise
 from mirror_factors.errors import first_line
 
 
@@ -75,7 +76,7 @@ def _damped(linear: gtsam.GaussianFactorGraph, dims: dict[int, int],
     damped.push_back(linear)
     for key, dim in dims.items():
         damped.push_back(gtsam.JacobianFactor(key, np.sqrt(lam) * np.eye(dim), np.zeros(dim),
-                                              gtsam.noiseModel.Unit.Create(dim)))
+                                              unit_noise(dim)))
     return damped
 
 

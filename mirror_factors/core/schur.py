@@ -113,9 +113,10 @@ class ReducedSystem:
         """``(H_mm^-1 H_mo, H_mm^-1 g_m)`` of the mirrors ``rows`` at damping lam."""
         Hmm = self.H_mm[rows] + lam * np.eye(3)
         _check_definite(Hmm, "a mirror")
-        Y = np.linalg.solve(Hmm, self.H_mo[rows])
-        y = np.linalg.solve(Hmm, self.g_m[rows][..., None])[..., 0]
-        return Y, y
+        # one factorisation for both right sides
+        X = np.linalg.solve(Hmm, np.concatenate([self.H_mo[rows], self.g_m[rows][..., None]],
+                                                axis=-1))
+        return X[..., :-1], X[..., -1]
 
     def _eliminate(self, lam: float
                    ) -> tuple[FloatArray, FloatArray, list[tuple[slice, FloatArray, FloatArray]]]:
