@@ -220,8 +220,9 @@ class MirrorImageFactor(_MirrorFactor):
             keys.append(intrinsics_key)
         if point_kernel is not None:
             sigmas = np.asarray(noise_model.sigmas())
-            # np.allclose(sigmas, sigmas[0]) (rtol 1e-5, atol 1e-8) without its overhead
-            if np.abs(sigmas - sigmas[0]).max() > 1e-8 + 1e-5 * abs(sigmas[0]):
+            # np.allclose(sigmas, sigmas[0]) (rtol 1e-5, atol 1e-8) without its overhead;
+            # written as "not all within" so that a NaN sigma fails it, as there
+            if not (np.abs(sigmas - sigmas[0]) <= 1e-8 + 1e-5 * abs(sigmas[0])).all():
                 raise ValueError("point_kernel needs an isotropic noise model")
             self._kernel, self._sigma = point_kernel, float(sigmas[0])
             noise_model = unit_noise(2 * len(points))

@@ -12,6 +12,7 @@ from mirror_factors import (
     MirrorImageFactor,
     MirrorLandmarkFactor,
     MirrorProjectionFactor,
+    VectorKernel,
 )
 from mirror_factors.apps.simulation import simulate
 from mirror_factors.core.geometry import mirror_matrix, normal_distance_from_plane
@@ -131,6 +132,11 @@ def test_bad_construction():
     with pytest.raises(ValueError, match="shape"):
         MirrorImageFactor(np.zeros((2, 2)), gtsam.noiseModel.Unit.Create(4), X(0), M(0),
                           np.zeros((2, 2)), cal)
+    cauchy = VectorKernel("cauchy", 2.3849)
+    for sigmas in ([1.0, 1.0, 1.0, 1.001], [1.0, np.nan, 1.0, 1.0]):  # not isotropic
+        with pytest.raises(ValueError, match="isotropic"):
+            MirrorImageFactor(np.zeros((2, 2)), gtsam.noiseModel.Diagonal.Sigmas(
+                np.array(sigmas)), X(0), M(0), np.eye(3)[:2], cal, point_kernel=cauchy)
 
 
 def test_isam2_two_batches_beside_standard_factors_and_marginals():
