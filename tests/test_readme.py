@@ -35,8 +35,10 @@ BLOCK = re.compile(r"^```(\w+)\n(.*?)^```", flags=re.S | re.M)
 OUTPUT_OPTIONS = ("-o", "--output", "--truth")
 MAKES_ITS_FOLDER = {"report", "demo"}  # the other commands write into an existing folder
 WRITES_INTO = {"study"}  # -o names an existing folder
-# commands checked without running (each is run by another page, or costs seconds)
-SLOW = {"README.md": {"detect", "report", "study"}, "calibrate-your-robot.md": {"report"}}
+# commands checked without running: the walkthrough runs detect and calibrate for real on
+# the bundled data; report and study cost seconds each
+SLOW = {"README.md": {"detect", "calibrate", "report", "study"},
+        "calibrate-your-robot.md": {"report"}}
 
 
 def blocks(page: Path) -> list[tuple[str, str]]:
@@ -140,7 +142,7 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     """The walkthrough from the bundled JPEGs to a URDF line, the focal-length remedy and the
     SLAM start; its figures and its covariance propagation checked."""
     scope = run_page(DOCS / "calibrate-your-robot.md", tmp_path)
-    out = tmp_path / "out"
+    out = tmp_path / "out" / "robot"
     board = json.loads((out / "board_result.json").read_text())
     assert board["quality"] == "good" and board["units"] == "mm"
     # "from about [341, 12, 355] mm to [348, 14, 346] mm, beside the [348, 16, 342] mm"
@@ -188,7 +190,7 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     # ... "and with [detect's first estimate] the same graph ends 42 mm away"
     code = next(t for k, t in blocks(DOCS / "calibrate-your-robot.md")
                 if k == "python" and "analytic_solution" in t)
-    refined = 'read_camera("out/board_result.json").calibration()'
+    refined = 'read_camera("out/robot/board_result.json").calibration()'
     assert refined in code
     monkeypatch.chdir(tmp_path)
     first: dict = {}
@@ -233,3 +235,17 @@ def test_every_benchmark_has_its_figures_in_evidence():
     missing = [b.name for b in sorted((ROOT / "benchmarks").glob("*.py"))
                if f"benchmarks/{b.name}" not in evidence]
     assert not missing, missing
+
+
+def test_pages_write_different_files():
+    """A reader following the README and then the walkthrough (or the other way) meets no
+    "exists": no output is written by two pages."""
+    seen: dict[str, str] = {}
+    for page in PAGES:
+        for kind, text in blocks(page):
+            for line in text.splitlines() if kind == "bash" else ():
+                args = shlex.split(line, comments=True)
+                for i, a in enumerate(args[:-1]):
+                    if a in OUTPUT_OPTIONS:
+                        out = os.path.normpath(args[i + 1])
+                        assert seen.setdefault(out, page.name) == page.name, (out, page.name)
