@@ -23,8 +23,8 @@ import gtsam
 import numpy as np
 import pytest
 
+from mirror_factors import parse_observations
 from mirror_factors.apps.cli import build_parser, main
-from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.frontend.fiducials import parse_fiducials
 
 ROOT = Path(__file__).resolve().parent.parent
