@@ -4,7 +4,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-THIRD_PARTY = {"gtsam", "numpy", "pycolmap", "cv2", "scipy", "matplotlib", "tqdm"}
+THIRD_PARTY = {"gtsam", "numpy", "pycolmap", "cv2", "scipy", "matplotlib", "tqdm", "rosbags"}
 # layer -> the project packages and third-party modules its modules may import
 ALLOWED = {
     "mirror_factors.core": ({"mirror_factors.core", "mirror_factors.errors"},
@@ -20,7 +20,7 @@ ALLOWED = {
     "mirror_factors.frontend": ({"mirror_factors.frontend", "mirror_factors.core",
                                  "mirror_factors.io", "mirror_factors.errors", "initializers",
                                  "mirror_factors.calibration.observations"},
-                                {"numpy", "cv2", "matplotlib"}),
+                                {"numpy", "cv2", "matplotlib", "rosbags"}),
 }
 
 

@@ -254,30 +254,33 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         raise InputError("give exactly one target: --chessboard, --charuco or --fiducials")
     if not (args.square > 0 and np.isfinite(args.square)):
         raise InputError(f"--square must be a positive length, got {args.square}")
-    if args.camera is None and args.fiducials is not None:
+    camera = None if args.camera is None else read_camera(args.camera)
+    notes: list[str] = []
+    source = frames.open_source(args.inputs, notes, bag=args.bag, topic=args.topic,
+                                camera_info_topic=args.camera_info_topic, every=args.every,
+                                max_rate=args.max_rate, want_camera=camera is None)
+    camera = source.camera if camera is None else camera
+    if camera is None and args.fiducials is not None:
         raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
                          "intrinsics)")
-    camera = None if args.camera is None else read_camera(args.camera)
-    paths = frames.expand_inputs(args.inputs)
-    total = frames.count_frames(paths)
-    bar = _progress(total, "frames")
-    notes: list[str] = []
+    bar = _progress(source.expected, "frames")
     if args.chessboard is not None:
         cols, rows = _parse_grid(args.chessboard, "--chessboard")
         target = ChessboardTarget(cols, rows, args.square, args.first_square)
-        found = detect.detect_chessboard(frames.frames(paths, notes), target, camera, bar.update)
+        found = detect.detect_chessboard(source, target, camera, bar.update)
     elif args.charuco is not None:
         cols, rows = _parse_grid(args.charuco, "--charuco")
         if args.marker is None:
             raise InputError("--charuco needs --marker (the marker side length)")
         target = CharucoTarget(cols, rows, args.square, args.marker, args.dictionary)
-        found = detect.detect_charuco(frames.frames(paths, notes), target, bar.update,
+        found = detect.detect_charuco(source, target, bar.update,
                                       estimate_camera=camera is None, camera=camera)
     else:
         fiducials = read_fiducials(args.fiducials)
-        found = detect.detect_fiducials(frames.frames(paths, notes), fiducials, bar.update,
+        found = detect.detect_fiducials(source, fiducials, bar.update,
                                         camera=camera)
     bar.close()
+    total = source.count
     found.warnings[:0] = notes
     if not found.frames:
         more = f"; and {len(notes) - 1} more note(s)" if len(notes) > 1 else ""
@@ -304,6 +307,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     write_json_atomic(out, data, force=args.force)
     for w in found.warnings:
         _say(f"warning: {w}", file=sys.stderr)
+    if source.camera_from:
+        _say(f"intrinsics from {source.camera_from}")
     _say(f"{len(data['images'])} of {total} frame(s) detected ({found.method}); written to "
           f"{out}")
     return 0
@@ -466,12 +471,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true")
     s.set_defaults(func=_cmd_simulate)
 
-    de = sub.add_parser("detect", help="images or a video -> observation file")
-    de.add_argument("inputs", nargs="+", metavar="IMAGE", help="images, folders, globs, videos")
+    de = sub.add_parser("detect", help="images, videos or a ROS bag -> observation file")
+    de.add_argument("inputs", nargs="*", metavar="IMAGE", help="images, folders, globs, videos")
+    de.add_argument("--bag", metavar="BAG", help="read --topic of this ROS 1 .bag or ROS 2 bag "
+                    "folder (.db3, .mcap) instead; frames named by their stamps (ns)")
+    de.add_argument("--topic", metavar="TOPIC",
+                    help="the bag's image topic (sensor_msgs/Image or CompressedImage)")
+    de.add_argument("--camera-info-topic", metavar="TOPIC",
+                    help="the bag's camera_info giving the intrinsics when --camera is not "
+                         "given (default: the camera_info beside --topic)")
+    de.add_argument("--every", type=int, default=1, metavar="N",
+                    help="use every N-th frame only")
+    de.add_argument("--max-rate", type=float, metavar="HZ",
+                    help="bags: drop frames less than 1/HZ s after the last one used")
     de.add_argument("--camera", metavar="CAMERA",
                     help="intrinsics: camera JSON block, COLMAP cameras.txt or folder, OpenCV "
                          "YAML/XML/JSON, ROS camera_info, Kalibr camchain (PATH#ID picks one); "
-                         "without it a chessboard or ChArUco board calibrates them")
+                         "without it a bag's camera_info, or a chessboard or ChArUco board "
+                         "calibrates them")
     de.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
     de.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
     de.add_argument("--fiducials", metavar="FIDUCIALS.json",
