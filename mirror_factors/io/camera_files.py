@@ -123,7 +123,8 @@ def camera_from_mapping(data: Any, where: str, name: str | None = None) -> Camer
     * a Kalibr camchain (``cam0: {camera_model, intrinsics, distortion_model,
       distortion_coeffs, resolution}``; ``name`` picks the camera when there are several);
     * ROS ``camera_info`` (``camera_matrix: {data}``, ``distortion_model`` plumb_bob,
-      rational_polynomial or equidistant, ``distortion_coefficients: {data}``);
+      rational_polynomial or equidistant, ``distortion_coefficients: {data}``), or a
+      ``CameraInfo`` message's fields (ROS 1 ``K``, ``D``; ROS 2 ``k``, ``d``);
     * OpenCV (``camera_matrix`` or ``K``, ``distortion_coefficients`` or ``D``, 4-14
       coefficients, ``image_width`` / ``image_height``).
     """
@@ -148,12 +149,13 @@ def camera_from_mapping(data: Any, where: str, name: str | None = None) -> Camer
             text = str(e)
             raise InputError(text if text.startswith(where) else f"{where}: {name}: {text}"
                              ) from None
-    key_K = next((k for k in ("camera_matrix", "K", "cameraMatrix") if k in data), None)
+    # ROS 2 camera_info messages (``ros2 topic echo``) name them k and d
+    key_K = next((k for k in ("camera_matrix", "K", "cameraMatrix", "k") if k in data), None)
     if key_K is None:
         raise InputError(f"{where}: not a camera file (no 'model', Kalibr 'camera_model', or "
                          "camera_matrix / K)")
     K = _matrix(data[key_K], (3, 3), f"{where}: {key_K}")
-    key_D = next((k for k in ("distortion_coefficients", "D", "dist_coeffs", "distCoeffs")
+    key_D = next((k for k in ("distortion_coefficients", "D", "dist_coeffs", "distCoeffs", "d")
                   if k in data), None)
     D = None if key_D is None else _matrix(data[key_D], None, f"{where}: {key_D}")
     w, h = _size(data, ("image_width", "image_height") if "image_width" in data

@@ -196,6 +196,20 @@ def test_camera_info_models_fields_and_naming():
             camera_from_info(info("fov", [0.1]), "ci")
 
 
+def test_a_ros2_camera_info_echoed_to_a_file_is_a_camera_file(tmp_path):
+    from mirror_factors.io.camera_files import read_camera
+
+    (tmp_path / "info.yaml").write_text(
+        "header:\n  stamp: {sec: 1, nanosec: 0}\n  frame_id: cam\nheight: 480\nwidth: 640\n"
+        "distortion_model: plumb_bob\nd: [0.1, -0.2, 0.0, 0.0, 0.0]\n"
+        "k: [600.0, 0.0, 320.0, 0.0, 610.0, 240.0, 0.0, 0.0, 1.0]\n"
+        "r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]\n"
+        "p: [600.0, 0.0, 320.0, 0.0, 0.0, 610.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0]\n"
+        "binning_x: 0\nbinning_y: 0\n")
+    cam = read_camera(tmp_path / "info.yaml")
+    assert cam.model == "OPENCV" and cam.params == (600, 610, 320, 240, 0.1, -0.2, 0, 0)
+
+
 def test_bag_errors_are_one_line_and_corrupt_frames_are_skipped(tmp_path, capsys):
     rng = np.random.default_rng(2)
     frames = [rng.integers(0, 255, (48, 64), dtype=np.uint8) for _ in range(10)]
@@ -234,7 +248,11 @@ def test_bag_errors_are_one_line_and_corrupt_frames_are_skipped(tmp_path, capsys
         (["--bag", str(bag), "--topic", "/cam0/image_raw/compressed", "--every", "0"],
          "--every takes a whole number"),
         ([str(tmp_path), "--bag", str(bag), "--topic", "/x"], "give images or --bag"),
+        (["--bag", str(bag), "--topic", "/cam0/image_raw/compressed", "--camera",
+          str(tmp_path / "cam.json"), "--camera-info-topic", "/cam0/camera_info"],
+         "--camera and --camera-info-topic both give the intrinsics"),
     ]
+    (tmp_path / "cam.json").write_text(json.dumps({"camera": HALF.to_dict()}))
     (tmp_path / "obs_in.json").write_text("{}")
     (tmp_path / "junk.bag").write_bytes(b"#ROSBAG V2.0\n" + bytes(100))
     for args, message in cases:

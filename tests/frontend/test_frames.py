@@ -53,3 +53,17 @@ def test_every_nth_frame_of_files_and_the_arguments_checked(tmp_path):
             open_source([str(tmp_path)], [], **kwargs)
     with pytest.raises(InputError, match="nothing to read"):
         open_source([], [])
+
+
+def test_every_nth_frame_of_a_video_keeps_its_frame_numbers(tmp_path):
+    video = tmp_path / "run.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48), False)
+    assert writer.isOpened()
+    for k in range(7):
+        writer.write(np.full((48, 64), 30 * k, np.uint8))
+    writer.release()
+    source = open_source([str(video)], [], every=3)
+    got = [(name, int(np.median(gray))) for name, _, gray in source]
+    assert [name for name, _ in got] == ["run_000000", "run_000003", "run_000006"]
+    assert all(abs(level - 30 * int(name[-1])) <= 3 for name, level in got)  # those frames
+    assert source.expected == 3 and source.count == 3
