@@ -25,7 +25,7 @@ FrameSource` that files and videos give; the camera from the bag's ``camera_info
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -144,33 +144,43 @@ def camera_from_info(msg: Any, where: str, rectified: bool = False) -> Camera | 
     return camera_from_mapping(mapping, where)
 
 
-def _bag_camera(reader: Any, path: Path, topic: str, rectified: bool,
-                notes: list[str]) -> tuple[Camera | None, str]:
-    """The camera of the ``camera_info`` messages on ``topic`` (they must agree), and a
-    line saying where it comes from; ``None`` for an uncalibrated camera (noted)."""
+@dataclass
+class _Info:
+    """The ``camera_info`` a bag's camera comes from: its topic, the first message's
+    fields (every later one must have the same) and the camera they give."""
+
+    topic: str
+    fields: tuple
+    camera: Camera | None
+
+
+def _info_fields(msg: Any) -> tuple:
+    names = ("D", "K", "R", "P") if hasattr(msg, "K") else ("d", "k", "r", "p")
+    return (msg.width, msg.height, msg.distortion_model,
+            *(tuple(np.asarray(getattr(msg, n), dtype=float).tolist()) for n in names))
+
+
+def _deserialized(reader: Any, raw: bytes, msgtype: str, where: str) -> Any:
+    try:
+        return reader.deserialize(raw, msgtype)
+    except Exception as e:  # a corrupt message
+        raise _CorruptMessageError(f"{where}: the message does not deserialize "
+                                   f"({first_line(e)[:120]})") from None
+
+
+class _CorruptMessageError(InputError):
+    """A message that does not deserialize."""
+
+
+def _first_info(reader: Any, path: Path, topic: str, rectified: bool) -> _Info:
+    """The first ``camera_info`` message on ``topic`` and its camera (``None``: an
+    uncalibrated camera)."""
     conns = [c for c in reader.connections if c.topic == topic]
     where = f"{path}: {topic}"
-    seen: tuple | None = None
-    camera: Camera | None = None
-    for conn, t, raw in reader.messages(connections=conns):
-        msg = reader.deserialize(raw, conn.msgtype)
-        if seen is None:
-            camera = camera_from_info(msg, where, rectified)
-            seen = (msg.width, msg.height, msg.distortion_model, *_numbers(msg))
-        elif (msg.width, msg.height, msg.distortion_model, *_numbers(msg)) != seen:
-            raise InputError(f"{where}: the camera_info changes at {t} ns (the camera was "
-                             "recalibrated during the recording?): give --camera")
-    if camera is None:
-        notes.append(f"{where}: K is all zero (an uncalibrated camera): the intrinsics are "
-                     "estimated from the views")
-        return None, ""
-    part = "its P: a rectified image" if rectified else "its K and D"
-    return camera, f"{topic} ({camera.model} {camera.width}x{camera.height}, from {part})"
-
-
-def _numbers(msg: Any) -> tuple[tuple[float, ...], ...]:
-    names = ("D", "K", "R", "P") if hasattr(msg, "K") else ("d", "k", "r", "p")
-    return tuple(tuple(np.asarray(getattr(msg, n), dtype=float).tolist()) for n in names)
+    for conn, _, raw in reader.messages(connections=conns):
+        msg = _deserialized(reader, raw, conn.msgtype, where)
+        return _Info(topic, _info_fields(msg), camera_from_info(msg, where, rectified))
+    raise InputError(f"{where} has no messages")
 
 
 def open_bag(bag: str | Path, topic: str | None, notes: list[str], *,
@@ -178,8 +188,9 @@ def open_bag(bag: str | Path, topic: str | None, notes: list[str], *,
              max_rate: float | None = None, want_camera: bool = True) -> FrameSource:
     """The frames of ``topic`` in ``bag`` (see the module's docstring); with
     ``want_camera``, the camera from ``camera_info_topic`` or the ``camera_info`` beside
-    the image topic (``FrameSource.camera``; none where the bag has none, noted).
-    Bad input (no such bag or topic, an unsupported encoding) is an :class:`InputError`."""
+    the image topic (``FrameSource.camera``; none where the bag has none, noted), which must
+    not change during the recording. Bad input (no such bag or topic, an unsupported
+    encoding, a camera_info of another size than the images) is an :class:`InputError`."""
     if camera_info_topic is not None and not want_camera:
         raise InputError("--camera and --camera-info-topic both give the intrinsics: give "
                          "one")
@@ -188,68 +199,79 @@ def open_bag(bag: str | Path, topic: str | None, notes: list[str], *,
     try:
         topics = reader.topics
         name = _find_topic(path, topics, topic, (IMAGE, COMPRESSED), "--topic")
-        camera, camera_from = None, ""
+        info: _Info | None = None
         if want_camera:
             if camera_info_topic is not None:
-                info = _find_topic(path, topics, camera_info_topic, (CAMERA_INFO,),
-                                   "--camera-info-topic")
+                info_topic = _find_topic(path, topics, camera_info_topic, (CAMERA_INFO,),
+                                         "--camera-info-topic")
             else:
-                info = camera_info_beside(name)
-                if topics.get(info) is None or topics[info].msgtype != CAMERA_INFO \
-                        or topics[info].msgcount == 0:
-                    notes.append(f"{path}: no camera_info at {info} (the bag's CameraInfo "
-                                 f"topics: {_topic_list(topics, (CAMERA_INFO,))}; "
-                                 "--camera-info-topic picks one): the intrinsics are "
+                info_topic = camera_info_beside(name)
+                found = topics.get(info_topic)
+                if found is None or found.msgtype != CAMERA_INFO or found.msgcount == 0:
+                    notes.append(f"{path}: no camera_info at {info_topic} (the bag's "
+                                 f"CameraInfo topics: {_topic_list(topics, (CAMERA_INFO,))}"
+                                 "; --camera-info-topic picks one): the intrinsics are "
                                  "estimated from the views")
-                    info = ""
-            if info:
-                camera, camera_from = _bag_camera(reader, path, info, _is_rectified(name),
-                                                  notes)
+                    info_topic = ""
+            if info_topic:
+                info = _first_info(reader, path, info_topic, _is_rectified(name))
+                if info.camera is None:
+                    notes.append(f"{path}: {info_topic}: K is all zero (an uncalibrated "
+                                 "camera): the intrinsics are estimated from the views")
+                    info = None
         expected = -(-topics[name].msgcount // every)
         if max_rate is not None:  # at most: the bag's duration at that rate
             expected = min(expected, int(reader.duration / 1e9 * max_rate) + 1)
     finally:
         reader.close()
-    return FrameSource(lambda: _bag_frames(path, name, notes, every, max_rate, camera),
+    camera, camera_from = None, ""
+    if info is not None and info.camera is not None:
+        camera = info.camera
+        part = "P: a rectified image" if _is_rectified(name) else "K and D"
+        camera_from = (f"{info.topic} ({camera.model} {camera.width}x{camera.height}, from "
+                       f"its {part})")
+    return FrameSource(lambda: _bag_frames(path, name, notes, every, max_rate, info),
                        notes, expected, camera, camera_from)
 
 
-def _thinned(messages: Iterator[tuple[Any, int, bytes]], every: int,
-             max_rate: float | None) -> Iterator[tuple[Any, int, bytes]]:
-    """Every ``every``-th message, then none closer than 1 / ``max_rate`` s to the last kept
-    (by the recording time)."""
-    period = 0 if max_rate is None else round(1e9 / max_rate)
-    last: int | None = None
-    for k, (conn, t, raw) in enumerate(messages):
-        if k % every or (last is not None and 0 <= t - last < period):
-            continue
-        last = t
-        yield conn, t, raw
-
-
 def _bag_frames(path: Path, topic: str, notes: list[str], every: int,
-                max_rate: float | None, camera: Camera | None) -> Iterator[Raw]:
+                max_rate: float | None, info: _Info | None) -> Iterator[Raw]:
+    """The image messages, thinned (every ``every``-th, then none closer than 1 /
+    ``max_rate`` s by recording time to the last kept), decoded; the camera_info messages
+    read in the same pass (the same chunks) and checked against the first."""
     reader = _reader(path)
+    period = 0 if max_rate is None else round(1e9 / max_rate)
     unset = False
-    k = 0
+    k = -1
+    last: int | None = None
+    camera = None if info is None else info.camera
     try:
-        conns = [c for c in reader.connections if c.topic == topic]
-        messages = _thinned(reader.messages(connections=conns), every, max_rate)
+        topics = {topic} | ({info.topic} if info is not None else set())
+        conns = [c for c in reader.connections if c.topic in topics]
+        messages = reader.messages(connections=conns)
         while True:
             try:
                 item = next(messages, None)
             except Exception as e:  # a damaged chunk or page: the container is broken
-                raise InputError(f"{path}: {topic}: reading stopped after {k} message(s) "
+                raise InputError(f"{path}: {topic}: reading stopped after {k + 1} message(s) "
                                  f"({first_line(e)[:200]})") from None
             if item is None:
                 break
             conn, t, raw = item
+            if info is not None and conn.topic == info.topic:
+                where = f"{path}: {info.topic}"
+                if _info_fields(_deserialized(reader, raw, conn.msgtype, where)) != info.fields:
+                    raise InputError(f"{where}: the camera_info changes at {t} ns (the camera "
+                                     "was recalibrated during the recording?): give --camera")
+                continue
             k += 1
+            if k % every or (last is not None and 0 <= t - last < period):
+                continue
+            last = t
             try:
-                msg = reader.deserialize(raw, conn.msgtype)
-            except Exception as e:  # a corrupt message: skip it
-                notes.append(f"{path}: {topic} at {t} ns: the message does not deserialize "
-                             f"({first_line(e)[:120]}): skipped")
+                msg = _deserialized(reader, raw, conn.msgtype, f"{path}: {topic} at {t} ns")
+            except _CorruptMessageError as e:
+                notes.append(f"{e}: skipped")
                 yield str(t), str(path), f"{topic} at {t} ns", None
                 continue
             stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
@@ -329,13 +351,14 @@ def _camera_info_fields(camera: Camera) -> dict[str, Any]:
 def write_image_bag(path: str | Path, images: Sequence[NDArray], topic: str, *,
                     storage: str = "ros1", encoding: str = "mono8",
                     compressed: str | None = None, stamps_ns: Sequence[int] | None = None,
-                    camera: Camera | None = None, camera_info_topic: str | None = None) -> None:
+                    camera: Camera | Sequence[Camera] | None = None,
+                    camera_info_topic: str | None = None) -> None:
     """A bag of ``images`` on ``topic`` (for tests, benchmarks and examples): ``storage``
     ``ros1`` (a ``.bag`` file), ``sqlite`` or ``mcap`` (a ROS 2 bag folder); each image is
     a raw ``sensor_msgs/Image`` whose pixels are already in ``encoding``, or with
     ``compressed`` (``jpeg`` / ``png``) a ``CompressedImage`` of it; ``stamps_ns``: header
-    stamps and recording times (default: 10 Hz from 1 s); ``camera``: a ``camera_info``
-    beside each image on ``camera_info_topic`` (default: by ROS naming)."""
+    stamps and recording times (default: 10 Hz from 1 s); ``camera`` (or one per image): a
+    ``camera_info`` beside each image on ``camera_info_topic`` (default: by ROS naming)."""
     from rosbags.rosbag1 import Writer as Writer1
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Writer2
@@ -367,15 +390,15 @@ def write_image_bag(path: str | Path, images: Sequence[NDArray], topic: str, *,
         kind = IMAGE if compressed is None else COMPRESSED
         image_conn = writer.add_connection(topic, kind, typestore=store)
         info_conn = None
+        cameras = [camera] * len(images) if camera is None or isinstance(camera, Camera) \
+            else list(camera)
         if camera is not None:
             info_conn = writer.add_connection(camera_info_topic or camera_info_beside(topic),
                                               CAMERA_INFO, typestore=store)
-            f = _camera_info_fields(camera)
-            P = np.hstack([f["K"], np.zeros((3, 1))])
             cased = str.upper if ros1 else str.lower
             roi = types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0,
                                                             width=0, do_rectify=False)
-        for img, t in zip(images, stamps, strict=True):
+        for img, t, cam in zip(images, stamps, cameras, strict=True):
             if compressed is None:
                 nbytes = img.dtype.itemsize * (img.shape[2] if img.ndim == 3 else 1)
                 msg = types[IMAGE](header=header(t), height=img.shape[0], width=img.shape[1],
@@ -391,8 +414,10 @@ def write_image_bag(path: str | Path, images: Sequence[NDArray], topic: str, *,
                                         data=np.asarray(buf, np.uint8).ravel())
             writer.write(image_conn, t, serialize(msg))
             if info_conn is not None:
+                f = _camera_info_fields(cam)
+                P = np.hstack([f["K"], np.zeros((3, 1))])
                 info = types[CAMERA_INFO](
-                    header=header(t), height=camera.height, width=camera.width,
+                    header=header(t), height=cam.height, width=cam.width,
                     distortion_model=f["distortion_model"], binning_x=0, binning_y=0, roi=roi,
                     **{cased("D"): f["D"], cased("K"): f["K"].ravel(),
                        cased("R"): np.eye(3).ravel(), cased("P"): P.ravel()})

@@ -268,3 +268,11 @@ def test_bag_errors_are_one_line_and_corrupt_frames_are_skipped(tmp_path, capsys
                  "--chessboard", "7x6", "-o", str(out)]) == 2
     err = capsys.readouterr().err
     assert "the image is 64x48 px but the camera_info is 640x480" in err and not out.exists()
+    # a camera_info that changes during the recording (checked in the images' pass)
+    moved = tmp_path / "moved.bag"
+    cams = [Camera("PINHOLE", 64, 48, (50, 50, 32, 24 + (k > 6))) for k in range(10)]
+    write_image_bag(moved, frames, "/cam/image_raw", stamps_ns=stamps, camera=cams)
+    source = open_bag(moved, "/cam/image_raw", [])
+    assert source.camera == cams[0]
+    with pytest.raises(InputError, match=f"camera_info changes at {stamps[7]} ns"):
+        list(source)
