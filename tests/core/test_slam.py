@@ -1,9 +1,18 @@
-"""SLAM helpers: a mirror fitted from a rough cam_from_base respects cheirality."""
+"""SLAM use: a mirror fitted from a rough cam_from_base respects cheirality; the factors
+inside ISAM2 beside standard GTSAM factors."""
 
 import gtsam
 import numpy as np
+from conftest import CAMERAS
+from factor_scenes import scene
+from gtsam.symbol_shorthand import B, M, X
 
-from mirror_factors import add_mirror_image, initial_mirror, normal_distance_from_plane
+from mirror_factors import (
+    MirrorProjectionFactor,
+    add_mirror_image,
+    initial_mirror,
+    normal_distance_from_plane,
+)
 from mirror_factors.apps.simulation import perturbed, simulate
 from mirror_factors.core.geometry import transform_points
 
@@ -42,3 +51,49 @@ def test_add_mirror_image_without_a_fit_says_what_to_do():
     else:
         n, d = normal_distance_from_plane(values.atOrientedPlane3(1))
         assert d > 0
+
+
+def test_isam2_two_batches_beside_standard_factors_and_marginals():
+    """Mirror factors with a robust kernel, a Between and a Prior factor, solved by ISAM2."""
+    cam = CAMERAS[4]
+    cal = cam.calibration()
+    sc, pts = scene(cam, 7, n_images=10)
+    # A standard chain: body pose B(0) in a world, cam_from_base tied to a second variable
+    # B(1) by an exactly known BetweenFactor: plain GTSAM factors beside ours.
+    world_from_body = gtsam.Pose3(gtsam.Rot3.Ypr(0.3, -0.1, 0.2), [1.0, 2.0, 0.5])
+    rel = world_from_body.between(sc.cam_from_base)
+    noise = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345),
+                                           gtsam.noiseModel.Isotropic.Sigma(2, 0.5))
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(1e-8)  # relinearise every step: converge to the truth
+    params.relinearizeSkip = 1
+    isam = gtsam.ISAM2(params)
+    truth = {X(0): sc.cam_from_base}
+    rng = np.random.default_rng(1)
+    full = gtsam.NonlinearFactorGraph()
+    for batch in (range(0, 5), range(5, 10)):
+        graph = gtsam.NonlinearFactorGraph()
+        init = gtsam.Values()
+        if batch.start == 0:
+            graph.add(gtsam.PriorFactorPose3(B(0), world_from_body,
+                                             gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+            graph.add(gtsam.BetweenFactorPose3(B(0), X(0), rel,
+                                               gtsam.noiseModel.Isotropic.Sigma(6, 10.0)))
+            init.insert(B(0), world_from_body.retract(1e-3 * rng.normal(size=6)))
+            init.insert(X(0), sc.cam_from_base.retract(2e-2 * rng.normal(size=6)))
+        for j in batch:
+            for i, pid in enumerate(sc.observations[j]):
+                graph.add(MirrorProjectionFactor(sc.observations[j][pid], noise, X(0), M(j),
+                                                 pts[i], cal))
+            init.insert(M(j), sc.mirrors[j].retract(1e-2 * rng.normal(size=3)))
+        isam.update(graph, init)
+        for _ in range(5):
+            isam.update()
+        full.push_back(graph)
+    est = isam.calculateEstimate()
+    pose = est.atPose3(X(0))
+    assert pose.equals(truth[X(0)], 1e-6)
+    for j in range(10):
+        assert est.atOrientedPlane3(M(j)).equals(sc.mirrors[j], 1e-6)
+    cov = gtsam.Marginals(full, est).marginalCovariance(X(0))
+    assert cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(cov) > 0)
