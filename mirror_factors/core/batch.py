@@ -34,6 +34,7 @@ from mirror_factors.core.factors import (
     MirrorImageFactor,
     MirrorLandmarkFactor,
     MirrorProjectionFactor,
+    key_name,
 )
 from mirror_factors.core.geometry import unit3_bases
 from mirror_factors.core.kernels import VectorKernel, mirror_residuals
@@ -95,6 +96,22 @@ class MirrorTerm:
     kernel: VectorKernel | None = None
     sigma: float = 1.0
     intrinsics: Any = None
+
+    def __post_init__(self) -> None:
+        """The shapes and keys of a term built directly (as the factors check theirs)."""
+        n = len(self.measured)
+        shape = getattr(self.measured, "shape", None)
+        if shape != (n, 2) or getattr(self.points, "shape", None) != (n, 3) or not n:
+            raise ValueError(
+                "a MirrorTerm needs measured (N, 2) and points (N, 3) arrays, N >= 1 (a "
+                f"landmark term: (1, 2) and zeros (1, 3)); got {shape} and "
+                f"{getattr(self.points, 'shape', type(self.points).__name__)}")
+        if len(set(self.keys)) != len(self.keys) or len(self.keys) not in (2, 3):
+            raise ValueError(f"a MirrorTerm's keys (pose, mirror[, point or intrinsics]) must "
+                             f"be distinct; got {[key_name(k) for k in self.keys]}")
+        if self.noise.dim() != 2 * n:
+            raise ValueError(f"a MirrorTerm of {n} pixel(s) needs a noise model of dimension "
+                             f"{2 * n}, got {self.noise.dim()}")
 
     @classmethod
     def of(cls, factor: Any) -> MirrorTerm:

@@ -256,6 +256,14 @@ class Camera:
         return ColmapCalibration(pycolmap.Camera(model=self.model, width=self.width,
                                                  height=self.height, params=list(self.params)))
 
+    def shared_calibration(self) -> Calibration:
+        """:meth:`calibration`, made once per camera and then shared (factors built from
+        one camera then share one projector and are evaluated together)."""
+        cal = self._cache.get("calibration")
+        if cal is None:
+            cal = self._cache["calibration"] = self.calibration()
+        return cal
+
     def to_dict(self) -> dict[str, Any]:
         return {"model": self.model, "width": self.width, "height": self.height,
                 "params": list(self.params)}
@@ -279,3 +287,18 @@ class Camera:
             return (np.isfinite(px).all(axis=1)
                     & (px[:, 0] >= -margin) & (px[:, 0] < self.width + margin)
                     & (px[:, 1] >= -margin) & (px[:, 1] < self.height + margin))
+
+
+def as_calibration(calibration: Any, name: str = "calibration") -> Calibration:
+    """``calibration`` as the factors take it: a GTSAM ``Cal3_S2`` / ``Cal3DS2`` /
+    ``Cal3Fisheye`` or a :class:`ColmapCalibration` (anything with ``uncalibrate``,
+    ``calibrate`` and ``fx``) as is, a :class:`Camera` as its (shared)
+    :meth:`Camera.calibration`; a ``TypeError`` naming the accepted types for anything
+    else."""
+    if isinstance(calibration, Camera):
+        return calibration.shared_calibration()
+    if all(callable(getattr(calibration, m, None)) for m in ("uncalibrate", "calibrate",
+                                                                "fx")):
+        return calibration  # GTSAM's calibrations and ColmapCalibration
+    raise TypeError(f"{name} must be a mirror_factors.Camera, a gtsam Cal3_S2, Cal3DS2 or "
+                    f"Cal3Fisheye, or a ColmapCalibration; got {type(calibration).__name__}")

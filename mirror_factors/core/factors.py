@@ -11,6 +11,13 @@ The error is ``z - measured`` in pixels (GTSAM's prediction - measurement). Jaco
 analytic, on each variable's manifold: Pose3 ``[w; v]`` (retract ``T * Exp(xi)``),
 OrientedPlane3 ``[Unit3 tangent (2); delta]``, Point3. The calibration's own ``Dp`` is used.
 
+``calibration``: a GTSAM ``Cal3_S2`` / ``Cal3DS2`` / ``Cal3Fisheye``, a
+:class:`~mirror_factors.core.cameras.ColmapCalibration`, or a
+:class:`~mirror_factors.core.cameras.Camera` (its calibration is used). Pixels are rows
+``[u, v]`` (N, 2) and points rows ``[x, y, z]`` (N, 3): a transposed array, a pixel count
+other than the point count, or one key given for two variables is a ``ValueError`` at
+construction that says which.
+
 Invalid configurations are never silent NaNs. A point whose reflection lies behind the camera
 (``p'_z <= 1e-9``, in the units of the points) or that lies behind the mirror (on the side
 away from the camera) is handled as GTSAM's ``GenericProjectionFactor`` does with
@@ -26,7 +33,7 @@ import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mirror_factors.core.cameras import Calibration
+from mirror_factors.core.cameras import Calibration, as_calibration
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.kernels import Kernel, VectorKernel, mirror_residuals
 from mirror_factors.core.projection import BatchProjector, reflected_projection
@@ -38,23 +45,85 @@ class CheiralityError(RuntimeError):
     """A point is behind the camera or behind the mirror (``throw_cheirality=True``)."""
 
 
-def _as_points(points: ArrayLike, name: str) -> FloatArray:
-    p = np.atleast_2d(np.asarray(points, dtype=float))
-    if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):
-        raise ValueError(f"{name} must be finite points of shape (N, 3), got {p.shape}")
-    return np.ascontiguousarray(p)
+def key_name(key: int) -> str:
+    """A key as GTSAM prints it: ``x0`` for ``X(0)``, the integer otherwise."""
+    return gtsam.DefaultKeyFormatter(int(key))
 
 
-def _as_pixels(measured: ArrayLike, n: int) -> FloatArray:
-    z = np.asarray(measured, dtype=float).reshape(-1, 2) if np.size(measured) else None
-    if z is None or z.shape != (n, 2) or not np.all(np.isfinite(z)):
-        raise ValueError(f"measured must be {n} finite pixel pairs, got {np.shape(measured)}")
-    return z
+def check_keys(**roles: int | None) -> None:
+    """``ValueError`` when two of the named keys (None: absent) are one key: a factor
+    relating a variable to itself would mean, e.g., a mirror stored under the key of
+    cam_from_base (GTSAM then fails at the first ``values.at...`` with a type error)."""
+    seen: dict[int, str] = {}
+    for role, key in roles.items():
+        if key is None:
+            continue
+        if int(key) in seen:
+            raise ValueError(f"{seen[int(key)]} and {role} are the same key "
+                             f"{key_name(key)}: each variable needs its own key (e.g. X(0) "
+                             "for cam_from_base, M(j) for the mirror of image j)")
+        seen[int(key)] = role
 
 
-def _check_noise(noise_model: gtsam.noiseModel.Base, dim: int) -> None:
+def _rows(values: ArrayLike, width: int, name: str, what: str) -> FloatArray:
+    """``values`` as rows (N, width); one row (width,) is taken as (1, width)."""
+    try:
+        a = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be numbers in rows of {width} ({what}), one row per "
+                         "point") from None
+    if a.ndim == 1 and (a.shape[0] == width or a.size == 0):
+        a = a.reshape(-1, width)
+    if a.ndim != 2 or a.shape[1] != width:
+        hint = (f" (transposed? the array is {width} x N; pass {name}.T)"
+                if a.ndim == 2 and a.shape[0] == width else "")
+        raise ValueError(f"{name} must have shape (N, {width}), one row {what} per point; "
+                         f"got {a.shape}{hint}")
+    bad = ~np.isfinite(a).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(f"{name} must be finite; row {i} is {a[i].tolist()}")
+    return np.ascontiguousarray(a)
+
+
+def as_points(points: ArrayLike, name: str = "points_in_base") -> FloatArray:
+    """Points (N, 3), ``[x, y, z]`` rows (one point may be given as (3,)); a ``ValueError``
+    in the caller's terms for another shape (a transposed (3, N) array names itself) or a
+    non-finite value."""
+    return _rows(points, 3, name, "[x, y, z]")
+
+
+def as_pixels(pixels: ArrayLike, name: str = "measured") -> FloatArray:
+    """Pixels (N, 2), ``[u, v]`` rows (one pixel may be given as (2,)), checked as
+    :func:`as_points`."""
+    return _rows(pixels, 2, name, "[u, v]")
+
+
+def matched_pixels(pixels: ArrayLike, points: ArrayLike, pixels_name: str = "measured",
+                   points_name: str = "points_in_base") -> tuple[FloatArray, FloatArray]:
+    """:func:`as_pixels` and :func:`as_points` of one image, which must pair one pixel with
+    each point (the same order)."""
+    px, pts = as_pixels(pixels, pixels_name), as_points(points, points_name)
+    if len(px) != len(pts):
+        raise ValueError(f"{len(px)} pixels in {pixels_name} for {len(pts)} points in "
+                         f"{points_name}: one pixel per point, in the same order")
+    return px, pts
+
+
+def _one(rows: FloatArray, name: str) -> FloatArray:
+    if len(rows) != 1:
+        raise ValueError(f"{name} must be one row, got {len(rows)} (use MirrorImageFactor "
+                         "for the pixels of many points)")
+    return rows[0]
+
+
+def _check_noise(noise_model: gtsam.noiseModel.Base, dim: int, points: int) -> None:
+    if not isinstance(noise_model, gtsam.noiseModel.Base):
+        raise ValueError(f"noise_model must be a gtsam noise model, got "
+                         f"{type(noise_model).__name__}")
     if noise_model.dim() != dim:
-        raise ValueError(f"noise model has dimension {noise_model.dim()}, factor needs {dim}")
+        raise ValueError(f"noise model has dimension {noise_model.dim()}, the factor needs "
+                         f"{dim} (2 per pixel, {points} pixel(s))")
 
 
 @functools.lru_cache(maxsize=64)
@@ -89,7 +158,13 @@ def shared_projector(calibration: Calibration) -> BatchProjector:
 
 
 class _MirrorFactor(gtsam.CustomFactor):
-    """Shared evaluation and accessors of the three public factors."""
+    """Shared evaluation and accessors of the three public factors.
+
+    ``repr(factor)`` (and ``print(graph.at(i))``) names the class, its keys and sizes.
+    GTSAM's own ``graph.print()`` calls the C++ ``CustomFactor::print``, which a Python
+    subclass cannot override: it shows every one of these factors as ``CustomFactor on
+    x0, m3``; print ``[graph.at(i) for i in range(graph.size())]`` for the names.
+    """
 
     _kernel: Kernel | VectorKernel | None = None  # per-point m-estimator (image factor only)
     _sigma = 1.0
@@ -99,15 +174,27 @@ class _MirrorFactor(gtsam.CustomFactor):
                throw_cheirality: bool) -> None:
         self._measured = measured
         self._points = points
+        calibration = as_calibration(calibration)
         self._calibration = calibration
         self._project = shared_projector(calibration)
         self._throw = throw_cheirality
+
+    def __repr__(self) -> str:
+        try:
+            keys = ", ".join(key_name(k) for k in self.keys())
+        except RuntimeError:  # not constructed
+            keys = "?"
+        n = len(self._measured.reshape(-1, 2)) if hasattr(self, "_measured") else 0
+        kernel = f", point_kernel {getattr(self._kernel, 'name', 'gtsam')}" if self._kernel \
+            else ""
+        return f"{type(self).__name__}({keys}: {n} pixel(s){kernel})"
 
     def measured(self) -> FloatArray:
         """The measured pixels, (2,) for one point or (N, 2) for an image."""
         return self._measured.copy()
 
     def calibration(self) -> Calibration:
+        """The camera's calibration (a ``Camera`` given is held as its calibration)."""
         return self._calibration
 
     def projector(self) -> BatchProjector:
@@ -115,6 +202,7 @@ class _MirrorFactor(gtsam.CustomFactor):
         return self._project
 
     def throw_cheirality(self) -> bool:
+        """Whether an invalid point raises :class:`CheiralityError` (else: error ``2 fx``)."""
         return self._throw
 
     def point_kernel(self) -> Kernel | VectorKernel | None:
@@ -169,12 +257,17 @@ class MirrorProjectionFactor(_MirrorFactor):
     def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
                  cam_from_base_key: int, mirror_key: int, point_in_base: ArrayLike,
                  calibration: Calibration, throw_cheirality: bool = False) -> None:
-        _check_noise(noise_model, 2)
-        self._setup(_as_pixels(measured, 1)[0], _as_points(point_in_base, "point_in_base"),
-                    calibration, throw_cheirality)
+        """Check the arguments (one ``ValueError`` naming the one at fault: shapes,
+        counts, keys, noise dimension) and build the factor; see the class docstring."""
+        check_keys(cam_from_base_key=cam_from_base_key, mirror_key=mirror_key)
+        z = _one(as_pixels(measured), "measured")
+        point = _one(as_points(point_in_base, "point_in_base"), "point_in_base")
+        _check_noise(noise_model, 2, 1)
+        self._setup(z, point.reshape(1, 3), calibration, throw_cheirality)
         super().__init__(noise_model, [cam_from_base_key, mirror_key], self._error)
 
     def point_in_base(self) -> FloatArray:
+        """The base-frame point (3,)."""
         return self._points[0].copy()
 
     def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
@@ -209,12 +302,18 @@ class MirrorImageFactor(_MirrorFactor):
                  point_kernel: Kernel | VectorKernel | None = None,
                  intrinsics: IntrinsicsModel | None = None, intrinsics_key: int | None = None
                  ) -> None:
-        points = _as_points(points_in_base, "points_in_base")
-        _check_noise(noise_model, 2 * len(points))
-        self._setup(_as_pixels(measured, len(points)), points, calibration, throw_cheirality)
-        keys = [cam_from_base_key, mirror_key]
+        """Check the arguments (one ``ValueError`` naming the one at fault: shapes,
+        counts, keys, noise dimension) and build the factor; see the class docstring."""
         if (intrinsics is None) != (intrinsics_key is None):
             raise ValueError("intrinsics and intrinsics_key go together")
+        check_keys(cam_from_base_key=cam_from_base_key, mirror_key=mirror_key,
+                   intrinsics_key=intrinsics_key)
+        z, points = matched_pixels(measured, points_in_base)
+        if not len(points):
+            raise ValueError("a MirrorImageFactor needs at least one point")
+        _check_noise(noise_model, 2 * len(points), len(points))
+        self._setup(z, points, calibration, throw_cheirality)
+        keys = [cam_from_base_key, mirror_key]
         if intrinsics is not None:
             self._intrinsics = intrinsics
             keys.append(intrinsics_key)
@@ -229,6 +328,7 @@ class MirrorImageFactor(_MirrorFactor):
         super().__init__(noise_model, keys, self._error)
 
     def points_in_base(self) -> FloatArray:
+        """The base-frame points (N, 3), in the order of :meth:`measured`."""
         return self._points.copy()
 
     def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,
@@ -246,9 +346,13 @@ class MirrorLandmarkFactor(_MirrorFactor):
     def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
                  cam_from_base_key: int, mirror_key: int, point_key: int,
                  calibration: Calibration, throw_cheirality: bool = False) -> None:
-        _check_noise(noise_model, 2)
-        self._setup(_as_pixels(measured, 1)[0], np.zeros((1, 3)), calibration,
-                    throw_cheirality)
+        """Check the arguments (one ``ValueError`` naming the one at fault: shapes,
+        counts, keys, noise dimension) and build the factor; see the class docstring."""
+        check_keys(cam_from_base_key=cam_from_base_key, mirror_key=mirror_key,
+                   point_key=point_key)
+        z = _one(as_pixels(measured), "measured")
+        _check_noise(noise_model, 2, 1)
+        self._setup(z, np.zeros((1, 3)), calibration, throw_cheirality)
         super().__init__(noise_model, [cam_from_base_key, mirror_key, point_key], self._error)
 
     def _error(self, this: gtsam.CustomFactor, values: gtsam.Values,

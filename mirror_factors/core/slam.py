@@ -15,17 +15,24 @@ Conventions (the keys are the user's; any ``gtsam.symbol_shorthand`` will do):
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import gtsam
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mirror_factors.core.cameras import Calibration
+from mirror_factors.core.cameras import Calibration, as_calibration
 from mirror_factors.core.factors import (
     MirrorImageFactor,
     MirrorLandmarkFactor,
     VectorKernel,
+    as_pixels,
+    as_points,
+    check_keys,
     isotropic_noise,
+    key_name,
+    matched_pixels,
 )
 from mirror_factors.core.geometry import plane_from_normal_distance, transform_points
 from mirror_factors.core.intrinsics import IntrinsicsModel
@@ -47,9 +54,12 @@ def initial_mirror(cam_from_base: gtsam.Pose3, pixels: ArrayLike, points_in_base
     a plane across the mean viewing ray beyond the points, which does; None when even that
     is not physical (the guess puts the points behind the camera).
     """
-    px = np.atleast_2d(np.asarray(pixels, dtype=float))
+    calibration = as_calibration(calibration)
+    px, points = matched_pixels(pixels, points_in_base, "pixels", "points_in_base")
+    if not len(px):
+        raise ValueError("a mirror needs known points: pixels and points_in_base are empty")
     xy = np.array([calibration.calibrate(p) for p in px])
-    pts = transform_points(cam_from_base, points_in_base)
+    pts = transform_points(cam_from_base, points)
 
     def cost(r: FloatArray) -> float:
         return float(np.sum(r**2)) if np.all(np.isfinite(r)) else np.inf
@@ -71,6 +81,42 @@ def initial_mirror(cam_from_base: gtsam.Pose3, pixels: ArrayLike, points_in_base
     return plane_from_normal_distance(n, d)
 
 
+@dataclass(frozen=True)
+class AddedImage:
+    """What :func:`add_mirror_image` added: ``factors`` (to the graph, in that order),
+    ``inserted`` (the keys it inserted into ``values``: the mirror when it was absent, and
+    unknown points from ``points_initial``) and ``mirror``, the mirror's value (inserted,
+    or the one already there)."""
+
+    factors: tuple[gtsam.NonlinearFactor, ...]
+    inserted: tuple[int, ...]
+    mirror: gtsam.OrientedPlane3
+
+
+def pixel_noise_sigma(noise_model: gtsam.noiseModel.Base) -> float:
+    """The sigma (px) of a 2-dimensional isotropic Gaussian pixel model; a ``ValueError``
+    saying what to pass for any other (a robust model: its kernel goes to ``point_kernel``,
+    where it weights each point, not the image as one)."""
+    if isinstance(noise_model, gtsam.noiseModel.Robust):
+        raise ValueError("noise_model must be Gaussian; pass the robust kernel as "
+                         "point_kernel= (e.g. VectorKernel('cauchy', 2.3849)), which weights "
+                         "each point separately")
+    if not isinstance(noise_model, gtsam.noiseModel.Base) or noise_model.dim() != 2:
+        dim = noise_model.dim() if isinstance(noise_model, gtsam.noiseModel.Base) else None
+        raise ValueError("noise_model must be the model of one pixel, dimension 2 (e.g. "
+                         f"gtsam.noiseModel.Isotropic.Sigma(2, 1.0)); got "
+                         f"{'dimension ' + str(dim) if dim else type(noise_model).__name__}")
+    sigmas = np.asarray(noise_model.sigmas(), dtype=float)
+    if not (np.isfinite(sigmas).all() and sigmas[0] > 0 and np.isclose(sigmas[0], sigmas[1])):
+        raise ValueError(f"noise_model must be isotropic (one positive sigma for u and v); "
+                         f"got sigmas {sigmas.tolist()}")
+    return float(sigmas[0])
+
+
+def _lookup(key: int, values: gtsam.Values, estimate: gtsam.Values | None) -> bool:
+    return values.exists(key) or (estimate is not None and estimate.exists(key))
+
+
 def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      pixels: ArrayLike, points_in_base: ArrayLike, calibration: Calibration,
                      noise_model: gtsam.noiseModel.Base, cam_from_base_key: int,
@@ -80,51 +126,99 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      point_kernel: gtsam.noiseModel.mEstimator.Base | VectorKernel | None = None,
                      points_initial: Mapping[int, ArrayLike] | None = None,
                      intrinsics: IntrinsicsModel | None = None,
-                     intrinsics_key: int | None = None) -> None:
+                     intrinsics_key: int | None = None,
+                     estimate: gtsam.Values | None = None) -> AddedImage:
     """Add the mirror measurements of one image to ``graph`` and its mirror to ``values``.
 
-    ``pixels`` (N, 2) raw pixels of known base points ``points_in_base`` (N, 3) go into one
-    :class:`MirrorImageFactor` (``noise_model`` is a 2-dimensional isotropic model per
-    pixel); ``unknown_pixels[i]`` is the pixel of the unknown point ``point_keys[i]``, each a
-    :class:`MirrorLandmarkFactor`. The mirror variable is inserted when absent: ``mirror``
-    if given, else fitted in closed form to the known points from the ``cam_from_base_key``
-    value already in ``values``. ``points_initial`` inserts unknown points that are absent.
+    ``pixels`` (N, 2) raw pixels ``[u, v]`` of known base points ``points_in_base`` (N, 3),
+    in the same order, go into one :class:`MirrorImageFactor` (``noise_model``: the
+    2-dimensional isotropic Gaussian model of one pixel); ``unknown_pixels[i]`` (2,) is the
+    pixel of the unknown point ``point_keys[i]``, each a :class:`MirrorLandmarkFactor`.
+    ``calibration``: a GTSAM calibration or a :class:`~mirror_factors.core.cameras.Camera`.
+
+    The mirror variable is inserted into ``values`` when it is in neither ``values`` nor
+    ``estimate``: ``mirror`` if given, else fitted in closed form (:func:`initial_mirror`)
+    to the known points from the cam_from_base value in ``values`` or, failing that, in
+    ``estimate``. ``points_initial`` inserts the unknown points found in neither.
+
+    ``estimate`` is for incremental solvers: the solver's current estimate (e.g.
+    ``isam.calculateEstimate()``), read only, so that ``values`` can be the new-values
+    container of ``ISAM2.update`` (which must not hold variables the solver already has)::
+
+        graph, new = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        add_mirror_image(graph, new, pixels, points, camera, pixel_noise, X(0), M(k),
+                         estimate=isam.calculateEstimate())
+        isam.update(graph, new)
+
     ``intrinsics`` / ``intrinsics_key``: the camera's free intrinsics as a variable
     (:class:`MirrorImageFactor`); not with unknown points.
+
+    Everything is checked before anything is added (a ``ValueError`` leaves ``graph`` and
+    ``values`` as they were). Returns the :class:`AddedImage`.
     """
-    px = np.asarray(pixels, dtype=float).reshape(-1, 2)
-    pts = np.asarray(points_in_base, dtype=float).reshape(-1, 3)
+    calibration = as_calibration(calibration)
+    px, pts = matched_pixels(pixels, points_in_base, "pixels", "points_in_base")
     if len(unknown_pixels) != len(point_keys):
-        raise ValueError("unknown_pixels and point_keys must have the same length")
-    sigma = float(np.asarray(noise_model.sigmas())[0])
-    if len(px):
-        image_noise = isotropic_noise(2 * len(px), sigma)
-        graph.add(MirrorImageFactor(px, image_noise, cam_from_base_key, mirror_key, pts,
-                                    calibration, point_kernel=point_kernel,
-                                    intrinsics=intrinsics, intrinsics_key=intrinsics_key))
+        raise ValueError(f"{len(unknown_pixels)} unknown_pixels for {len(point_keys)} "
+                         "point_keys: one pixel per unknown point")
+    unknown = []
+    for i, z in enumerate(unknown_pixels):
+        rows = as_pixels(z, f"unknown_pixels[{i}]")
+        if len(rows) != 1:
+            raise ValueError(f"unknown_pixels[{i}] must be one pixel [u, v], got "
+                             f"{len(rows)} rows")
+        unknown.append(rows[0])
+    if not len(px) and not unknown:
+        raise ValueError("no pixels: give the pixels of known points and/or unknown_pixels")
+    roles = {"cam_from_base_key": cam_from_base_key, "mirror_key": mirror_key,
+             "intrinsics_key": intrinsics_key}
+    check_keys(**roles, **{f"point_keys[{i}]": k for i, k in enumerate(point_keys)})
     if intrinsics is not None and len(point_keys):
         raise ValueError("free intrinsics with unknown points are not supported")
-    for z, key in zip(unknown_pixels, point_keys, strict=True):
-        noise = noise_model
-        if point_kernel is not None:
-            gk = getattr(point_kernel, "gtsam_kernel", point_kernel)
-            noise = gtsam.noiseModel.Robust.Create(gk, noise_model)
-        graph.add(MirrorLandmarkFactor(z, noise, cam_from_base_key, mirror_key, key,
-                                       calibration))
-        if points_initial is not None and key in points_initial and not values.exists(key):
-            values.insert(key, np.asarray(points_initial[key], dtype=float))
-    if not values.exists(mirror_key):
+    sigma = pixel_noise_sigma(noise_model)
+    factors: list[gtsam.NonlinearFactor] = []
+    if len(px):
+        factors.append(MirrorImageFactor(
+            px, isotropic_noise(2 * len(px), sigma), cam_from_base_key, mirror_key, pts,
+            calibration, point_kernel=point_kernel, intrinsics=intrinsics,
+            intrinsics_key=intrinsics_key))
+    landmark_noise = noise_model
+    if point_kernel is not None and unknown:
+        gk = getattr(point_kernel, "gtsam_kernel", point_kernel)
+        landmark_noise = gtsam.noiseModel.Robust.Create(gk, noise_model)
+    for z, key in zip(unknown, point_keys, strict=True):
+        factors.append(MirrorLandmarkFactor(z, landmark_noise, cam_from_base_key, mirror_key,
+                                            key, calibration))
+    new: list[tuple[int, Any]] = []
+    if values.exists(mirror_key):
+        mirror = values.atOrientedPlane3(mirror_key)
+    elif estimate is not None and estimate.exists(mirror_key):
+        mirror = estimate.atOrientedPlane3(mirror_key)
+    else:
         if mirror is None:
-            if not values.exists(cam_from_base_key) or len(px) < 2:
-                raise ValueError("no mirror given and none can be fitted: needs a "
-                                 "cam_from_base value and at least 2 known points")
-            mirror = initial_mirror(values.atPose3(cam_from_base_key), px, pts, calibration)
+            source = values if values.exists(cam_from_base_key) else estimate
+            if source is None or not source.exists(cam_from_base_key) or len(px) < 2:
+                raise ValueError(
+                    f"no mirror given for {key_name(mirror_key)} and none can be fitted: "
+                    f"that needs a cam_from_base value ({key_name(cam_from_base_key)}) in "
+                    "values or estimate, and at least 2 known points")
+            mirror = initial_mirror(source.atPose3(cam_from_base_key), px, pts, calibration)
             if mirror is None:
                 raise ValueError(
                     "no mirror in front of the camera explains this image's known points "
                     "from the current cam_from_base value: improve that guess (e.g. with "
                     "mirror_factors.calibrate on a few images) or pass mirror=")
-        values.insert(mirror_key, mirror)
+        new.append((mirror_key, mirror))
+    if points_initial is not None:
+        for key in point_keys:
+            if key in points_initial and not _lookup(key, values, estimate) \
+                    and all(key != k for k, _ in new):
+                new.append((key, as_points(points_initial[key], f"points_initial[{key}]")[0]))
+    for f in factors:
+        graph.add(f)
+    for key, value in new:
+        values.insert(key, value)
+    return AddedImage(tuple(factors), tuple(k for k, _ in new), mirror)
 
 
 class ExtrinsicProjectionFactor(gtsam.CustomFactor):
@@ -138,7 +232,21 @@ class ExtrinsicProjectionFactor(gtsam.CustomFactor):
     def __init__(self, measured: ArrayLike, noise_model: gtsam.noiseModel.Base,
                  world_from_body_key: int, cam_from_base_key: int, landmark_key: int,
                  calibration: Calibration) -> None:
-        self._measured = np.asarray(measured, dtype=float).reshape(2)
+        check_keys(world_from_body_key=world_from_body_key,
+                   cam_from_base_key=cam_from_base_key, landmark_key=landmark_key)
+        rows = as_pixels(measured)
+        if len(rows) != 1:
+            raise ValueError(f"measured must be one pixel [u, v], got {len(rows)} rows")
+        self._measured = rows[0]
+        calibration = as_calibration(calibration)
+        if type(calibration) not in _CAMERAS:
+            raise ValueError("ExtrinsicProjectionFactor projects with GTSAM's cameras: the "
+                             "calibration must be a Cal3_S2, Cal3DS2 or Cal3Fisheye (camera "
+                             "models PINHOLE, OPENCV, OPENCV_FISHEYE and their simpler forms), "
+                             f"got {type(calibration).__name__}")
+        if noise_model.dim() != 2:
+            raise ValueError(f"noise model has dimension {noise_model.dim()}, the factor "
+                             "needs 2 (one pixel)")
         self._calibration = calibration
         self._camera = _CAMERAS[type(calibration)]
         super().__init__(noise_model, [world_from_body_key, cam_from_base_key, landmark_key],

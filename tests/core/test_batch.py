@@ -147,3 +147,20 @@ def test_mirrors_eliminated_in_bulk_equal_gtsam_elimination(camera, chunk, monke
     graph.add(MirrorProjectionFactor(sc.observations[2][next(iter(sc.observations[2]))],
                                      UNIT2, X(0), M(2), pts[0], cal, throw_cheirality=True))
     assert BatchedGraph(graph).reduced(v) is None
+
+
+def test_terms_built_directly_are_checked():
+    from mirror_factors.core.batch import MirrorTerm
+    from mirror_factors.core.factors import shared_projector
+
+    cal = CAMERAS[0].calibration()
+    z, pts = np.zeros((4, 2)), np.ones((4, 3))
+    noise = gtsam.noiseModel.Unit.Create(8)
+    args = (cal, shared_projector(cal))
+    MirrorTerm(MirrorImageFactor, z, pts, (X(0), M(0)), noise, *args)
+    for bad, message in [((z.T, pts, (X(0), M(0)), noise), "measured"),
+                         ((z, pts[:3], (X(0), M(0)), noise), "points"),
+                         ((z, pts, (X(0), X(0)), noise), "distinct"),
+                         ((z, pts, (X(0), M(0)), gtsam.noiseModel.Unit.Create(6)), "dimension 8")]:
+        with pytest.raises(ValueError, match=message):
+            MirrorTerm(MirrorImageFactor, *bad, *args)

@@ -125,3 +125,56 @@ def test_levenberg_marquardt_and_dogleg_recover_truth():
                 gtsam.DoglegOptimizer):
         est = opt(graph, init).optimize()
         assert est.atPose3(X(0)).equals(sc.cam_from_base, 1e-6), opt.__name__
+
+
+def test_shapes_counts_and_keys_are_checked_in_the_users_terms():
+    """A transposed array, a pixel count other than the point count or one key for two
+    variables is one ValueError naming it (a transposed (2, N) array used to be reshaped
+    silently, pairing the wrong pixels with the points)."""
+    camera = CAMERAS[0]
+    cal = camera.calibration()
+    sc, pts = scene(camera, 1)
+    z = np.array(list(sc.observations[0].values()))
+    noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(z), 1.0)
+    cases = [
+        ((z.T, noise, X(0), M(0), pts, cal), r"measured .*\(2, 4\) .*transposed.*measured\.T"),
+        ((z, noise, X(0), M(0), pts.T, cal), r"points_in_base .*\(3, 4\).*transposed"),
+        ((z[:3], gtsam.noiseModel.Isotropic.Sigma(6, 1.0), X(0), M(0), pts, cal),
+         "3 pixels in measured for 4 points"),
+        ((z, noise, X(0), X(0), pts, cal), "cam_from_base_key and mirror_key are the same "
+                                           "key x0"),
+        ((z, gtsam.noiseModel.Isotropic.Sigma(6, 1.0), X(0), M(0), pts, cal),
+         "dimension 6, the factor needs 8"),
+    ]
+    for args, message in cases:
+        with pytest.raises(ValueError, match=message):
+            MirrorImageFactor(*args)
+    with pytest.raises(ValueError, match="mirror_key and point_key are the same key m0"):
+        MirrorLandmarkFactor(z[0], UNIT2, X(0), M(0), M(0), cal)
+    with pytest.raises(ValueError, match="one row"):
+        MirrorProjectionFactor(z, UNIT2, X(0), M(0), pts[0], cal)
+    with pytest.raises(ValueError, match="intrinsics_key are the same key"):
+        from mirror_factors.core.intrinsics import IntrinsicsModel
+
+        MirrorImageFactor(z, noise, X(0), M(0), pts, cal,
+                          intrinsics=IntrinsicsModel(camera, ["focal"]), intrinsics_key=M(0))
+
+
+def test_a_camera_is_accepted_as_the_calibration_and_factors_name_themselves():
+    camera = CAMERAS[1]
+    sc, pts = scene(camera, 2)
+    z = np.array(list(sc.observations[0].values())) + 0.3
+    v = values_for(sc.cam_from_base, sc.mirrors[0])
+    noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(z), 1.0)
+    by_camera = MirrorImageFactor(z, noise, X(0), M(0), pts, camera)
+    by_calibration = MirrorImageFactor(z, noise, X(0), M(0), pts, camera.calibration())
+    np.testing.assert_allclose(by_camera.unwhitenedError(v), by_calibration.unwhitenedError(v))
+    # one calibration per camera: factors of one camera share a projector (batched together)
+    assert MirrorImageFactor(z, noise, X(0), M(1), pts, camera).projector() \
+        is by_camera.projector()
+    with pytest.raises(TypeError, match="must be a mirror_factors.Camera"):
+        MirrorImageFactor(z, noise, X(0), M(0), pts, "camera.txt")
+    assert repr(by_camera) == "MirrorImageFactor(x0, m0: 4 pixel(s))"
+    assert repr(MirrorLandmarkFactor(z[0], UNIT2, X(0), M(0), P(0), camera)) == \
+        "MirrorLandmarkFactor(x0, m0, p0: 1 pixel(s))"
+    assert "Overloaded function" not in MirrorImageFactor.__init__.__doc__

@@ -3,6 +3,7 @@ inside ISAM2 beside standard GTSAM factors."""
 
 import gtsam
 import numpy as np
+import pytest
 from conftest import CAMERAS
 from factor_scenes import scene
 from gtsam.symbol_shorthand import B, M, X
@@ -97,3 +98,48 @@ def test_isam2_two_batches_beside_standard_factors_and_marginals():
         assert est.atOrientedPlane3(M(j)).equals(sc.mirrors[j], 1e-6)
     cov = gtsam.Marginals(full, est).marginalCovariance(X(0))
     assert cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_add_mirror_image_checks_everything_before_adding_anything():
+    camera = CAMERAS[0]
+    sc, pts = scene(camera, 3)  # 4 points: a transposed (3, 4) array is recognisable
+    cal = camera.calibration()
+    z = np.array(list(sc.observations[0].values()))
+    pixel = gtsam.noiseModel.Isotropic.Sigma(2, 1.0)
+    robust = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(1.345),
+                                            pixel)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    values.insert(X(0), sc.cam_from_base)
+    cases = [
+        ((z.T, pts, cal, pixel, X(0), M(0)), "transposed"),
+        ((z, pts.T, cal, pixel, X(0), M(0)), "transposed"),
+        ((z[:2], pts, cal, pixel, X(0), M(0)), "2 pixels in pixels for 4 points"),
+        ((z, pts, cal, pixel, X(0), X(0)), "same key x0"),
+        ((z, pts, cal, robust, X(0), M(0)), "point_kernel="),
+        ((z, pts, cal, gtsam.noiseModel.Isotropic.Sigma(6, 1.0), X(0), M(0)), "dimension 2"),
+    ]
+    for args, message in cases:
+        with pytest.raises(ValueError, match=message):
+            add_mirror_image(graph, values, *args)
+    with pytest.raises(ValueError, match="point_keys\\[0\\] are the same key m0"):
+        add_mirror_image(graph, values, z, pts, cal, pixel, X(0), M(0),
+                         unknown_pixels=[z[0]], point_keys=[M(0)])
+    # a failure after the factors were built (no cam_from_base to fit the mirror from)
+    with pytest.raises(ValueError, match="needs a cam_from_base value"):
+        add_mirror_image(graph, values, z, pts, cal, pixel, X(1), M(0))
+    assert graph.size() == 0 and values.size() == 1  # nothing added on the way
+    added = add_mirror_image(graph, values, z, pts, camera, pixel, X(0), M(0))
+    assert graph.size() == 1 and added.factors[0] is graph.at(0)
+    assert added.inserted == (M(0),) and values.atOrientedPlane3(M(0)).equals(added.mirror, 1e-12)
+
+
+def test_extrinsic_projection_factor_checks_its_calibration_and_keys():
+    from mirror_factors import ExtrinsicProjectionFactor
+
+    pixel = gtsam.noiseModel.Isotropic.Sigma(2, 1.0)
+    fov = next(c for c in CAMERAS if c.model == "FOV")  # no GTSAM camera for it
+    with pytest.raises(ValueError, match="Cal3_S2, Cal3DS2 or Cal3Fisheye"):
+        ExtrinsicProjectionFactor([1.0, 2.0], pixel, B(0), X(0), 5, fov)
+    with pytest.raises(ValueError, match="same key"):
+        ExtrinsicProjectionFactor([1.0, 2.0], pixel, B(0), B(0), 5, CAMERAS[0])
+    ExtrinsicProjectionFactor([1.0, 2.0], pixel, B(0), X(0), 5, CAMERAS[0])  # a Camera
