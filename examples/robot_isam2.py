@@ -7,7 +7,14 @@ hand-held mirror (:func:`add_mirror_image`). Odometry
 started from the analytical solution of the first five mirror images; then ``ISAM2`` takes
 one step at a time.
 
-    python examples/robot_isam2.py
+The incremental pattern: each step's new factors and new variables go into a fresh graph
+and ``Values``, and ``add_mirror_image(..., estimate=estimate)`` reads cam_from_base (to
+fit the new mirror) from the solver's current estimate, so that the new-values container
+holds only what ISAM2 does not have yet. :func:`isam2_params` (relinearisation threshold
+1e-3, GTSAM's 0.1 stops far from the optimum) and :func:`isam2_relinearize` before the
+final estimate reach the batch optimum: the script prints both graph errors.
+
+    python examples/robot_isam2.py [--steps 60] [--seed 0] [--threshold 0.1 --no-relinearize]
 """
 
 from __future__ import annotations
@@ -16,13 +23,21 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, L, M, X
 
-from initializers import analytic_solution
-from mirror_factors import ExtrinsicProjectionFactor, add_mirror_image, pose_error
+from mirror_factors import (
+    ExtrinsicProjectionFactor,
+    add_mirror_image,
+    analytic_solution,
+    isam2_params,
+    isam2_relinearize,
+    levenberg_marquardt,
+    pose_error,
+)
 from mirror_factors.apps.simulation import DEFAULT_CAMERA, TRIANGLE, simulate
 from mirror_factors.calibration.observations import parse_observations
 
 
-def main(steps: int = 20, seed: int = 0, verbose: bool = True) -> dict[str, float]:
+def main(steps: int = 20, seed: int = 0, verbose: bool = True,
+         threshold: float = 1e-3, settle: bool = True) -> dict[str, float]:
     rng = np.random.default_rng(seed)
     cal = DEFAULT_CAMERA.calibration()
     # Body: x forward, y left, z up. Camera optical frame: z forward, x right, y down.
@@ -45,11 +60,10 @@ def main(steps: int = 20, seed: int = 0, verbose: bool = True) -> dict[str, floa
     first["images"] = first["images"][:5]
     guess = analytic_solution(parse_observations(first)).cam_from_base
 
-    params = gtsam.ISAM2Params()
-    params.setRelinearizeThreshold(1e-3)
-    isam = gtsam.ISAM2(params)
+    isam = gtsam.ISAM2(isam2_params(threshold))
     seen: set[int] = set()
-    estimate = None
+    estimate = gtsam.Values()  # the solver's current estimate (empty before the first step)
+    everything, start = gtsam.NonlinearFactorGraph(), gtsam.Values()  # for the batch check
     for k in range(steps):
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         if k == 0:
@@ -79,32 +93,52 @@ def main(steps: int = 20, seed: int = 0, verbose: bool = True) -> dict[str, floa
                 graph.add(gtsam.PriorFactorPoint3(L(i), rough,
                                                   gtsam.noiseModel.Isotropic.Sigma(3, 1.0)))
         obs = mirror_views.observations[k]
-        current = gtsam.Values(values)
-        if k > 0:
-            current.insert(X(0), estimate.atPose3(X(0)))
-        add_mirror_image(graph, current, np.array(list(obs.values())),
+        # the new mirror M(k) is fitted from cam_from_base in values (step 0) or estimate
+        add_mirror_image(graph, values, np.array(list(obs.values())),
                          np.array([mirror_views.points_in_base[i] for i in obs]), cal,
-                         pix_noise, X(0), M(k))
-        values.insert(M(k), current.atOrientedPlane3(M(k)))
+                         pix_noise, X(0), M(k), estimate=estimate)
         isam.update(graph, values)
-        isam.update()
         estimate = isam.calculateEstimate()
+        everything.push_back(graph)
+        start.insert(values)
+    if settle:  # relinearise what relinearizeSkip left behind
+        estimate = isam2_relinearize(isam)
+    # the batch optimum of the same graph from the same initial values, for comparison
+    batch = levenberg_marquardt(everything, start).values
     err0 = pose_error(guess, cam_from_base)
     err = pose_error(estimate.atPose3(X(0)), cam_from_base)
+    err_batch = pose_error(batch.atPose3(X(0)), cam_from_base)
     out = {"initial_rot_deg": float(np.degrees(np.linalg.norm(err0[:3]))),
            "initial_trans_m": float(np.linalg.norm(err0[3:])),
            "rot_deg": float(np.degrees(np.linalg.norm(err[:3]))),
            "trans_m": float(np.linalg.norm(err[3:])),
            "last_pose_err_m": float(np.linalg.norm(
-               estimate.atPose3(B(steps - 1)).translation() - poses[-1].translation()))}
+               estimate.atPose3(B(steps - 1)).translation() - poses[-1].translation())),
+           "graph_error": float(everything.error(estimate)),
+           "batch_graph_error": float(everything.error(batch)),
+           "batch_rot_deg": float(np.degrees(np.linalg.norm(err_batch[:3]))),
+           "batch_trans_m": float(np.linalg.norm(err_batch[3:]))}
     if verbose:
         print(f"extrinsic from 5 mirror images (analytical): {out['initial_rot_deg']:.3f} deg, "
               f"{100 * out['initial_trans_m']:.2f} cm from the truth")
         print(f"after {steps} ISAM2 steps with odometry, {len(seen)} landmarks and "
               f"{steps} mirror images: {out['rot_deg']:.3f} deg, {100 * out['trans_m']:.2f} cm;"
               f" last body pose {100 * out['last_pose_err_m']:.2f} cm off")
+        print(f"graph error: ISAM2 {out['graph_error']:.1f}, batch optimum "
+              f"{out['batch_graph_error']:.1f} (batch extrinsic {out['batch_rot_deg']:.3f} deg,"
+              f" {100 * out['batch_trans_m']:.2f} cm)")
     return out
 
 
 if __name__ == "__main__":
-    main()
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--steps", type=int, default=20, help="robot poses (mirror images)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threshold", type=float, default=1e-3,
+                        help="ISAM2 relinearisation threshold (GTSAM's default: 0.1)")
+    parser.add_argument("--no-relinearize", action="store_true",
+                        help="read the estimate without isam2_relinearize first")
+    args = parser.parse_args()
+    main(args.steps, args.seed, threshold=args.threshold, settle=not args.no_relinearize)

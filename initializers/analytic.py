@@ -53,7 +53,14 @@ _WARN_SPREAD_DEG = 3.0
 
 @dataclass
 class AnalyticSolution:
-    """cam_from_base, one mirror per input image (None where rejected), diagnostics."""
+    """cam_from_base, one mirror per input image (None where rejected), diagnostics.
+
+    ``covariance`` (6, 6) is of :func:`~mirror_factors.core.geometry.pose_error`'s
+    ``[d_theta; d_t]`` (camera frame, rotation in radians first), like the result file's,
+    but only the spread of the fused triplet solutions: far too small to test an error
+    against (refine, e.g. with :func:`~mirror_factors.calibration.pipeline.calibrate` or
+    a graph of your own, for a covariance); ``alternatives``: the poses of other clusters
+    of triplet solutions (other minima)."""
 
     cam_from_base: gtsam.Pose3
     mirrors: list[gtsam.OrientedPlane3 | None]

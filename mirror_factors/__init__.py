@@ -9,7 +9,9 @@ Layers (each imports only the ones above it):
 
 * ``mirror_factors.core``: factors, measurement model, kernels, geometry, cameras, batched
   linearisation, optimizer, SLAM helpers (gtsam, numpy, pycolmap only);
-* ``initializers`` (top-level package): the analytical solution of the paper;
+* ``initializers`` (top-level package): the analytical solution of the paper
+  (:func:`analytic_solution`: cam_from_base and every mirror from no initial guess, the
+  start a SLAM graph needs for its extrinsic);
 * ``mirror_factors.io``: reading the user's files, writing outputs safely;
 * ``mirror_factors.calibration``: observations, the standalone pipeline, results;
 * ``mirror_factors.frontend``: detection and tracking of targets in images (OpenCV);
@@ -43,6 +45,12 @@ _EXPORTS = {
     "plane_from_normal_distance": "mirror_factors.core.geometry",
     "normal_distance_from_plane": "mirror_factors.core.geometry",
     "pose_error": "mirror_factors.core.geometry",
+    "camera_frame_covariance": "mirror_factors.core.geometry",
+    "AddedImage": "mirror_factors.core.slam",
+    "isam2_params": "mirror_factors.core.slam",
+    "isam2_relinearize": "mirror_factors.core.slam",
+    "analytic_solution": "initializers.analytic",
+    "AnalyticSolution": "initializers.analytic",
     "read_camera": "mirror_factors.io.camera_files",
     "read_colmap_cameras": "mirror_factors.io.camera_files",
     "read_opencv_yaml": "mirror_factors.io.camera_files",

@@ -22,9 +22,14 @@ def test_standalone(capsys):
 
 
 def test_robot_isam2():
-    out = load("robot_isam2").main(steps=12, verbose=False)
+    example = load("robot_isam2")
+    out = example.main(steps=12, verbose=False)
     assert out["rot_deg"] < out["initial_rot_deg"]  # the incremental solve improves it
     assert out["rot_deg"] < 1.0 and out["trans_m"] < 0.02
+    # isam2_params + isam2_relinearize reach the batch optimum; GTSAM's defaults do not
+    assert out["graph_error"] < out["batch_graph_error"] * (1 + 1e-4)
+    loose = example.main(steps=12, verbose=False, threshold=0.1, settle=False)
+    assert loose["graph_error"] > 1.1 * out["batch_graph_error"]
 
 
 def test_two_cameras():

@@ -408,21 +408,30 @@ class BatchedGraph:
         system.error += float(cost.sum())
 
     def marginals(self, values: gtsam.Values) -> gtsam.Marginals:
-        """``gtsam.Marginals(graph, values)`` from the batched linearisation."""
+        """``gtsam.Marginals(graph, values)`` from the batched linearisation (GTSAM's
+        right-tangent convention for Pose3: see :meth:`marginal_covariances`)."""
         return gtsam.Marginals(self.linearize(values), values)
 
     def marginal_covariances(self, values: gtsam.Values, keys: Sequence[int]
                              ) -> dict[int, FloatArray]:
         """The marginal covariance of each of ``keys`` (not mirrors) at ``values``: from
         :meth:`reduced` where it applies, else from :meth:`marginals`. A singular system
-        raises ``RuntimeError`` (as ``gtsam.Marginals`` does)."""
+        raises ``RuntimeError`` (as ``gtsam.Marginals`` does).
+
+        Pose3 covariances are GTSAM's, of the *right* tangent ``[w; v]``
+        (``pose * Exp([w; v])``, rotation first); :func:`pose_error
+        <mirror_factors.core.geometry.pose_error>` and the result file use the left,
+        camera-frame ``[d_theta; d_t]``: convert with
+        :func:`~mirror_factors.core.geometry.camera_frame_covariance`.
+        """
         return self.gauss_newton(values, keys, step=False)[1]
 
     def gauss_newton(self, values: gtsam.Values, keys: Sequence[int], step: bool = True
                      ) -> tuple[gtsam.VectorValues | None, dict[int, FloatArray]]:
         """From one linearisation at ``values``: the undamped Gauss-Newton step (None
         without ``step``) and the marginal covariance of each of ``keys`` (not mirrors), by
-        :meth:`reduced` where it applies, else by GTSAM. Singular: ``RuntimeError``."""
+        :meth:`reduced` where it applies, else by GTSAM. Singular: ``RuntimeError``.
+        Covariances in GTSAM's tangent convention, as :meth:`marginal_covariances`."""
         system = self.reduced(values)
         if system is not None:
             return (system.solve() if step else None), system.covariances(keys)

@@ -105,7 +105,12 @@ def pose_error(estimate: gtsam.Pose3, truth: gtsam.Pose3) -> FloatArray:
     """Error ``[d_theta; d_t]`` (6,) with ``R_true = Exp(d_theta) R`` and ``t_true = t + d_t``.
 
     Both parts are in the camera frame, rotation in radians first: the convention of the
-    result file's covariance.
+    result file's covariance (the *left*, camera-frame perturbation). GTSAM's covariances
+    (``gtsam.Marginals``, ``ISAM2.marginalCovariance``,
+    :meth:`BatchedGraph.marginal_covariances
+    <mirror_factors.core.batch.BatchedGraph.marginal_covariances>`) are of the *right*
+    tangent instead: convert them with :func:`camera_frame_covariance` before comparing an
+    error with them (a NEES of the raw covariance is meaningless).
     """
     R = estimate.rotation().matrix()
     d_theta = gtsam.Rot3.Logmap(gtsam.Rot3(truth.rotation().matrix() @ R.T))
@@ -114,7 +119,8 @@ def pose_error(estimate: gtsam.Pose3, truth: gtsam.Pose3) -> FloatArray:
 
 
 def tangent_to_camera_frame(cam_from_base: gtsam.Pose3) -> FloatArray:
-    """Jacobian (6, 6) from GTSAM's Pose3 tangent ``[w; v]`` to ``[d_theta; d_t]`` above.
+    """Jacobian (6, 6) from GTSAM's Pose3 tangent ``[w; v]`` to ``[d_theta; d_t]`` above
+    (:func:`camera_frame_covariance` applies it to a covariance).
 
     GTSAM retracts on the right: ``R' = R Exp(w) = Exp(R w) R`` and ``t' = t + R v`` to first
     order, so ``d_theta = R w`` and ``d_t = R v``.
@@ -124,3 +130,24 @@ def tangent_to_camera_frame(cam_from_base: gtsam.Pose3) -> FloatArray:
     J[:3, :3] = R
     J[3:, 3:] = R
     return J
+
+
+def camera_frame_covariance(cam_from_base: gtsam.Pose3, covariance: ArrayLike) -> FloatArray:
+    """GTSAM's Pose3 covariance (6, 6) converted to the convention of :func:`pose_error`.
+
+    GTSAM (``gtsam.Marginals``, ``ISAM2.marginalCovariance``,
+    :meth:`BatchedGraph.marginal_covariances
+    <mirror_factors.core.batch.BatchedGraph.marginal_covariances>`) gives the covariance of
+    the right tangent ``[w; v]``: ``cam_from_base_true = cam_from_base * Exp([w; v])``, in
+    the base frame's axes as seen from the estimate. :func:`pose_error` and the result
+    file's ``covariance`` use ``[d_theta; d_t]``, both in the camera frame, rotation (rad)
+    first. Returns ``J C J^T`` with ``J`` = :func:`tangent_to_camera_frame` at
+    ``cam_from_base`` (the estimate the covariance was computed at). Then
+    ``e = pose_error(estimate, truth)`` has NEES ``e @ inv(camera_frame_covariance(...)) @ e``
+    distributed as chi-square with 6 degrees of freedom for a consistent estimator.
+    """
+    C = np.asarray(covariance, dtype=float)
+    if C.shape != (6, 6):
+        raise ValueError(f"covariance must be (6, 6) (a Pose3 marginal), got {C.shape}")
+    J = tangent_to_camera_frame(cam_from_base)
+    return J @ C @ J.T

@@ -51,7 +51,15 @@ class OptimizerResult:
 
     @property
     def succeeded(self) -> bool:
+        """Whether the linear system could be solved (every status but INDETERMINATE)."""
         return self.status is not Status.INDETERMINATE
+
+    def __repr__(self) -> str:
+        """One short line (the values, possibly 100 000 variables, by their count only)."""
+        message = f", message={self.message!r}" if self.message else ""
+        return (f"OptimizerResult(status={self.status.value}, iterations={self.iterations}, "
+                f"error {self.initial_error:.6g} -> {self.error:.6g}, "
+                f"{self.values.size()} values{message})")
 
 
 def default_params(max_iterations: int = 100, relative_tol: float = 1e-10

@@ -147,7 +147,9 @@ class ReducedSystem:
         return delta
 
     def covariances(self, keys: Sequence[int]) -> dict[int, FloatArray]:
-        """Marginal covariance of shared variables ``keys`` (undamped)."""
+        """Marginal covariance of shared variables ``keys`` (undamped), in each variable's
+        GTSAM tangent (Pose3: the right tangent ``[w; v]``; see
+        :func:`~mirror_factors.core.geometry.camera_frame_covariance`)."""
         S, _, _ = self._eliminate(0.0)
         cov = _solve_scaled(S, np.eye(len(S)), "the shared variables")
         out = {}

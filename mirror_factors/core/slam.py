@@ -221,6 +221,38 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     return AddedImage(tuple(factors), tuple(k for k, _ in new), mirror)
 
 
+ISAM2_RELINEARIZE_THRESHOLD = 1e-3  # rad and length units: GTSAM's default is 0.1
+
+
+def isam2_params(relinearize_threshold: float = ISAM2_RELINEARIZE_THRESHOLD
+                 ) -> gtsam.ISAM2Params:
+    """``gtsam.ISAM2Params`` that reach the batch optimum with the mirror factors.
+
+    GTSAM's default relinearisation threshold (0.1: a variable is relinearised only once its
+    update exceeds 0.1 rad or 0.1 length units) leaves the mirror images linearised far from
+    the solution: on ``examples/robot_isam2.py`` (60 steps) the final graph error was 1036.7
+    against the batch optimum's 663.7. With 1e-3 (GTSAM's other defaults kept, including
+    ``relinearizeSkip`` 10) and :func:`isam2_relinearize` before the estimate is read, the
+    errors equal the batch optimum's to 0.1 in 3 of 3 seeds at 20 and at 60 steps, attitude
+    and translation the batch's to 0.001 deg and 0.01 cm. The threshold is in the graph's
+    units: 1e-3 suits metres (1 mm); scale it with a millimetre graph.
+    """
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(relinearize_threshold)
+    return params
+
+
+def isam2_relinearize(isam: gtsam.ISAM2, rounds: int = 2) -> gtsam.Values:
+    """``rounds`` ISAM2 updates that relinearise every variable past the threshold, whatever
+    ``relinearizeSkip`` says (``ISAM2UpdateParams.force_relinearize``), then the estimate:
+    call it before reading a result that matters (the extrinsic at the end of a run)."""
+    for _ in range(rounds):
+        update = gtsam.ISAM2UpdateParams()
+        update.force_relinearize = True
+        isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), update)
+    return isam.calculateEstimate()
+
+
 class ExtrinsicProjectionFactor(gtsam.CustomFactor):
     """A world landmark seen directly by a camera on a moving body with unknown extrinsic.
 

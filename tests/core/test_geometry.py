@@ -65,3 +65,38 @@ def test_unit3_bases_are_gtsams():
     unit = np.array([p.planeCoefficients()[:3] for p in planes])
     expected = np.array([p.normal().basis() for p in planes])
     np.testing.assert_allclose(unit3_bases(unit), expected, rtol=0, atol=1e-15)
+
+
+def test_camera_frame_covariance_makes_the_nees_of_pose_error_chi_square_6():
+    """GTSAM's marginal (right tangent) converted to pose_error's camera-frame convention:
+    the mean NEES over 30 simulated calibrations is that of a chi-square with 6 degrees of
+    freedom (6, standard error ~0.6); with the raw marginal it is several times too large."""
+    from gtsam.symbol_shorthand import M, X
+
+    from mirror_factors import (
+        BatchedGraph,
+        MirrorImageFactor,
+        camera_frame_covariance,
+        levenberg_marquardt,
+    )
+    from mirror_factors.apps.simulation import simulate
+
+    right, raw = [], []
+    for seed in range(30):
+        sc = simulate(np.random.default_rng(seed), n_images=15, pixel_sigma=1.0)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        values.insert(X(0), sc.cam_from_base)
+        for j, obs in enumerate(sc.observations):
+            z = np.array(list(obs.values()))
+            pts = np.array([sc.points_in_base[i] for i in obs])
+            graph.add(MirrorImageFactor(z, gtsam.noiseModel.Isotropic.Sigma(2 * len(z), 1.0),
+                                        X(0), M(j), pts, sc.camera))
+            values.insert(M(j), sc.mirrors[j])
+        estimate = levenberg_marquardt(graph, values).values
+        pose = estimate.atPose3(X(0))
+        cov = BatchedGraph(graph).marginal_covariances(estimate, [X(0)])[X(0)]
+        e = pose_error(pose, sc.cam_from_base)
+        right.append(e @ np.linalg.solve(camera_frame_covariance(pose, cov), e))
+        raw.append(e @ np.linalg.solve(cov, e))
+    assert 4.0 < np.mean(right) < 8.5
+    assert np.mean(raw) > 3 * np.mean(right)

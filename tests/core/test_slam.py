@@ -143,3 +143,34 @@ def test_extrinsic_projection_factor_checks_its_calibration_and_keys():
     with pytest.raises(ValueError, match="same key"):
         ExtrinsicProjectionFactor([1.0, 2.0], pixel, B(0), B(0), 5, CAMERAS[0])
     ExtrinsicProjectionFactor([1.0, 2.0], pixel, B(0), X(0), 5, CAMERAS[0])  # a Camera
+
+
+def test_add_mirror_image_for_an_incremental_solver_reads_the_current_estimate():
+    """ISAM2's new-values container must not hold variables the solver has: cam_from_base
+    comes from ``estimate``, only the new mirror goes into ``values``."""
+    from mirror_factors import isam2_params, isam2_relinearize
+
+    camera = CAMERAS[0]
+    sc, pts = scene(camera, 4, n_images=6)
+    pixel = gtsam.noiseModel.Isotropic.Sigma(2, 1.0)
+    isam = gtsam.ISAM2(isam2_params())
+    estimate = gtsam.Values()
+    for j, obs in enumerate(sc.observations):
+        graph, new = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        if j == 0:  # a rough prior: one image alone does not fix cam_from_base
+            guess = sc.cam_from_base.retract(np.full(6, 1e-3))
+            new.insert(X(0), guess)
+            graph.add(gtsam.PriorFactorPose3(X(0), guess,
+                                             gtsam.noiseModel.Isotropic.Sigma(6, 1.0)))
+        added = add_mirror_image(graph, new, np.array(list(obs.values())), pts, camera, pixel,
+                                 X(0), M(j), estimate=estimate)
+        assert added.inserted == (M(j),) and new.size() == (2 if j == 0 else 1)
+        assert graph.size() == (2 if j == 0 else 1)
+        isam.update(graph, new)
+        estimate = isam.calculateEstimate()
+    # a second image of a mirror the solver already has: nothing new to insert
+    again = add_mirror_image(gtsam.NonlinearFactorGraph(), gtsam.Values(),
+                             np.array(list(sc.observations[0].values())), pts, camera, pixel,
+                             X(0), M(0), estimate=estimate)
+    assert again.inserted == () and again.mirror.equals(estimate.atOrientedPlane3(M(0)), 1e-12)
+    assert isam2_relinearize(isam).atPose3(X(0)).equals(sc.cam_from_base, 1e-4)
