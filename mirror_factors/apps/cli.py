@@ -215,8 +215,8 @@ def _seed(text: str) -> int:
 
 
 def _sigma(text: str) -> float | str:
-    if text == "auto":
-        return text
+    if text.strip().lower() == "auto":
+        return "auto"
     try:
         value = float(text)
     except ValueError:
@@ -257,8 +257,16 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     if args.camera is None and args.fiducials is not None:
         raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
                          "intrinsics)")
-    camera = None if args.camera is None else read_camera(args.camera)
     paths = frames.expand_inputs(args.inputs)
+
+    def first_image_size() -> tuple[int, int]:  # for a bare 3x3 camera matrix file
+        gray = next(frames.frames(paths), None)
+        if gray is None:
+            raise InputError(f"{args.camera}: a bare camera matrix needs the image size, and "
+                             "no input frame is readable to take it from")
+        return gray[2].shape[1], gray[2].shape[0]
+
+    camera = None if args.camera is None else read_camera(args.camera, first_image_size)
     total = frames.count_frames(paths)
     bar = _progress(total, "frames")
     notes: list[str] = []
@@ -445,7 +453,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--refine-intrinsics", metavar="GROUPS", nargs="?",
                    const="focal,principal,distortion", default=None,
                    help="estimate these camera parameters jointly: a comma list of focal, "
-                        "principal, distortion (all three without a value)")
+                        "principal, distortion (all three without a value; a file name "
+                        "after the flag is an observation file, not its value)")
     c.add_argument("--force", action="store_true", help="overwrite an existing result")
     c.set_defaults(func=_cmd_calibrate)
 
@@ -470,7 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("inputs", nargs="+", metavar="IMAGE", help="images, folders, globs, videos")
     de.add_argument("--camera", metavar="CAMERA",
                     help="intrinsics: camera JSON block, COLMAP cameras.txt or folder, OpenCV "
-                         "YAML/XML/JSON, ROS camera_info, Kalibr camchain (PATH#ID picks one); "
+                         "YAML/XML/JSON, ROS camera_info, Kalibr camchain (PATH#ID picks one), "
+                         "or a bare 3x3 matrix K as text (the image size from the images); "
                          "without it a chessboard or ChArUco board calibrates them")
     de.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
     de.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
@@ -543,9 +553,21 @@ def _quiet_libraries() -> None:
     np.seterr(all="ignore")
 
 
+def _refine_flag_keeps_paths(argv: list[str]) -> list[str]:
+    """``--refine-intrinsics OBS.json``: a path after the flag is an observation file, not
+    the flag's value (group names have no '.' or '/'); the flag then means all groups."""
+    out = list(argv)
+    for i, token in enumerate(out[:-1]):
+        after = out[i + 1]
+        if token == "--refine-intrinsics" and ("." in after or "/" in after
+                                               or os.sep in after):
+            out[i] = "--refine-intrinsics=focal,principal,distortion"
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_refine_flag_keeps_paths(sys.argv[1:] if argv is None else argv))
     if args.command is None:
         parser.print_help()
         return 2

@@ -122,7 +122,7 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     camera = Camera.from_dict(data["camera"], where=f"{source}: camera")
     points = parse_points(data["points"], f"{source}: points")
     sigma = data.get("pixel_sigma", 1.0)
-    if sigma == "auto":
+    if isinstance(sigma, str) and sigma.strip().lower() == "auto":  # "Auto", "AUTO" too
         sigma = None
     elif not is_number(sigma) or not 1e-6 <= sigma <= 1e4:
         raise InputError(f"{source}: pixel_sigma must be \"auto\" or a number of pixels in "

@@ -1,8 +1,11 @@
 """Intrinsics from the files users have: COLMAP ``cameras.txt`` / reconstructions, OpenCV
-YAML/XML, and the observation file's JSON camera block."""
+YAML/XML, ROS ``camera_info``, Kalibr camchains, the observation file's JSON camera block,
+and a bare 3x3 camera matrix as text (its image size taken from the images)."""
 
 from __future__ import annotations
 
+import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +14,15 @@ import numpy as np
 from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import read_json, read_text
+
+CAMERA_FORMATS = ("a JSON camera block {model, width, height, params}, a COLMAP cameras.txt "
+                  "or model folder, an OpenCV / ROS camera_info / Kalibr YAML file, an OpenCV "
+                  "XML file, or a 3x3 camera matrix K as text (3 rows of 3 numbers)")
+ImageSize = tuple[int, int] | Callable[[], tuple[int, int]]
+
+
+def _not_a_camera(where: str, what: str) -> InputError:
+    return InputError(f"{where}: {what}; a camera file is {CAMERA_FORMATS}")
 
 
 def read_colmap_cameras(path: str | Path, camera_id: int | None = None) -> Camera:
@@ -31,10 +43,7 @@ def read_colmap_cameras(path: str | Path, camera_id: int | None = None) -> Camer
             cameras[int(cid)] = Camera(cam.model.name, int(cam.width), int(cam.height),
                                        tuple(float(v) for v in cam.params))
     else:
-        try:
-            lines = path.read_text().splitlines()
-        except OSError as e:
-            raise InputError(f"{path}: cannot read ({e.strerror})") from None
+        lines = read_text(path).splitlines()
         for lineno, line in enumerate(lines, 1):
             fields = line.split()
             if not fields or fields[0].startswith("#"):
@@ -43,6 +52,9 @@ def read_colmap_cameras(path: str | Path, camera_id: int | None = None) -> Camer
                 cid, model, w, h = int(fields[0]), fields[1], int(fields[2]), int(fields[3])
                 params = tuple(float(v) for v in fields[4:])
             except (ValueError, IndexError):
+                if not cameras:  # the first line already: perhaps not a COLMAP file at all
+                    raise _not_a_camera(f"{path}:{lineno}", "expected a COLMAP line "
+                                        "'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...'") from None
                 raise InputError(f"{path}:{lineno}: expected 'CAMERA_ID MODEL WIDTH HEIGHT "
                                  "PARAMS...'") from None
             try:
@@ -128,7 +140,7 @@ def camera_from_mapping(data: Any, where: str, name: str | None = None) -> Camer
       coefficients, ``image_width`` / ``image_height``).
     """
     if not isinstance(data, dict):
-        raise InputError(f"{where}: expected a mapping (a camera description)")
+        raise _not_a_camera(where, "expected a mapping (a camera description)")
     if isinstance(data.get("camera"), dict) and "model" in data["camera"]:
         data = data["camera"]
     if "model" in data and "params" in data:
@@ -150,8 +162,8 @@ def camera_from_mapping(data: Any, where: str, name: str | None = None) -> Camer
                              ) from None
     key_K = next((k for k in ("camera_matrix", "K", "cameraMatrix") if k in data), None)
     if key_K is None:
-        raise InputError(f"{where}: not a camera file (no 'model', Kalibr 'camera_model', or "
-                         "camera_matrix / K)")
+        raise _not_a_camera(where, "not a camera file (no 'model', Kalibr 'camera_model', "
+                            "or camera_matrix / K)")
     K = _matrix(data[key_K], (3, 3), f"{where}: {key_K}")
     key_D = next((k for k in ("distortion_coefficients", "D", "dist_coeffs", "distCoeffs")
                   if k in data), None)
@@ -236,10 +248,56 @@ def read_opencv_yaml(path: str | Path) -> Camera:
     return camera_from_mapping(read_yaml(path), str(path))
 
 
-def read_camera(path: str | Path) -> Camera:
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_MATRIX_ROW = re.compile(rf"^\s*\[?\s*({_NUMBER})\s*[,;\s]\s*({_NUMBER})\s*[,;\s]\s*"
+                         rf"({_NUMBER})\s*[\],;]*\s*$")
+
+
+def _matrix_rows(text: str) -> list[list[float]] | None:
+    """The rows of a bare camera matrix text (3 numbers a line, separated by spaces or
+    commas, ``#`` comments and blank lines skipped); None if the text is not one."""
+    rows = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if not line:
+            continue
+        m = _MATRIX_ROW.match(line)
+        if m is None:
+            return None
+        rows.append([float(v) for v in m.groups()])
+    return rows if rows else None
+
+
+def camera_from_matrix_text(text: str, where: str, image_size: ImageSize | None) -> Camera:
+    """A PINHOLE camera from a bare 3x3 camera matrix ``K`` (``fx 0 cx; 0 fy cy; 0 0 1``),
+    as text; the image size from ``image_size`` (a pair, or a function giving it: called
+    only here), which such a file does not hold."""
+    rows = _matrix_rows(text)
+    if rows is None or len(rows) != 3:
+        raise _not_a_camera(where, "expected 3 rows of 3 numbers (a camera matrix K)")
+    K = np.array(rows)
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]) or K[1, 0] != 0.0:
+        raise InputError(f"{where}: not a camera matrix K (expected 'fx s cx', '0 fy cy', "
+                         f"'0 0 1'; the last rows are {rows[1]}, {rows[2]})")
+    if image_size is None:
+        raise InputError(f"{where}: a bare 3x3 camera matrix does not give the image size: "
+                         "pass image_size=(width, height), or use a file that states it "
+                         "(e.g. a COLMAP cameras.txt line 'ID PINHOLE W H fx fy cx cy')")
+    w, h = image_size() if callable(image_size) else image_size
+    try:
+        return Camera.from_opencv(K, None, int(w), int(h))
+    except InputError as e:
+        raise InputError(f"{where}: {e}") from None
+
+
+def read_camera(path: str | Path, image_size: ImageSize | None = None) -> Camera:
     """Intrinsics from a JSON camera block (or an observation file holding one), a COLMAP
-    ``cameras.txt`` or reconstruction folder, an OpenCV / ROS / Kalibr YAML file or an OpenCV
-    XML file. ``PATH#ID`` picks one camera of several (COLMAP camera id, Kalibr name)."""
+    ``cameras.txt`` or reconstruction folder, an OpenCV / ROS / Kalibr YAML file, an OpenCV
+    XML file, or a bare 3x3 camera matrix as text (no distortion: PINHOLE). ``PATH#ID``
+    picks one camera of several (COLMAP camera id, Kalibr name). ``image_size``: (width,
+    height) or a function giving it, for a bare camera matrix, which states none (the
+    command line's ``detect`` takes it from the first image). A file in none of these
+    formats is an :class:`InputError` listing them."""
     text = str(path)
     name = None
     if "#" in text and not Path(text).exists():
@@ -254,6 +312,14 @@ def read_camera(path: str | Path) -> Camera:
         return read_opencv_xml(path)
     if suffix == ".json":
         return camera_from_mapping(read_json(path), str(path), name)
+    try:
+        content = read_text(path)
+    except InputError as e:
+        if "not a text file" in str(e):
+            raise _not_a_camera(str(path), "not a text file (binary data: an image?)") from None
+        raise
+    if _matrix_rows(content) is not None:
+        return camera_from_matrix_text(content, str(path), image_size)
     return read_colmap_cameras(path, _colmap_id(name, path))
 
 

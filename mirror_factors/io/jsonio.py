@@ -14,14 +14,19 @@ from mirror_factors.errors import InputError
 
 
 def read_text(path: str | Path) -> str:
-    """The text of ``path``; ``InputError`` naming it when it is missing or unreadable."""
+    """The text of ``path`` (UTF-8, with or without a byte-order mark); ``InputError``
+    naming it when it is missing, unreadable or not text."""
     path = Path(path)
     try:
-        return path.read_text()
+        return path.read_text(encoding="utf-8-sig")  # a byte-order mark (Windows) is dropped
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: cannot read ({e})") from None
+    except IsADirectoryError:
+        raise InputError(f"{path}: is a folder, not a file") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file (binary data: an image?)") from None
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
 
 
 def read_json(path: str | Path) -> Any:

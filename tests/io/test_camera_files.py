@@ -1,6 +1,7 @@
 """Camera files: COLMAP text and folders, OpenCV YAML."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -213,3 +214,51 @@ def test_integers_beyond_the_float_range_are_one_line_errors(tmp_path, name, tex
         read_camera(path)
     assert str(e.value).startswith(str(path)) and "\n" not in str(e.value)
     assert len(str(e.value)) < 200
+
+
+TAKAHASHI = Path(__file__).resolve().parents[2] / "mirror_factors/data/takahashi2012"
+
+
+def test_a_bare_camera_matrix_takes_the_image_size_from_the_caller(tmp_path):
+    """The bundled camera.txt (3 comma-separated rows of K) is a PINHOLE camera once the
+    image size is known; without one the error says what to pass."""
+    asked = []
+
+    def size():
+        asked.append(True)
+        return 1600, 1200
+
+    cam = read_camera(TAKAHASHI / "camera.txt", size)
+    assert cam.model == "PINHOLE" and (cam.width, cam.height) == (1600, 1200)
+    np.testing.assert_allclose(cam.params, [2445.7248535, 2442.3916016, 819.2930298,
+                                            660.1307373])
+    with pytest.raises(InputError, match="does not give the image size: pass image_size"):
+        read_camera(TAKAHASHI / "camera.txt")
+    f = tmp_path / "K.txt"  # numpy.savetxt's layout, with a comment
+    f.write_text("# K\n500 0 320\n0 510 240\n0 0 1\n")
+    assert read_camera(f, (640, 480)).params == (500.0, 510.0, 320.0, 240.0)
+    f.write_text("500 0 320\n0 510 240\n0 0 2\n")
+    with pytest.raises(InputError, match="not a camera matrix"):
+        read_camera(f, (640, 480))
+    f.write_text("1 PINHOLE 640 480 500 500 320 240\n")  # a COLMAP line: size not asked
+    asked.clear()
+    assert read_camera(f, size).width == 640 and not asked
+
+
+@pytest.mark.parametrize("name, message", [
+    ("input1.jpg", "not a text file"),
+    ("model.txt", "expected 3 rows of 3 numbers"),
+    ("input1.txt", "expected a COLMAP line"),
+])
+def test_a_file_in_no_camera_format_lists_the_formats(name, message):
+    with pytest.raises(InputError, match=message) as e:
+        read_camera(TAKAHASHI / name, (1600, 1200))
+    text = str(e.value)
+    assert "\n" not in text and "COLMAP cameras.txt" in text and "3x3 camera matrix" in text
+
+
+def test_a_json_camera_with_a_byte_order_mark_is_read(tmp_path):
+    f = tmp_path / "camera.json"
+    block = {"model": "PINHOLE", "width": 640, "height": 480, "params": [500, 500, 320, 240]}
+    f.write_bytes(b"\xef\xbb\xbf" + json.dumps(block).encode())
+    assert read_camera(f).params == (500.0, 500.0, 320.0, 240.0)
