@@ -24,7 +24,12 @@ import numpy as np
 from mirror_factors import __version__
 from mirror_factors.errors import InputError, OutputExistsError, escape_control, first_line
 from mirror_factors.io.jsonio import read_json
-from mirror_factors.io.output import check_output, write_json_atomic, write_text_atomic
+from mirror_factors.io.output import (
+    check_output,
+    check_output_folder,
+    write_json_atomic,
+    write_text_atomic,
+)
 
 EXIT_SUSPECT = 3  # the result is written, but the self-check calls it suspect
 MAX_SIMULATED_IMAGES = 200_000
@@ -389,8 +394,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
                          f"{args.sweeps!r}")
     if args.trials < 1 or args.workers < 0:
         raise InputError("--trials must be >= 1 and --workers >= 0")
-    out = Path(args.output)
-    check_output(out / "study.json", args.force)
+    out = check_output_folder(args.output, ["study.json", "study.md"], args.force)
     total = args.trials * sum(len(SWEEPS[s].values) for s in sweeps)
     bar = _progress(total, "trials")
     study = run_study(args.trials, sweeps, workers=args.workers or None, progress=bar.update)

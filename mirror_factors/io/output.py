@@ -32,6 +32,27 @@ def check_output(path: str | Path, force: bool) -> Path:
     return path
 
 
+def check_output_folder(folder: str | Path, names: list[str], force: bool) -> Path:
+    """``folder`` as a Path, after checking that it can hold the outputs ``names``: it is a
+    folder or does not exist yet (then its nearest existing parent must be writable: it is
+    made when written); an existing file among ``names`` only with ``force``."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder} exists and is not a directory (-o takes a folder)")
+    if folder.is_dir():
+        for name in names:
+            check_output(folder / name, force)
+        return folder
+    parent = folder.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise InputError(f"{folder}: cannot be created ({parent} is not a directory)")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{folder}: cannot be created ({parent} is not writable)")
+    return folder
+
+
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
