@@ -41,7 +41,8 @@ def rms(e: np.ndarray) -> tuple[float, float]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sigma", type=float, default=1.0)
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--images", type=int, default=200)

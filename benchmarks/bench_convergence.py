@@ -58,7 +58,8 @@ def trial(job):
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     a = p.parse_args()

@@ -11,6 +11,7 @@ the same frames; and the mean / max distance of the detected corners to the corn
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 
@@ -24,6 +25,8 @@ from mirror_factors.io.camera_files import camera_from_mapping
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__,
+                            formatter_class=argparse.RawDescriptionHelpFormatter).parse_args()
     data = takahashi2012(70)
     camera = camera_from_mapping(data, "takahashi2012")
     target = ChessboardTarget(10, 7, 27.5)

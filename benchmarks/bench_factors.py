@@ -29,7 +29,8 @@ def best_of(f, repeat: int = 5) -> float:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--images", type=int, default=1000)
     p.add_argument("--points", type=int, default=3)
     a = p.parse_args()

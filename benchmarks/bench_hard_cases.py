@@ -182,7 +182,8 @@ def _run(job: tuple[str, int]) -> dict[str, Any]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--cases", nargs="+", default=[*CASES, SLAM_CASE])

@@ -58,7 +58,8 @@ def trial(job: tuple[int, int]) -> tuple[np.ndarray, ...]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--images", type=int, nargs="+", default=[5, 10, 20])
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)

@@ -69,7 +69,8 @@ def run(n_poses: int, seed: int = 0) -> float:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--poses", type=int, nargs="+", default=[500, 1000, 2000])
     a = p.parse_args()
     rows = []

@@ -33,7 +33,8 @@ def trial(job: tuple[str, int, int]) -> tuple[np.ndarray, np.ndarray, float] | N
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--models", nargs="+", default=list(MODEL_EXAMPLES))
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--images", type=int, default=200)

@@ -38,7 +38,8 @@ def trial(job: tuple[int, float, int]) -> tuple[int, int, int, int, float, float
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--fractions", type=float, nargs="+", default=[0.0, 0.02, 0.05])
     p.add_argument("--trials", type=int, default=20)
     p.add_argument("--images", type=int, default=200)

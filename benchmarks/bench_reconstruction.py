@@ -32,7 +32,8 @@ def trial(job):
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--trials", type=int, default=50)
     p.add_argument("--images", type=int, default=200)
     p.add_argument("--sigma", type=float, default=1.0)

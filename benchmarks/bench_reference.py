@@ -78,7 +78,8 @@ def _reference_inputs(obs: dict, truth: dict) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--reference", type=Path, required=True,
                    help="the folder holding the reference's tnm.py")
     p.add_argument("--images", type=int, nargs="+", default=[200])

@@ -42,7 +42,8 @@ def trial(job: tuple[int, int]) -> list[tuple[str, np.ndarray, float]]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--images", type=int, default=50)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)

@@ -36,7 +36,8 @@ def run(cmd: list[str]) -> tuple[float, float]:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--images", type=int, nargs="+", default=[10, 30, 100, 300, 1000, 2000])
     p.add_argument("--points", type=int, nargs="+", default=[3])
     p.add_argument("--repeats", type=int, default=1, help="runs per size (median reported)")

@@ -15,7 +15,8 @@ from pathlib import Path
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--examples", type=int, default=1000)
     a = p.parse_args()
     root = Path(__file__).resolve().parent.parent

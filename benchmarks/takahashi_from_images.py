@@ -1,6 +1,9 @@
 """The real data set from its five JPEGs alone: detect, calibrate, report, and compare.
 
-    python benchmarks/takahashi_from_images.py [--out docs/takahashi2012]
+    python benchmarks/takahashi_from_images.py [--out DIR] [--force] [--update-docs]
+
+Writes into ``out/takahashi2012`` (ignored by git) unless told otherwise; ``--update-docs``
+rewrites the tracked ``docs/takahashi2012`` (the report the README links to).
 
 Detects the 10 x 7 chessboard through the mirror in ``input{1..5}.jpg`` (none of the data
 set's corner files is read for that), calibrates, writes the report, then calibrates from
@@ -23,13 +26,22 @@ from mirror_factors.core.geometry import rotation_angle_deg
 
 
 def main() -> None:
-    p = argparse.ArgumentParser()
-    p.add_argument("--out", default="docs/takahashi2012")
+    p = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", default=None, metavar="DIR",
+                   help="output folder (default out/takahashi2012)")
+    p.add_argument("--update-docs", action="store_true",
+                   help="write into the tracked docs/takahashi2012 (replacing it)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out folder")
     a = p.parse_args()
-    out = Path(a.out)
-    if out.exists():
+    if a.update_docs and a.out is not None:
+        p.error("--update-docs writes docs/takahashi2012: give it or --out, not both")
+    out = Path("docs/takahashi2012" if a.update_docs else a.out or "out/takahashi2012")
+    if out.exists() and any(out.iterdir()):
+        if not (a.force or a.update_docs):
+            p.error(f"{out} exists and is not empty: pass --force to replace it")
         shutil.rmtree(out)
-    out.mkdir(parents=True)
+    out.mkdir(parents=True, exist_ok=True)
     data = takahashi2012(70)
     (out / "camera.json").write_text(json.dumps({"camera": data["camera"]}, indent=1))
     (out / "observations_corner_files.json").write_text(json.dumps(data, indent=1))
