@@ -403,7 +403,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         warnings=warnings, reprojection_rms_px=rms, reprojection_mean_px=mean,
         pixel_sigma_estimated=sigma_hat,
         iterations=int(iterations), seconds=time.perf_counter() - start,
-        diagnostics={"seconds_initializer": t_init,
+        diagnostics={"repeats": len(repeats), "seconds_initializer": t_init,
                      "seconds_refinement": time.perf_counter() - start - t_init,
                      "initializer": {k: v for k, v in init.diagnostics.items()
                                      if k != "per_image_residual_px"}

@@ -182,7 +182,8 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
         sd = np.sqrt(np.maximum(np.diag(result.covariance), 0.0))
         r3, t3 = np.degrees(3 * sd[:3]), 3 * sd[3:]
         lines.append(f"  3-sigma rotation [{r3[0]:.4f}, {r3[1]:.4f}, {r3[2]:.4f}] deg")
-        lines.append(f"  3-sigma transl.  [{t3[0]:.4g}, {t3[1]:.4g}, {t3[2]:.4g}]")
+        lines.append(f"  3-sigma transl.  [{t3[0]:.4g}, {t3[1]:.4g}, {t3[2]:.4g}]"
+                     + (f" {obs.units}" if obs.units else " (units not stated)"))
     if result.camera is not None:
         names = str(result.camera.params_info).split(", ")
         sd = (np.sqrt(np.maximum(np.diag(result.camera_covariance), 0.0))
@@ -192,10 +193,17 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
             f"{n} {v:.6g}" + (f" +-{3 * s:.2g}" if s > 0 else "")
             for n, v, s in zip(names, result.camera.params, sd, strict=True)))
     used = sum(result.used)
-    lines.append(f"images used {used}/{len(obs.images)}, outliers {len(result.outliers)}, "
+    repeats = int(result.diagnostics.get("repeats", 0))
+    unused = len(obs.images) - used - repeats
+    why = ", ".join(part for part in (
+        f"{repeats} repeat an earlier mirror pose" if repeats else "",
+        f"{unused} not usable" if unused else "") if part)
+    sigma = (f"; a posteriori sigma {result.pixel_sigma_estimated:.3f} px"
+             if np.isfinite(result.pixel_sigma_estimated) else "")
+    lines.append(f"images used {used}/{len(obs.images)}" + (f" ({why})" if why else "")
+                 + f", outliers {len(result.outliers)}, "
                  f"reprojection RMS {result.reprojection_rms_px:.3f} px "
-                 f"(mean {result.reprojection_mean_px:.3f} px; a posteriori sigma "
-                 f"{result.pixel_sigma_estimated:.3f} px), LM iterations "
+                 f"(mean {result.reprojection_mean_px:.3f} px{sigma}), LM iterations "
                  f"{result.iterations}, {result.seconds:.2f} s")
     for pid, (p, _) in result.points.items():
         lines.append(f"point {pid} reconstructed at [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
