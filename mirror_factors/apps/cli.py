@@ -558,13 +558,14 @@ def _quiet_libraries() -> None:
 
 
 def _refine_flag_keeps_paths(argv: list[str]) -> list[str]:
-    """``--refine-intrinsics OBS.json``: a path after the flag is an observation file, not
-    the flag's value (group names have no '.' or '/'); the flag then means all groups."""
+    """``--refine-intrinsics OBS.json``: a path after the flag (an existing file, or a name
+    with '.' or '/', which group names never have) is an observation file, not the flag's
+    value; the flag then means all groups."""
     out = list(argv)
     for i, token in enumerate(out[:-1]):
         after = out[i + 1]
         if token == "--refine-intrinsics" and ("." in after or "/" in after
-                                               or os.sep in after):
+                                               or os.sep in after or os.path.exists(after)):
             out[i] = "--refine-intrinsics=focal,principal,distortion"
     return out
 

@@ -9,17 +9,21 @@ from mirror_factors.apps.cli import main
 TAKAHASHI = Path(__file__).resolve().parents[2] / "mirror_factors/data/takahashi2012"
 
 
-def test_refine_intrinsics_before_the_file_leaves_the_file_alone(tmp_path):
+def test_refine_intrinsics_before_the_file_leaves_the_file_alone(tmp_path, monkeypatch):
     obs, truth = tmp_path / "obs.json", tmp_path / "truth.json"
     assert main(["simulate", "-o", str(obs), "--truth", str(truth), "--images", "30"]) == 0
     runs = {"bare": ["--refine-intrinsics", str(obs)],  # swallowed the file, then missing
             "value": ["--refine-intrinsics", "focal", str(obs)],
-            "equals": [str(obs), "--refine-intrinsics=focal"]}
+            "equals": [str(obs), "--refine-intrinsics=focal"],
+            "no_suffix": ["--refine-intrinsics", "obs"]}  # no '.' or '/', but a file
+    (tmp_path / "obs").write_bytes(obs.read_bytes())
+    monkeypatch.chdir(tmp_path)
     for name, args in runs.items():
         res = tmp_path / f"{name}.json"
         assert main(["calibrate", *args, "-o", str(res)]) in (0, 3), name
         refined = json.loads(res.read_text())["camera"]["refined"]
-        assert refined == (["fx", "fy", "cx", "cy"] if name == "bare" else ["fx", "fy"]), name
+        everything = name in ("bare", "no_suffix")
+        assert refined == (["fx", "fy", "cx", "cy"] if everything else ["fx", "fy"]), name
 
 
 def test_detect_with_an_image_as_the_camera_is_a_usage_error(tmp_path, capsys):
