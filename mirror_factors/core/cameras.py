@@ -108,6 +108,7 @@ class ColmapCalibration:
 
 
 Calibration = gtsam.Cal3_S2 | gtsam.Cal3DS2 | gtsam.Cal3Fisheye | ColmapCalibration
+_CALIBRATIONS = frozenset((gtsam.Cal3_S2, gtsam.Cal3DS2, gtsam.Cal3Fisheye, ColmapCalibration))
 
 
 @dataclass(frozen=True)
@@ -295,6 +296,8 @@ def as_calibration(calibration: Any, name: str = "calibration") -> Calibration:
     ``calibrate`` and ``fx``) as is, a :class:`Camera` as its (shared)
     :meth:`Camera.calibration`; a ``TypeError`` naming the accepted types for anything
     else."""
+    if type(calibration) in _CALIBRATIONS:
+        return calibration
     if isinstance(calibration, Camera):
         return calibration.shared_calibration()
     if all(callable(getattr(calibration, m, None)) for m in ("uncalibrate", "calibrate",

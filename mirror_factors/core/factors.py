@@ -79,11 +79,10 @@ def _rows(values: ArrayLike, width: int, name: str, what: str) -> FloatArray:
                 if a.ndim == 2 and a.shape[0] == width else "")
         raise ValueError(f"{name} must have shape (N, {width}), one row {what} per point; "
                          f"got {a.shape}{hint}")
-    bad = ~np.isfinite(a).all(axis=1)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
+    if not np.isfinite(a).all():
+        i = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
         raise ValueError(f"{name} must be finite; row {i} is {a[i].tolist()}")
-    return np.ascontiguousarray(a)
+    return a if a.flags.c_contiguous else np.ascontiguousarray(a)
 
 
 def as_points(points: ArrayLike, name: str = "points_in_base") -> FloatArray:
