@@ -24,7 +24,12 @@ import numpy as np
 from mirror_factors import __version__
 from mirror_factors.errors import InputError, OutputExistsError, escape_control, first_line
 from mirror_factors.io.jsonio import read_json
-from mirror_factors.io.output import check_output, write_json_atomic, write_text_atomic
+from mirror_factors.io.output import (
+    check_output,
+    check_output_folder,
+    write_json_atomic,
+    write_text_atomic,
+)
 
 EXIT_SUSPECT = 3  # the result is written, but the self-check calls it suspect
 MAX_SIMULATED_IMAGES = 200_000
@@ -215,8 +220,8 @@ def _seed(text: str) -> int:
 
 
 def _sigma(text: str) -> float | str:
-    if text == "auto":
-        return text
+    if text.strip().lower() == "auto":
+        return "auto"
     try:
         value = float(text)
     except ValueError:
@@ -254,12 +259,20 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         raise InputError("give exactly one target: --chessboard, --charuco or --fiducials")
     if not (args.square > 0 and np.isfinite(args.square)):
         raise InputError(f"--square must be a positive length, got {args.square}")
-    camera = None if args.camera is None else read_camera(args.camera)
     notes: list[str] = []
     source = frames.open_source(args.inputs, notes, bag=args.bag, topic=args.topic,
                                 camera_info_topic=args.camera_info_topic, every=args.every,
-                                max_rate=args.max_rate, want_camera=camera is None)
-    camera = source.camera if camera is None else camera
+                                max_rate=args.max_rate, want_camera=args.camera is None)
+
+    def first_image_size() -> tuple[int, int]:  # for a bare 3x3 camera matrix file
+        first = next(iter(source), None)
+        if first is None:
+            raise InputError(f"{args.camera}: a bare camera matrix needs the image size, and "
+                             "no input frame is readable to take it from")
+        return first[2].shape[1], first[2].shape[0]
+
+    camera = (source.camera if args.camera is None
+              else read_camera(args.camera, first_image_size))
     if camera is None and args.fiducials is not None:
         raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
                          "intrinsics)")
@@ -386,8 +399,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
                          f"{args.sweeps!r}")
     if args.trials < 1 or args.workers < 0:
         raise InputError("--trials must be >= 1 and --workers >= 0")
-    out = Path(args.output)
-    check_output(out / "study.json", args.force)
+    out = check_output_folder(args.output, ["study.json", "study.md"], args.force)
     total = args.trials * sum(len(SWEEPS[s].values) for s in sweeps)
     bar = _progress(total, "trials")
     study = run_study(args.trials, sweeps, workers=args.workers or None, progress=bar.update)
@@ -450,7 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--refine-intrinsics", metavar="GROUPS", nargs="?",
                    const="focal,principal,distortion", default=None,
                    help="estimate these camera parameters jointly: a comma list of focal, "
-                        "principal, distortion (all three without a value)")
+                        "principal, distortion (all three without a value; a file name "
+                        "after the flag is an observation file, not its value)")
     c.add_argument("--force", action="store_true", help="overwrite an existing result")
     c.set_defaults(func=_cmd_calibrate)
 
@@ -486,7 +499,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="bags: drop frames less than 1/HZ s after the last one used")
     de.add_argument("--camera", metavar="CAMERA",
                     help="intrinsics: camera JSON block, COLMAP cameras.txt or folder, OpenCV "
-                         "YAML/XML/JSON, ROS camera_info, Kalibr camchain (PATH#ID picks one); "
+                         "YAML/XML/JSON, ROS camera_info, Kalibr camchain (PATH#ID picks one), "
+                         "or a bare 3x3 matrix K as text (the image size from the images); "
                          "without it a bag's camera_info, or a chessboard or ChArUco board "
                          "calibrates them")
     de.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
@@ -560,9 +574,22 @@ def _quiet_libraries() -> None:
     np.seterr(all="ignore")
 
 
+def _refine_flag_keeps_paths(argv: list[str]) -> list[str]:
+    """``--refine-intrinsics OBS.json``: a path after the flag (an existing file, or a name
+    with '.' or '/', which group names never have) is an observation file, not the flag's
+    value; the flag then means all groups."""
+    out = list(argv)
+    for i, token in enumerate(out[:-1]):
+        after = out[i + 1]
+        if token == "--refine-intrinsics" and ("." in after or "/" in after
+                                               or os.sep in after or os.path.exists(after)):
+            out[i] = "--refine-intrinsics=focal,principal,distortion"
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_refine_flag_keeps_paths(sys.argv[1:] if argv is None else argv))
     if args.command is None:
         parser.print_help()
         return 2

@@ -34,6 +34,7 @@ from mirror_factors.core.factors import (
     MirrorImageFactor,
     MirrorLandmarkFactor,
     MirrorProjectionFactor,
+    key_name,
 )
 from mirror_factors.core.geometry import unit3_bases
 from mirror_factors.core.kernels import VectorKernel, mirror_residuals
@@ -95,6 +96,22 @@ class MirrorTerm:
     kernel: VectorKernel | None = None
     sigma: float = 1.0
     intrinsics: Any = None
+
+    def __post_init__(self) -> None:
+        """The shapes and keys of a term built directly (as the factors check theirs)."""
+        n = len(self.measured)
+        shape = getattr(self.measured, "shape", None)
+        if shape != (n, 2) or getattr(self.points, "shape", None) != (n, 3) or not n:
+            raise ValueError(
+                "a MirrorTerm needs measured (N, 2) and points (N, 3) arrays, N >= 1 (a "
+                f"landmark term: (1, 2) and zeros (1, 3)); got {shape} and "
+                f"{getattr(self.points, 'shape', type(self.points).__name__)}")
+        if len(set(self.keys)) != len(self.keys) or len(self.keys) not in (2, 3):
+            raise ValueError(f"a MirrorTerm's keys (pose, mirror[, point or intrinsics]) must "
+                             f"be distinct; got {[key_name(k) for k in self.keys]}")
+        if self.noise.dim() != 2 * n:
+            raise ValueError(f"a MirrorTerm of {n} pixel(s) needs a noise model of dimension "
+                             f"{2 * n}, got {self.noise.dim()}")
 
     @classmethod
     def of(cls, factor: Any) -> MirrorTerm:
@@ -391,21 +408,30 @@ class BatchedGraph:
         system.error += float(cost.sum())
 
     def marginals(self, values: gtsam.Values) -> gtsam.Marginals:
-        """``gtsam.Marginals(graph, values)`` from the batched linearisation."""
+        """``gtsam.Marginals(graph, values)`` from the batched linearisation (GTSAM's
+        right-tangent convention for Pose3: see :meth:`marginal_covariances`)."""
         return gtsam.Marginals(self.linearize(values), values)
 
     def marginal_covariances(self, values: gtsam.Values, keys: Sequence[int]
                              ) -> dict[int, FloatArray]:
         """The marginal covariance of each of ``keys`` (not mirrors) at ``values``: from
         :meth:`reduced` where it applies, else from :meth:`marginals`. A singular system
-        raises ``RuntimeError`` (as ``gtsam.Marginals`` does)."""
+        raises ``RuntimeError`` (as ``gtsam.Marginals`` does).
+
+        Pose3 covariances are GTSAM's, of the *right* tangent ``[w; v]``
+        (``pose * Exp([w; v])``, rotation first); :func:`pose_error
+        <mirror_factors.core.geometry.pose_error>` and the result file use the left,
+        camera-frame ``[d_theta; d_t]``: convert with
+        :func:`~mirror_factors.core.geometry.camera_frame_covariance`.
+        """
         return self.gauss_newton(values, keys, step=False)[1]
 
     def gauss_newton(self, values: gtsam.Values, keys: Sequence[int], step: bool = True
                      ) -> tuple[gtsam.VectorValues | None, dict[int, FloatArray]]:
         """From one linearisation at ``values``: the undamped Gauss-Newton step (None
         without ``step``) and the marginal covariance of each of ``keys`` (not mirrors), by
-        :meth:`reduced` where it applies, else by GTSAM. Singular: ``RuntimeError``."""
+        :meth:`reduced` where it applies, else by GTSAM. Singular: ``RuntimeError``.
+        Covariances in GTSAM's tangent convention, as :meth:`marginal_covariances`."""
         system = self.reduced(values)
         if system is not None:
             return (system.solve() if step else None), system.covariances(keys)
