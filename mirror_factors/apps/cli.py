@@ -366,7 +366,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
     else:
         written = make_report(Path(args.result), sets[0], Path(args.observations[0]), out,
                               max_images=args.max_images)
-    _say(f"report written to {out / 'report.md'} ({len(written)} files)")
+    _say(f"report written to {out / 'report.html'} (and {len(written) - 1} more files)")
     return 0
 
 
@@ -500,12 +500,14 @@ def build_parser() -> argparse.ArgumentParser:
     pk.add_argument("--force", action="store_true")
     pk.set_defaults(func=_cmd_pick)
 
-    rp = sub.add_parser("report", help="PNG figures and a Markdown summary of a result")
+    rp = sub.add_parser("report", help="report.html (interactive, opens offline), PNG "
+                        "figures and a Markdown summary of a result")
     rp.add_argument("result", metavar="RESULT.json")
     rp.add_argument("observations", metavar="OBS.json", nargs="+",
                     help="the observation file (a rig: one per camera, in the result's order)")
     rp.add_argument("-o", "--output", required=True, metavar="DIR")
-    rp.add_argument("--max-images", type=int, default=12, help="image overlays at most")
+    rp.add_argument("--max-images", type=int, default=12,
+                    help="PNG image overlays at most (report.html shows every image)")
     rp.add_argument("--force", action="store_true")
     rp.set_defaults(func=_cmd_report)
 

@@ -1,6 +1,9 @@
 """A visual report of a calibration: residuals, per-image RMS, 3D scene, image overlays.
 
-Figures are PNG; ``report.md`` embeds them.
+``report.html`` is the interactive page (:mod:`mirror_factors.apps.report_html`); the same
+figures as PNG (for papers) and ``report.md`` beside it. Pixels are projected with the
+camera the calibration ended with: the result's refined ``camera`` when it has one, else the
+observation file's.
 """
 
 from __future__ import annotations
@@ -12,8 +15,11 @@ from typing import Any
 
 import numpy as np
 
+from mirror_factors.apps.figures import residual_gain
 from mirror_factors.apps.plotting import pyplot, save
+from mirror_factors.apps.report_html import CameraData, camera_page, rig_page
 from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import plane_from_normal_distance
 from mirror_factors.core.projection import BatchProjector, reproject_images
 from mirror_factors.errors import InputError
@@ -21,7 +27,7 @@ from mirror_factors.io.jsonio import is_number, read_json
 from mirror_factors.io.output import write_text_atomic
 
 
-def _pose_matrix(entry: Any, where: str = "cam_from_base") -> np.ndarray:
+def pose_matrix(entry: Any, where: str = "cam_from_base") -> np.ndarray:
     """The 4x4 matrix of a result file's pose entry, validated."""
     if not isinstance(entry, dict):
         raise InputError(f"{where}: expected an object with rotation and translation")
@@ -48,8 +54,8 @@ def safe_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]", "_", name)[:120] or "_"
 
 
-REPORT_FILES = ("report.md", "residual_histogram.png", "per_image_rms.png", "scene_3d.png",
-                "rig_3d.png")
+REPORT_FILES = ("report.html", "report.md", "residual_histogram.png", "per_image_rms.png",
+                "scene_3d.png", "rig_3d.png")
 
 
 def existing_outputs(folder: Path) -> list[Path]:
@@ -74,10 +80,20 @@ class ImageReprojection:
     path: str | None
 
 
+def result_camera(result: dict[str, Any], obs: ObservationSet) -> Camera:
+    """The camera of a result: its refined ``camera`` when it has one (the intrinsics the
+    pose was estimated with), else the observation file's."""
+    block = result.get("camera")
+    if block is None:
+        return obs.camera
+    return Camera.from_dict(block, "result: camera")
+
+
 def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageReprojection]:
-    """Per image, the observed and predicted pixels of a result file's solution."""
-    project = BatchProjector(obs.camera.calibration())
-    T = _pose_matrix(result["cam_from_base"])
+    """Per image, the observed and predicted pixels of a result file's solution, projected
+    with :func:`result_camera`."""
+    project = BatchProjector(result_camera(result, obs).calibration())
+    T = pose_matrix(result["cam_from_base"])
     raw = result.get("outliers") or []
     if not (isinstance(raw, list) and all(isinstance(o, list) and len(o) == 2
                                           and all(isinstance(x, str) for x in o) for o in raw)):
@@ -129,12 +145,13 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
 
 def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: Path,
                 max_images: int = 12) -> list[Path]:
-    """Write the figures and ``report.md`` into ``folder``; returns the files written."""
+    """Write ``report.html``, the figures and ``report.md`` into ``folder``; returns the
+    files written."""
     result = read_json(result_path)
     if not isinstance(result, dict) or "cam_from_base" not in result:
         raise InputError(f"{result_path}: not a mirror-calib result (no cam_from_base)")
     try:
-        return report_from(result, obs, obs_path, folder, max_images)
+        return report_from(camera_data(result, obs, obs_path), folder, max_images)
     except InputError as e:  # the result's fields: say which file
         raise InputError(str(e) if str(e).startswith(str(result_path))
                          else f"{result_path}: {e}") from None
@@ -151,14 +168,17 @@ def make_rig_report(result_path: Path, sets: list[ObservationSet], obs_paths: li
     if len(cameras) != len(sets):
         raise InputError(f"{result_path}: the rig has {len(cameras)} cameras, "
                          f"{len(sets)} observation files were given (one per camera, in order)")
-    poses = [_pose_matrix(c.get("cam_from_base"), f"cameras[{k}].cam_from_base")
+    poses = [pose_matrix(c.get("cam_from_base"), f"cameras[{k}].cam_from_base")
              for k, c in enumerate(cameras)]
     names = [str(c.get("name", f"camera{k}")) for k, c in enumerate(cameras)]
+    datas = [camera_data(entry, obs, path) for entry, obs, path in
+             zip(cameras, sets, obs_paths, strict=True)]
+    page = rig_page(result, datas, names)
     written: list[Path] = []
     subs = []
-    for name, entry, obs, path in zip(names, cameras, sets, obs_paths, strict=True):
+    for name, data in zip(names, datas, strict=True):
         sub = folder / safe_name(name)
-        written += report_from(entry, obs, path, sub, max_images)
+        written += report_from(data, sub, max_images, html=False)
         subs.append(sub)
     plt = pyplot()
     fig = plt.figure(figsize=(7, 6))
@@ -197,16 +217,30 @@ def make_rig_report(result_path: Path, sets: list[ObservationSet], obs_paths: li
     lines += [f"- [{name}]({sub.name}/report.md)" for name, sub in zip(names, subs, strict=True)]
     write_text_atomic(folder / "report.md", "\n".join(lines) + "\n", force=True)
     written.append(folder / "report.md")
+    write_text_atomic(folder / "report.html", page, force=True)
+    written.append(folder / "report.html")
     return written
 
 
-def report_from(result: dict[str, Any], obs: ObservationSet, obs_path: Path, folder: Path,
-                max_images: int = 12) -> list[Path]:
-    """:func:`make_report` for an already decoded result (one camera's)."""
-    plt = pyplot()
+def camera_data(result: dict[str, Any], obs: ObservationSet, obs_path: Path) -> CameraData:
+    """One camera's result with its reprojections, as the HTML page draws it."""
     reps = reprojections(result, obs)
+    return CameraData(result, obs, obs_path.parent, pose_matrix(result["cam_from_base"]), reps,
+                      result_camera(result, obs))
+
+
+def report_from(data: CameraData, folder: Path, max_images: int = 12, html: bool = True
+                ) -> list[Path]:
+    """:func:`make_report` for one camera's :func:`camera_data`; ``html``: write
+    ``report.html`` too (a rig's page is its own)."""
+    result, obs, reps = data.result, data.obs, data.reps
+    page = camera_page(data) if html else None  # before any file: a bad result writes none
+    plt = pyplot()
     folder.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
+    if page is not None:
+        write_text_atomic(folder / "report.html", page, force=True)
+        written.append(folder / "report.html")
 
     res_in, res_out, per_image = [], [], []
     for r in reps:
@@ -231,8 +265,13 @@ def report_from(result: dict[str, Any], obs: ObservationSet, obs_path: Path, fol
 
     fig, ax = plt.subplots(figsize=(max(6, min(16, 0.25 * len(reps))), 4))
     x = np.arange(len(reps))
-    ax.bar(x, np.nan_to_num(per_image), color=["tab:blue" if r.used else "tab:gray"
-                                              for r in reps])
+    colours = ["tab:blue" if r.used else "tab:gray" for r in reps]
+    if len(reps) <= 100:
+        ax.bar(x, np.nan_to_num(per_image), color=colours)
+    else:  # one line collection: a thousand bar patches cost ~2 s to lay out and draw
+        ax.vlines(x, 0.0, np.nan_to_num(per_image), colors=colours,
+                  linewidth=max(0.5, 600 / len(reps)))
+        ax.set_ylim(bottom=0.0)
     if len(reps) <= 40:
         ax.set_xticks(x, [r.name for r in reps], rotation=60, ha="right", fontsize=7)
     ax.set_ylabel("RMS reprojection error (px)")
@@ -241,7 +280,7 @@ def report_from(result: dict[str, Any], obs: ObservationSet, obs_path: Path, fol
 
     written.append(_scene_3d(result, obs, folder / "scene_3d.png", plt))
 
-    overlays = _overlays(reps, obs_path.parent, folder, max_images, plt)
+    overlays = _overlays(reps, data.obs_folder, folder, max_images, plt)
     written += overlays
     md = _markdown(result, obs, reps, per_image, res_in, written, overlays)
     write_text_atomic(folder / "report.md", md, force=True)
@@ -257,7 +296,7 @@ def _scene_3d(result, obs, path: Path, plt) -> Path:
     planes and every virtual camera centre (the camera reflected in each mirror); beside it
     the spread of the mirror normals (their tilt about the camera x and y axes), so that the
     figure reads at 1000 mirror poses as at 5."""
-    T = _pose_matrix(result["cam_from_base"])
+    T = pose_matrix(result["cam_from_base"])
     pts = [np.asarray(v, dtype=float) for v in obs.points_in_base.values() if v is not None]
     pts += [np.asarray(e["position"], dtype=float) for e in (result.get("points") or {}).values()]
     P = np.array(pts) @ T[:3, :3].T + T[:3, 3]  # in the camera frame
@@ -334,7 +373,7 @@ def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> lis
             ax.scatter(o[bad, 0], o[bad, 1], s=60, marker="X", c="orange", label="outlier")
         ok = np.isfinite(q).all(axis=1) & ~bad
         # residual vectors magnified so that pixel-level errors are visible, with a scale bar
-        gain = _residual_gain(o[ok], q[ok], img.shape[1])
+        gain = residual_gain(o[ok], q[ok], img.shape[1])
         if ok.any():
             d = (q[ok] - o[ok]) * gain
             ax.quiver(o[ok, 0], o[ok, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy",
@@ -352,17 +391,6 @@ def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> lis
     return out
 
 
-def _residual_gain(observed: np.ndarray, predicted: np.ndarray, width: int) -> float:
-    """A round magnification (1, 2 or 5 times a power of ten) that draws the median residual
-    at about 4 % of the image width."""
-    if not len(observed):
-        return 1.0
-    med = float(np.median(np.linalg.norm(predicted - observed, axis=1)))
-    target = max(0.04 * width / max(med, 1e-3), 1.0)
-    power = 10 ** np.floor(np.log10(target))
-    return float(max(m * power for m in (1, 2, 5) if m * power <= target))
-
-
 def _fmt(value: Any, spec: str) -> str:
     """A number from the result file formatted, or '-' for anything else."""
     return format(value, spec) if is_number(value) else "-"
@@ -376,7 +404,7 @@ def _vec(values: Any, spec: str) -> str:
 def _markdown(result, obs, reps, per_image, res_in, written, overlays) -> str:
     import gtsam
 
-    T = _pose_matrix(result["cam_from_base"])
+    T = pose_matrix(result["cam_from_base"])
     q = gtsam.Rot3(T[:3, :3]).toQuaternion()
     lines = ["# Mirror calibration report", ""]
     quality = result.get("quality")

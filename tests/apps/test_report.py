@@ -1,0 +1,112 @@
+"""``report``: the reprojections use the intrinsics the calibration ended with, and the
+HTML page is one self-contained file with every section."""
+
+import json
+import re
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mirror_factors.apps.cli import main
+from mirror_factors.apps.datasets import takahashi2012_dir
+from mirror_factors.apps.report import reprojections
+from mirror_factors.apps.report_html import residuals
+from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors.calibration.observations import load_observations
+from mirror_factors.core.cameras import Camera
+
+
+def inlier_rms(reps):
+    used = [r for r in reps if r.used]
+    inl, _, _ = residuals(used)
+    return float(np.sqrt(np.mean(inl**2)))
+
+
+@pytest.fixture(scope="module")
+def takahashi_detected(tmp_path_factory):
+    """The bundled JPEGs detected without a camera file (Zhang's intrinsics, refined by
+    calibrate), calibrated and reported."""
+    folder = tmp_path_factory.mktemp("takahashi")
+    images = sorted(str(p) for p in takahashi2012_dir().glob("input*.jpg"))
+    obs, res = folder / "obs.json", folder / "res.json"
+    assert main(["detect", *images, "--chessboard", "10x7", "--square", "20", "--units", "mm",
+                 "-o", str(obs)]) == 0
+    assert main(["calibrate", str(obs), "-o", str(res)]) in (0, 3)
+    # PNG overlays (5 s of matplotlib) are tested with detection; here the page
+    assert main(["report", str(res), str(obs), "-o", str(folder / "rep"), "--max-images",
+                 "0"]) == 0
+    return folder, json.loads(res.read_text())
+
+
+def test_report_projects_with_the_refined_camera_of_detected_images(takahashi_detected):
+    folder, result = takahashi_detected
+    assert result["camera"]["refined"]  # detect asked calibrate to refine its estimate
+    obs = load_observations(folder / "obs.json")
+    reps = reprojections(result, obs)
+    assert inlier_rms(reps) == pytest.approx(result["reprojection_rms_px"], rel=1e-3)
+    # the observation file's camera (Zhang's estimate) is tens of pixels off: the old report
+    without = {k: v for k, v in result.items() if k != "camera"}
+    assert inlier_rms(reprojections(without, obs)) > 10 * result["reprojection_rms_px"]
+    page = (folder / "rep" / "report.html").read_text()
+    rows = re.findall(r'<tr data-item="\d+">(.*?)</tr>', page)
+    rms = [float(re.findall(r'data-sort="([^"]+)"', row)[3]) for row in rows]  # #, pts, out, RMS
+    assert len(rms) == 5 and max(rms) < 1.0  # the old report: 60-71 px per image
+
+
+def test_report_with_refined_intrinsics_matches_calibrate(tmp_path):
+    rng = np.random.default_rng(4)
+    scene = simulate(rng, n_images=40, camera=STRONG_DISTORTION_CAMERA, pixel_sigma=0.5)
+    data = scene.observation_dict()
+    p = list(STRONG_DISTORTION_CAMERA.params)
+    p[0] *= 1.02
+    p[1] *= 1.02
+    p[4] = 0.0  # k1 forgotten: the given camera is 2 % off in focal length, no radial term
+    data["camera"] = replace(STRONG_DISTORTION_CAMERA, params=tuple(p)).to_dict()
+    obs, res = tmp_path / "obs.json", tmp_path / "res.json"
+    obs.write_text(json.dumps(data))
+    assert main(["calibrate", str(obs), "-o", str(res), "--refine-intrinsics",
+                 "focal,principal,distortion"]) in (0, 3)
+    result = json.loads(res.read_text())
+    got = inlier_rms(reprojections(result, load_observations(obs)))
+    assert got == pytest.approx(result["reprojection_rms_px"], rel=1e-3)
+    assert got < 1.0
+    given = {k: v for k, v in result.items() if k != "camera"}  # what the old report drew
+    assert inlier_rms(reprojections(given, load_observations(obs))) > 5 * got
+    assert main(["report", str(res), str(obs), "-o", str(tmp_path / "rep"), "--max-images",
+                 "0"]) == 0
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert "Intrinsics refined (OPENCV)" in page and 'data-figure="c0-distortion"' in page
+
+
+def test_report_html_is_self_contained_with_every_section(takahashi_detected):
+    folder, result = takahashi_detected
+    page = (folder / "rep" / "report.html").read_text()
+    assert (folder / "rep" / "report.html").stat().st_size < 10e6
+    # nothing loaded from elsewhere: no src/href to another file or host
+    assert not re.search(r'<(script|link|img|iframe)[^>]+(src|href)=', page)
+    assert page.count("data:image/jpeg;base64,") == 5  # every image, inside the page
+    for text in ("Verdict", "Pose: cam_from_base", "Weak directions", "Scene in the camera",
+                 "Mirror normals", "Per image", "Residuals", "Intrinsics refined", "&lt;origin xyz",
+                 "static_transform_publisher", f'data-verdict="{result["quality"]}"'):
+        assert text in page, text
+    t = result["cam_from_base"]["translation"]
+    assert " ".join(f"{v:.9g}" for v in t) in page
+
+
+def test_a_bad_result_camera_is_one_line_and_writes_nothing(tmp_path, capsys,
+                                                           takahashi_detected):
+    folder, result = takahashi_detected
+    bad = dict(result, camera={**result["camera"], "params": [1.0, 2.0]})
+    (tmp_path / "res.json").write_text(json.dumps(bad))
+    out = tmp_path / "rep"
+    assert main(["report", str(tmp_path / "res.json"), str(folder / "obs.json"), "-o",
+                 str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "camera" in err[0]
+    assert not (out / "report.html").exists()
+
+
+def test_camera_block_round_trips_with_its_refined_list():
+    block = {**STRONG_DISTORTION_CAMERA.to_dict(), "refined": ["fx"]}
+    assert Camera.from_dict(block) == STRONG_DISTORTION_CAMERA
