@@ -198,7 +198,7 @@ def scene_figure(points_in_cam: np.ndarray, point_ids: Sequence[str], corner_ray
                                    f"suggested normal {k + 1}", SUGGESTED, 6,
                                    showlegend=False))
     layout = _scene_layout(title or "the calibration in the camera frame", unit,
-                           (0, -1, 0), (0.7, -0.7, -1.3), CAMERA_AXES)
+                           (0, -1, 0), (0.85, -0.85, -1.5), CAMERA_AXES)
     return {"data": traces, "layout": layout}
 
 
@@ -275,11 +275,13 @@ def bars_figure(groups: Sequence[tuple[str, Sequence[str], Sequence[float]]],
 
 
 def histogram_figure(inliers: np.ndarray, outliers: np.ndarray, sigma: float | None,
-                     bins: int = 40) -> Figure:
+                     fitted_fraction: float = 0.0, bins: int = 40) -> Figure:
     """Residual norms (px) of the inliers as a histogram, the outliers beside them (clipped
     at the histogram's end), and the Rayleigh density of the norm of a 2-D Gaussian error of
-    ``sigma`` px per axis scaled to the inlier count: where the fit's model holds, the bars
-    follow the curve."""
+    ``sigma`` px per axis scaled to the inlier count (dashed). A fit absorbs part of the
+    noise: with ``fitted_fraction`` = parameters / measurements the residuals of a correct
+    model follow the Rayleigh density at ``sigma * sqrt(1 - fitted_fraction)`` (solid; the
+    average leverage), which is the curve the bars should follow."""
     inl = np.asarray(inliers, float)
     out = np.asarray(outliers, float)
     top = float(max(np.percentile(inl, 99.5) * 1.15 if inl.size else 1.0,
@@ -297,11 +299,16 @@ def histogram_figure(inliers: np.ndarray, outliers: np.ndarray, sigma: float | N
                        "marker": {"color": OUTLIER}, "opacity": 0.8})
     if sigma and sigma > 0 and inl.size:
         r = np.linspace(0.0, top, 200)
-        density = r / sigma**2 * np.exp(-0.5 * (r / sigma) ** 2)
-        traces.append({"type": "scatter", "mode": "lines", "x": numbers(r),
-                       "y": numbers(density * inl.size * width, 3),
-                       "name": f"Rayleigh, sigma {sigma:.3g} px (the sigma used)",
-                       "line": {"color": "black", "width": 2}})
+        shrunk = sigma * np.sqrt(max(1.0 - fitted_fraction, 0.0))
+        curves = [(sigma, f"Rayleigh at the sigma used, {sigma:.3g} px", "dash")]
+        if fitted_fraction > 0.005 and shrunk > 0:
+            curves.insert(0, (shrunk, f"expected residuals: Rayleigh at {sigma:.3g} px x "
+                                      f"sqrt(1 - {fitted_fraction:.2f} fitted)", "solid"))
+        for s_, name, dash in curves:
+            density = r / s_**2 * np.exp(-0.5 * (r / s_) ** 2)
+            traces.append({"type": "scatter", "mode": "lines", "x": numbers(r),
+                           "y": numbers(density * inl.size * width, 3), "name": name,
+                           "line": {"color": "black", "width": 2, "dash": dash}})
     layout = {"title": {"text": "residuals: reprojection error of every observation",
                         "font": {"size": 14}}, "barmode": "overlay", "height": 380,
               "xaxis": {"title": {"text": "reprojection error (px)"}},

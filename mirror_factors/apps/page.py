@@ -16,6 +16,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from mirror_factors.io.output import finite_json
+
 Figure = dict[str, Any]
 
 STYLE = """
@@ -151,23 +153,12 @@ def esc(text: Any) -> str:
     return html.escape(str(text), quote=True)
 
 
-def _json_safe(value: Any) -> Any:
-    """``value`` with every non-finite float as None (JSON has no NaN or infinity)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    return value
-
-
 def script_json(value: Any) -> str:
     """``value`` as JSON that is safe inside a ``<script>`` element."""
     try:
         text = json.dumps(value, allow_nan=False, separators=(",", ":"))
     except ValueError:
-        text = json.dumps(_json_safe(value), allow_nan=False, separators=(",", ":"))
+        text = json.dumps(finite_json(value), allow_nan=False, separators=(",", ":"))
     return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
 
 

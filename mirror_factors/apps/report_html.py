@@ -158,6 +158,21 @@ def residuals(reps: list[Any]) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]
             np.concatenate(out) if out else np.zeros(0), each)
 
 
+def fitted_fraction(data: CameraData) -> float:
+    """Parameters over measurements of the fit: the pose (6), each used mirror (3), each
+    reconstructed point (3) and each refined intrinsic, over two per inlier observation of
+    the used images."""
+    used = [r for r in data.reps if r.used]
+    measurements = 2 * sum(int(np.sum(np.isfinite(r.predicted).all(axis=1) & ~r.outlier))
+                           for r in used)
+    found = data.result.get("points")
+    camera = data.result.get("camera")
+    refined = strings(camera.get("refined")) if isinstance(camera, dict) else []
+    params = 6 + 3 * len(used) + 3 * (len(found) if isinstance(found, dict) else 0) + len(
+        refined)
+    return min(params / measurements, 1.0) if measurements else 0.0
+
+
 def verdict_section(page: Page, result: dict[str, Any], anchor: str) -> None:
     quality = result.get("quality")
     quality = quality if isinstance(quality, str) else "unknown"
@@ -167,6 +182,9 @@ def verdict_section(page: Page, result: dict[str, Any], anchor: str) -> None:
     reasons = strings(result.get("quality_reasons"))
     if reasons:
         page.table(["reason", "what to do"], [[r, advice(r)] for r in reasons], css="advice")
+    elif quality == "initial_only":
+        page.paragraph("The analytical solution only (--init-only): not refined, so no "
+                       "verdict and no covariance; the residuals below are the start's.", "note")
     elif quality == "good":
         page.paragraph("Every check passed: the residuals fit the pixel noise, the outliers "
                        "and left-out images are few, and the covariance holds.", "note")
@@ -309,7 +327,8 @@ def images_section(page: Page, data: CameraData, key: str) -> None:
     sigma = data.result.get("pixel_sigma_used")
     page.heading(2, "Residuals")
     page.figure(f"{key}-hist", figures.histogram_figure(
-        inl, out, float(sigma) if is_number(sigma) and 0 < float(sigma) < 1e6 else None))
+        inl, out, float(sigma) if is_number(sigma) and 0 < float(sigma) < 1e6 else None,
+        fitted_fraction(data)))
 
 
 def intrinsics_section(page: Page, data: CameraData, key: str) -> None:

@@ -71,17 +71,17 @@ def write_text_atomic(path: str | Path, text: str, force: bool = False) -> None:
         Path(tmp).unlink(missing_ok=True)
 
 
-def _finite_json(obj: Any) -> Any:
+def finite_json(obj: Any) -> Any:
     """NaN/inf are not JSON: write them as null."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):
-        return {k: _finite_json(v) for k, v in obj.items()}
+        return {k: finite_json(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_finite_json(v) for v in obj]
+        return [finite_json(v) for v in obj]
     return obj
 
 
 def write_json_atomic(path: str | Path, data: Any, force: bool = False) -> None:
     """Write ``data`` as JSON (NaN and inf as null) with :func:`write_text_atomic`."""
-    write_text_atomic(path, json.dumps(_finite_json(data), indent=2) + "\n", force=force)
+    write_text_atomic(path, json.dumps(finite_json(data), indent=2) + "\n", force=force)
