@@ -203,9 +203,10 @@ def scene_figure(points_in_cam: np.ndarray, point_ids: Sequence[str], corner_ray
 
 
 def sphere_coordinates(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals (m, 3; camera frame) as (tilt from the optical axis, azimuth) in degrees,
+    """Normals (m, 3; camera frame) as (tilt from the optical axis, azimuth) in degrees,
     the azimuth from the camera x axis towards y (clockwise as the image is seen)."""
     n = np.asarray(normals, float).reshape(-1, 3)
+    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
     tilt = np.degrees(np.arccos(np.clip(n[:, 2], -1.0, 1.0)))
     return tilt, np.degrees(np.arctan2(n[:, 1], n[:, 0]))
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import html
 import json
-import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -223,8 +222,7 @@ class Page:
             cells = []
             for cell in row:
                 if isinstance(cell, tuple):
-                    text, key = cell
-                    key = key if math.isfinite(key) else float("nan")
+                    text, key = cell[0], float(cell[1])
                     cells.append(f'<td class="num" data-sort="{key!r}">{esc(text)}</td>')
                 else:
                     cells.append(f"<td>{esc(cell)}</td>")

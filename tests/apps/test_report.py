@@ -10,8 +10,9 @@ import pytest
 
 from mirror_factors.apps.cli import main
 from mirror_factors.apps.datasets import takahashi2012_dir
+from mirror_factors.apps.figures import mirror_quads, sphere_coordinates
 from mirror_factors.apps.report import reprojections
-from mirror_factors.apps.report_html import residuals
+from mirror_factors.apps.report_html import reflect, residuals, suggested_normals
 from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.calibration.observations import load_observations
 from mirror_factors.core.cameras import Camera
@@ -110,3 +111,39 @@ def test_a_bad_result_camera_is_one_line_and_writes_nothing(tmp_path, capsys,
 def test_camera_block_round_trips_with_its_refined_list():
     block = {**STRONG_DISTORTION_CAMERA.to_dict(), "refined": ["fx"]}
     assert Camera.from_dict(block) == STRONG_DISTORTION_CAMERA
+
+
+def test_mirror_patches_lie_on_their_planes_and_hold_the_rays():
+    rng = np.random.default_rng(2)
+    n = rng.normal(size=(6, 3)) * [0.3, 0.3, 1.0] + [0, 0, 2.0]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    d = rng.uniform(0.4, 0.6, 6)
+    points = rng.uniform(-0.1, 0.1, (4, 3)) + [0, 0, 0.1]
+    virtual = np.array([reflect(points, nk, dk) for nk, dk in zip(n, d, strict=True)])
+    quads = mirror_quads(n, d, virtual)
+    assert quads.shape == (6, 4, 3)
+    np.testing.assert_allclose(np.einsum("mcj,mj->mc", quads, n), d[:, None] * np.ones(4),
+                               atol=1e-12)
+    for q, nk, dk, v in zip(quads, n, d, virtual, strict=True):
+        hits = v * (dk / (v @ nk))[:, None]  # where the rays to the virtual points meet it
+        centre, half = q.mean(axis=0), np.linalg.norm(q[0] - q.mean(axis=0)) / np.sqrt(2)
+        assert np.all(np.abs((hits - centre) @ (q[1] - q[0])) / np.linalg.norm(q[1] - q[0])
+                      <= half)
+        # the reflection is an involution and keeps the plane's points
+        np.testing.assert_allclose(reflect(reflect(points, nk, dk), nk, dk), points,
+                                   atol=1e-12)
+
+
+def test_suggested_normals_are_read_from_the_weak_direction_lines(takahashi_detected):
+    _, result = takahashi_detected
+    weak = result["weak_directions"]
+    got = suggested_normals(weak)
+    wanted = [[float(v) for v in re.search(r"normal \[([^\]]+)\]", w).group(1).split(",")]
+              for w in weak if "normal [" in w]
+    assert len(got) == len(wanted) >= 1
+    for (normal, label), want in zip(got, wanted, strict=True):
+        np.testing.assert_allclose(normal, np.array(want) / np.linalg.norm(want))
+        assert "tilt ~" in label
+    tilt, azimuth = sphere_coordinates(np.array([[0.0, 0, 1], [1.0, 0, 1], [0, 1.0, 1]]))
+    np.testing.assert_allclose(tilt, [0, 45, 45])
+    np.testing.assert_allclose(azimuth[1:], [0, 90])  # +x right, +y down (clockwise)
