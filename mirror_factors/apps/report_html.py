@@ -28,7 +28,7 @@ from mirror_factors.io.jsonio import is_number
 
 MAX_SCENE_MIRRORS = 30  # mirror patches drawn in the 3-D scene (every virtual camera is)
 IMAGE_BUDGET_BYTES = 4_000_000  # embedded JPEGs in all; the rest show on a blank frame
-IMAGE_MAX_SIDE = 1280  # px of an embedded image's longer side
+IMAGE_MAX_SIDE = 1280  # px of an embedded image's longer side, down to 400 px for many images
 DISTORTION_GRID = (32, 24)
 
 # What to do about a reason of the verdict: the first pattern found in it gives the advice.
@@ -115,12 +115,21 @@ def reflect(points: np.ndarray, normal: np.ndarray, distance: float) -> np.ndarr
     return points - 2.0 * ((points @ normal) - distance)[:, None] * normal
 
 
-def image_uri(path: Path, max_side: int = IMAGE_MAX_SIDE) -> str | None:
+def image_uri(path: Path, max_side: int = IMAGE_MAX_SIDE, full_side: int | None = None
+              ) -> str | None:
     """The image at ``path`` as a JPEG data: URI, its longer side at most ``max_side`` px;
-    None when it cannot be read."""
+    None when it cannot be read. ``full_side``: the image's longer side when known (it is
+    then decoded at 1/2, 1/4 or 1/8 size where that is still ``max_side``: 4x faster)."""
     import cv2
 
-    img = cv2.imread(str(path))
+    flag = cv2.IMREAD_COLOR
+    if full_side:
+        for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
+                                (2, cv2.IMREAD_REDUCED_COLOR_2)):
+            if full_side / factor >= max_side:
+                flag = reduced
+                break
+    img = cv2.imread(str(path), flag)
     if img is None:
         return None
     scale = max_side / max(img.shape[:2])
@@ -285,12 +294,15 @@ def images_section(page: Page, data: CameraData, key: str) -> None:
            for e, r in zip(each, reps, strict=True)]
     order = sorted(range(len(reps)), key=lambda i: -rms[i] if np.isfinite(rms[i]) else 1.0)
     budget, uris = IMAGE_BUDGET_BYTES, {}
+    with_path = sum(1 for r in reps if r.path)
+    side = int(np.clip(IMAGE_MAX_SIDE * np.sqrt(16 / max(with_path, 1)), 400, IMAGE_MAX_SIDE))
     for i in order:  # the worst images first get their picture
         r = reps[i]
         if not r.path or budget <= 0:
             continue
         p = Path(r.path)
-        uri = image_uri(p if p.is_absolute() else data.obs_folder / p)
+        uri = image_uri(p if p.is_absolute() else data.obs_folder / p, side,
+                        max(cam.width, cam.height))
         if uri is not None and len(uri) <= budget:
             uris[i] = uri
             budget -= len(uri)
