@@ -134,12 +134,12 @@ TEMPLATE = """<!DOCTYPE html>
 <meta name="viewport" content="width=device-width, initial-scale=1">
 <title>{title}</title>
 <style>{style}</style>
-<script>{plotly}</script>
 </head>
 <body>
 <main>
 {body}
 </main>
+<script>{plotly}</script>
 <script type="application/json" id="page-data">{data}</script>
 <script>{script}</script>
 </body>
