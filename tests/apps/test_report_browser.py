@@ -52,11 +52,15 @@ def browser(tmp_path_factory):
 
 
 def open_report(context, path: Path):
-    """The page at ``path`` once every plot is drawn, and the console errors it logged."""
+    """The page at ``path`` once every plot is drawn, and the console errors it logged (and
+    any request it made for something other than itself)."""
     page = context.new_page()
     errors = []
     page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
     page.on("pageerror", lambda e: errors.append(str(e)))
+    # offline: the page asks for nothing but itself (and its data: images)
+    page.on("request", lambda r: None if r.url.startswith(("file:", "data:"))
+            else errors.append(f"request for {r.url}"))
     page.goto(path.as_uri())
     page.wait_for_function(
         "document.querySelectorAll('[data-figure]:not(.js-plotly-plot)').length === 0"
