@@ -181,10 +181,11 @@ def scene_figure(points_in_cam: np.ndarray, point_ids: Sequence[str], corner_ray
                                 VIRTUAL, 2, opacity=0.5))
     if len(n):
         traces.append(_points3d(2.0 * d[:, None] * n, f"virtual cameras ({len(n)})", VIRTUAL,
-                                3, symbol="diamond"))
+                                3 if len(n) < 100 else 2, symbol="diamond", opacity=0.6))
     o = np.asarray(outliers_virtual, float).reshape(-1, 3)
     if len(o):
-        traces.append(_points3d(o, f"outliers ({len(o)})", OUTLIER, 5, symbol="x"))
+        # a square: WebGL markers are font glyphs, and "x" has none in common fonts
+        traces.append(_points3d(o, f"outliers ({len(o)})", OUTLIER, 5, symbol="square"))
     if suggested and len(shown):
         centre = quads.reshape(-1, 3).mean(axis=0)
         half = float(np.median(np.linalg.norm(quads[:, 0] - quads.mean(axis=1), axis=1)))
