@@ -18,9 +18,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from mirror_factors import calibrate, parse_observations, pose_error
-from mirror_factors.apps.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors import calibrate, pose_error
 from mirror_factors.apps.study import cramer_rao
+from mirror_factors.core.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
 
 
 def trial(job: tuple[int, argparse.Namespace]) -> dict:
@@ -28,7 +28,7 @@ def trial(job: tuple[int, argparse.Namespace]) -> dict:
     cam = STRONG_DISTORTION_CAMERA if a.distortion else DEFAULT_CAMERA
     sc = simulate(np.random.default_rng(s), n_images=a.images, pixel_sigma=a.sigma,
                   camera=cam, mirror_distance=a.mirror_distance, rotation_deg=a.rotation_deg)
-    res = calibrate(parse_observations(sc.observation_dict()), seed=s)
+    res = calibrate(sc.observation_set(), seed=s)
     e = pose_error(res.cam_from_base, sc.cam_from_base)
     return {"init": pose_error(res.initial, sc.cam_from_base), "mle": e,
             "nees": float(e @ np.linalg.solve(res.covariance, e)),

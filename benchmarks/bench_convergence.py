@@ -23,9 +23,8 @@ import numpy as np
 from gtsam.symbol_shorthand import M, X
 
 from mirror_factors import calibrate, levenberg_marquardt
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.apps.study import naive_start, scenario_graph
-from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.core.simulation import simulate
 
 SETTINGS = {
     "standard (200 images, 1 px, 0.5 m)": dict(n_images=200, pixel_sigma=1.0),
@@ -38,7 +37,7 @@ SETTINGS = {
 def trial(job):
     seed, kwargs = job
     sc = simulate(np.random.default_rng(seed), **kwargs)
-    res = calibrate(parse_observations(sc.observation_dict()), robust="none", seed=seed)
+    res = calibrate(sc.observation_set(), robust="none", seed=seed)
     graph, truth = scenario_graph(sc)
     best = levenberg_marquardt(graph, truth).values
     mine = gtsam.Values()

@@ -16,7 +16,7 @@ import numpy as np
 from gtsam.symbol_shorthand import M, X
 
 from mirror_factors import BatchedGraph, MirrorImageFactor, MirrorProjectionFactor
-from mirror_factors.apps.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors.core.simulation import DEFAULT_CAMERA, STRONG_DISTORTION_CAMERA, simulate
 
 
 def best_of(f, repeat: int = 5) -> float:

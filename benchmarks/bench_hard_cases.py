@@ -27,10 +27,10 @@ import numpy as np
 from gtsam.symbol_shorthand import M, X
 
 from mirror_factors import calibrate, levenberg_marquardt, parse_observations, pose_error
-from mirror_factors.apps.simulation import perturbed, simulate
 from mirror_factors.apps.study import cramer_rao
 from mirror_factors.calibration.problem import Problem, build_graph
 from mirror_factors.core.geometry import rotation_angle_deg
+from mirror_factors.core.simulation import perturbed, simulate
 from mirror_factors.errors import InputError
 
 j, i = np.mgrid[0:6, 0:9]
@@ -60,7 +60,7 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
     offset, scale = kw.pop("offset", 0.0), kw.pop("scale", 1.0)
     rng = np.random.default_rng(seed)
     sc = simulate(rng, **kw)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     crb_full = cramer_rao(sc)
     if offset or scale != 1.0:  # the bound in the shifted, scaled base frame
         Ro = sc.cam_from_base.rotation().matrix() @ np.full(3, offset)
@@ -83,7 +83,7 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
                                                                                      offset)))
         from initializers import analytic_solution
 
-        ref = analytic_solution(parse_observations(sc.observation_dict()), seed=seed)
+        ref = analytic_solution(sc.observation_set(), seed=seed)
         mine = analytic_solution(parse_observations(data), seed=seed)
         out["init_rot_diff_deg"] = rotation_angle_deg(mine.cam_from_base.rotation().matrix(),
                                                       ref.cam_from_base.rotation().matrix())

@@ -23,8 +23,8 @@ import numpy as np
 from gtsam.symbol_shorthand import K
 
 from mirror_factors import calibrate, parse_observations, pose_error
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.apps.study import cramer_rao, rms_against_bound, scenario_graph
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 GROUPS = ("focal", "principal", "distortion")
 j, i = np.mgrid[0:6, 0:9]
@@ -36,7 +36,7 @@ def trial(job: tuple[int, int]) -> tuple[np.ndarray, ...]:
     cam = STRONG_DISTORTION_CAMERA
     sc = simulate(np.random.default_rng(seed), n_images=images, pixel_sigma=0.5, camera=cam,
                   points_in_base=BOARD)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     p = list(cam.params)
     p[0] *= 1.1
     p[1] *= 1.1

@@ -23,7 +23,7 @@ import numpy as np
 from gtsam.symbol_shorthand import B, M, X
 
 from mirror_factors import add_mirror_image
-from mirror_factors.apps.simulation import simulate
+from mirror_factors.core.simulation import simulate
 
 
 def run(n_poses: int, seed: int = 0) -> float:

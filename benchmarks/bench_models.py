@@ -3,7 +3,7 @@
     python benchmarks/bench_models.py --trials 50            # every model
     python benchmarks/bench_models.py --models EUCM FOV --trials 100
 
-Per model (one example camera each, ``mirror_factors.apps.simulation.MODEL_EXAMPLES``):
+Per model (one example camera each, ``mirror_factors.core.simulation.MODEL_EXAMPLES``):
 the standard case (3 points, 200 images, mirror 0.5 m, +-30 deg, 1 px) with a new geometry
 each trial, calibrated by ``calibrate(robust="none")``. Prints the MLE's RMS attitude and
 position errors over the RMS of the per-trial bound (inverse Fisher information at the truth,
@@ -18,16 +18,16 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from mirror_factors import calibrate, parse_observations, pose_error
-from mirror_factors.apps.simulation import MODEL_EXAMPLES, simulate
+from mirror_factors import calibrate, pose_error
 from mirror_factors.apps.study import cramer_rao, rms_against_bound
+from mirror_factors.core.simulation import MODEL_EXAMPLES, simulate
 
 
 def trial(job: tuple[str, int, int]) -> tuple[np.ndarray, np.ndarray, float] | None:
     model, seed, images = job
     sc = simulate(np.random.default_rng(seed), n_images=images, pixel_sigma=1.0,
                   camera=MODEL_EXAMPLES[model])
-    res = calibrate(parse_observations(sc.observation_dict()), robust="none", seed=seed)
+    res = calibrate(sc.observation_set(), robust="none", seed=seed)
     err = pose_error(res.cam_from_base, sc.cam_from_base)
     return err, np.diag(cramer_rao(sc)), float(err @ np.linalg.solve(res.covariance, err))
 

@@ -17,14 +17,14 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from mirror_factors import calibrate, parse_observations, pose_error
-from mirror_factors.apps.simulation import simulate
+from mirror_factors import calibrate, pose_error
+from mirror_factors.core.simulation import simulate
 
 
 def trial(job: tuple[int, float, int]) -> tuple[int, int, int, int, float, float, float]:
     seed, fraction, n_images = job
     sc = simulate(np.random.default_rng(seed), n_images=n_images, outlier_fraction=fraction)
-    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    res = calibrate(sc.observation_set(), seed=seed)
     names = [f"sim_{j:04d}" for j in range(n_images)]
     dropped = {n for n, used in zip(names, res.used, strict=True) if not used}
     planted = {(names[j], k) for j, k in sc.outliers}

@@ -23,7 +23,7 @@ import numpy as np
 
 from mirror_factors import calibrate, parse_observations
 from mirror_factors.apps.datasets import takahashi2012
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.errors import InputError
 
 CLEAN = {
@@ -49,7 +49,7 @@ def _verdict(data: dict[str, Any], seed: int) -> tuple[str, list[str], Any]:
 def clean(job: tuple[str, int]) -> tuple[str, list[str]]:
     name, seed = job
     sc = simulate(np.random.default_rng(seed), **CLEAN[name])
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     if name == "auto sigma":
         data["pixel_sigma"] = "auto"
     v, reasons, _ = _verdict(data, seed)
@@ -60,7 +60,7 @@ def faulty(job: tuple[str, int]) -> tuple[str, list[str], float]:
     name, seed = job
     rng = np.random.default_rng(seed)
     sc = simulate(rng, n_images=20 if name != "5 poses x 12 copies" else 5)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     ratio = float("nan")
     if name == "labels rotated":
         for img in data["images"]:

@@ -15,15 +15,15 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from mirror_factors import calibrate, parse_observations
-from mirror_factors.apps.simulation import simulate
+from mirror_factors import calibrate
+from mirror_factors.core.simulation import simulate
 
 
 def trial(job):
     seed, n_images, sigma = job
     sc = simulate(np.random.default_rng(seed), n_images=n_images, pixel_sigma=sigma,
                   n_unknown=4)
-    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    res = calibrate(sc.observation_set(), seed=seed)
     out = []
     for pid, (p, cov) in res.points.items():
         e = p - sc.points_in_base[pid]

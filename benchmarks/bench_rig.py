@@ -18,9 +18,9 @@ from concurrent.futures import ProcessPoolExecutor
 import gtsam
 import numpy as np
 
-from mirror_factors import parse_observations, pose_error
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors import pose_error
 from mirror_factors.calibration.rig import calibrate_rig, relatives
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 
 def trial(job: tuple[int, int]) -> list[tuple[str, np.ndarray, float]]:
@@ -29,7 +29,7 @@ def trial(job: tuple[int, int]) -> list[tuple[str, np.ndarray, float]]:
     cams = [None, STRONG_DISTORTION_CAMERA, None]
     scenes = [simulate(rng, n_images=images, **({"camera": c} if c else {})) for c in cams]
     rig = calibrate_rig(["c0", "c1", "c2"],
-                        [parse_observations(s.observation_dict()) for s in scenes], seed=seed)
+                        [s.observation_set() for s in scenes], seed=seed)
     out = []
     for r in relatives(rig):
         i, j = int(r["from"][1]), int(r["to"][1])

@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from mirror_factors import calibrate, parse_observations
-from mirror_factors.apps.simulation import simulate
+from mirror_factors import calibrate
+from mirror_factors.core.simulation import simulate
 
 
 def main(n_images: int = 100, seed: int = 3, verbose: bool = True) -> dict[str, float]:
     sc = simulate(np.random.default_rng(seed), n_images=n_images, pixel_sigma=1.0,
                   n_unknown=5)
-    result = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    result = calibrate(sc.observation_set(), seed=seed)
     errors, nees = [], []
     for pid, (p, cov) in result.points.items():
         e = p - sc.points_in_base[pid]

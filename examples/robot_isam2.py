@@ -18,8 +18,8 @@ from gtsam.symbol_shorthand import B, L, M, X
 
 from initializers import analytic_solution
 from mirror_factors import ExtrinsicProjectionFactor, add_mirror_image, pose_error
-from mirror_factors.apps.simulation import DEFAULT_CAMERA, TRIANGLE, simulate
 from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.core.simulation import DEFAULT_CAMERA, TRIANGLE, simulate
 
 
 def main(steps: int = 20, seed: int = 0, verbose: bool = True) -> dict[str, float]:
@@ -41,7 +41,7 @@ def main(steps: int = 20, seed: int = 0, verbose: bool = True) -> dict[str, floa
     pix_noise = gtsam.noiseModel.Isotropic.Sigma(2, 1.0)
 
     # Start the extrinsic from the analytical solution of the first five mirror images.
-    first = mirror_views.observation_dict()
+    first = mirror_views.observation_set().to_dict()
     first["images"] = first["images"][:5]
     guess = analytic_solution(parse_observations(first)).cam_from_base
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from mirror_factors import CalibrationResult, calibrate, load_observations
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.results import summary
+from mirror_factors.core.simulation import simulate
 
 
 def main(argv: list[str] | None = None) -> CalibrationResult:
@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> CalibrationResult:
         else:
             scenario = simulate(np.random.default_rng(7), n_images=60, outlier_fraction=0.02)
             path = Path(tmp) / "observations.json"
-            path.write_text(json.dumps(scenario.observation_dict()))
+            path.write_text(json.dumps(scenario.observation_set().to_dict()))
         obs = load_observations(path)
         result = calibrate(obs)
     print(summary(result, obs))

@@ -16,9 +16,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from mirror_factors import parse_observations, pose_error
-from mirror_factors.apps.simulation import TRIANGLE, simulate
+from mirror_factors import pose_error
 from mirror_factors.calibration.rig import calibrate_rig, relative_pose
+from mirror_factors.core.simulation import TRIANGLE, simulate
 
 
 def main(images: tuple[int, ...] = (3, 5, 30), seed: int = 4, verbose: bool = True
@@ -34,7 +34,7 @@ def main(images: tuple[int, ...] = (3, 5, 30), seed: int = 4, verbose: bool = Tr
         for c, truth_c in enumerate((cam1_from_base, cam2_from_base)):
             sc = simulate(np.random.default_rng(100 * seed + 10 * n + c), n_images=n,
                           pixel_sigma=0.5, points_in_base=fiducials, cam_from_base=truth_c)
-            sets.append(parse_observations(sc.observation_dict()))
+            sets.append(sc.observation_set())
         rig = calibrate_rig(["cam1", "cam2"], sets, seed=seed)
         a, b = rig.results
         rel, cov = relative_pose(a.cam_from_base, a.covariance, b.cam_from_base, b.covariance)

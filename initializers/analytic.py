@@ -39,8 +39,8 @@ from initializers.triplets import (
     reflect_project,
     solve_triplets,
 )
-from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.core.geometry import plane_from_normal_distance
+from mirror_factors.core.observations import ObservationSet
 from mirror_factors.core.schur import blocks
 from mirror_factors.errors import DegenerateGeometryError
 

@@ -8,12 +8,13 @@ landmarks in the base frame.
 Layers (each imports only the ones above it):
 
 * ``mirror_factors.core``: factors, measurement model, kernels, geometry, cameras, batched
-  linearisation, optimizer, SLAM helpers (gtsam, numpy, pycolmap only);
+  linearisation, optimizer, SLAM helpers, the observations in memory and the simulator
+  (gtsam, numpy, pycolmap only);
 * ``initializers`` (top-level package): the analytical solution of the paper;
 * ``mirror_factors.io``: reading the user's files, writing outputs safely;
 * ``mirror_factors.calibration``: observations, the standalone pipeline, results;
 * ``mirror_factors.frontend``: detection and tracking of targets in images (OpenCV);
-* ``mirror_factors.apps``: command line, report, simulation study, simulator, datasets.
+* ``mirror_factors.apps``: command line, report, simulation study, demo, datasets.
 
 The names below are the public API; they are imported on first use, so that
 ``import mirror_factors`` stays cheap.
@@ -46,9 +47,11 @@ _EXPORTS = {
     "read_camera": "mirror_factors.io.camera_files",
     "read_colmap_cameras": "mirror_factors.io.camera_files",
     "read_opencv_yaml": "mirror_factors.io.camera_files",
-    "ObservationSet": "mirror_factors.calibration.observations",
+    "ObservationSet": "mirror_factors.core.observations",
+    "ImageObservations": "mirror_factors.core.observations",
     "load_observations": "mirror_factors.calibration.observations",
     "parse_observations": "mirror_factors.calibration.observations",
+    "write_observations": "mirror_factors.calibration.observations",
     "calibrate": "mirror_factors.calibration.pipeline",
     "CalibrationResult": "mirror_factors.calibration.pipeline",
     "InputError": "mirror_factors.errors",

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from mirror_factors.apps.simulation import MODEL_EXAMPLES
+from mirror_factors.core.simulation import MODEL_EXAMPLES
 
 CAMERAS = list(MODEL_EXAMPLES.values())
 

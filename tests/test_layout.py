@@ -9,8 +9,8 @@ THIRD_PARTY = {"gtsam", "numpy", "pycolmap", "cv2", "scipy", "matplotlib", "tqdm
 ALLOWED = {
     "mirror_factors.core": ({"mirror_factors.core", "mirror_factors.errors"},
                             {"gtsam", "numpy", "pycolmap"}),
-    "initializers": ({"initializers", "mirror_factors.core", "mirror_factors.errors",
-                      "mirror_factors.calibration.observations"}, {"gtsam", "numpy", "cv2"}),
+    "initializers": ({"initializers", "mirror_factors.core", "mirror_factors.errors"},
+                     {"gtsam", "numpy", "cv2"}),
     "mirror_factors.io": ({"mirror_factors.io", "mirror_factors.core", "mirror_factors.errors"},
                           {"numpy", "cv2", "pycolmap"}),
     "mirror_factors.calibration": ({"mirror_factors.calibration", "mirror_factors.core",

@@ -1,4 +1,4 @@
-"""Applications on the library: command line, report, simulation study, simulator, data.
+"""Applications on the library: command line, report, simulation study, demo, data.
 
 Importing this package (the command line does, first) sets BLAS to one thread unless the
 user chose otherwise: the calibration's linear algebra is small matrices in bulk, where

@@ -23,7 +23,6 @@ import numpy as np
 
 from mirror_factors import __version__
 from mirror_factors.errors import InputError, OutputExistsError, escape_control, first_line
-from mirror_factors.io.jsonio import read_json
 from mirror_factors.io.output import check_output, write_json_atomic, write_text_atomic
 
 EXIT_SUSPECT = 3  # the result is written, but the self-check calls it suspect
@@ -122,11 +121,12 @@ def _calibrate_rig(args: argparse.Namespace, out: Path, groups: list[str] | None
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from mirror_factors.apps.simulation import (
+    from mirror_factors.calibration.observations import write_observations
+    from mirror_factors.core.simulation import (
         DEFAULT_CAMERA,
         STRONG_DISTORTION_CAMERA,
-        TRIANGLE,
         simulate,
+        triangle_and_ball,
     )
 
     if not 3 <= args.images <= MAX_SIMULATED_IMAGES:
@@ -149,13 +149,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     for path in (args.output, args.truth):
         check_output(path, args.force)
     camera = STRONG_DISTORTION_CAMERA if args.distortion else DEFAULT_CAMERA
-    points = None
-    if args.extra_points:
-        rng = np.random.default_rng([args.seed, 1])
-        ball = rng.normal(size=(args.extra_points, 3))
-        ball *= 0.2 * rng.uniform(0, 1, (args.extra_points, 1)) ** (1 / 3) / np.linalg.norm(
-            ball, axis=1, keepdims=True)
-        points = np.vstack([TRIANGLE, TRIANGLE.mean(axis=0) + ball])
+    points = (triangle_and_ball(args.extra_points, np.random.default_rng([args.seed, 1]))
+              if args.extra_points else None)
     try:
         scenario = simulate(np.random.default_rng(args.seed), n_images=args.images,
                             points_in_base=points,
@@ -165,41 +160,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     except RuntimeError as e:
         raise InputError(str(e)) from None
     write_json_atomic(args.truth, scenario.truth_dict(), force=args.force)
-    write_json_atomic(args.output, scenario.observation_dict(), force=args.force)
+    write_observations(args.output, scenario.observation_set(), force=args.force)
     _say(f"{args.images} images of {len(scenario.points_in_base)} points written to "
           f"{args.output}; ground truth in {args.truth}")
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from mirror_factors.apps.datasets import takahashi2012
-    from mirror_factors.calibration.observations import parse_observations
-    from mirror_factors.calibration.pipeline import calibrate
-    from mirror_factors.calibration.results import result_dict, summary
+    from mirror_factors.apps.demo import run_demo
 
     _imports_done()
     root = Path(args.output)
-    names = ("observations_70.json", "result_70.json", "observations_3.json",
-             "result_3.json", "summary.txt")
-    if root.exists() and not root.is_dir():
-        raise InputError(f"{root} exists and is not a directory")
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(f"{root}: cannot create ({e.strerror})") from None
-    for n in names:
-        check_output(root / n, args.force)
-    text = ["Takahashi, Nobuhara, Matsuyama (CVPR 2012): chessboard through a mirror, "
-            "5 mirror poses, units mm"]
-    for n in (70, 3):
-        data = takahashi2012(n)
-        obs = parse_observations(data, source=f"takahashi2012 ({n} points)")
-        result = calibrate(obs, robust=args.robust, seed=args.seed)
-        write_json_atomic(root / f"observations_{n}.json", data, force=True)
-        write_json_atomic(root / f"result_{n}.json", result_dict(result, obs), force=True)
-        text += ["", f"== {n} points per image ==", summary(result, obs)]
-    write_text_atomic(root / "summary.txt", "\n".join(text) + "\n", force=True)
-    _say("\n".join(text))
+    _say(run_demo(root, robust=args.robust, seed=args.seed, force=args.force))
     _say(f"\nresults written to {root}/ (the demo exits 0 whatever the verdicts)")
     return 0
 
@@ -242,6 +214,7 @@ def _parse_grid(text: str, flag: str) -> tuple[int, int]:
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
+    from mirror_factors.calibration.observations import write_observations
     from mirror_factors.frontend import detect, frames
     from mirror_factors.frontend.fiducials import read_fiducials
     from mirror_factors.frontend.targets import CharucoTarget, ChessboardTarget
@@ -254,9 +227,6 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         raise InputError("give exactly one target: --chessboard, --charuco or --fiducials")
     if not (args.square > 0 and np.isfinite(args.square)):
         raise InputError(f"--square must be a positive length, got {args.square}")
-    if args.camera is None and args.fiducials is not None:
-        raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
-                         "intrinsics)")
     camera = None if args.camera is None else read_camera(args.camera)
     paths = frames.expand_inputs(args.inputs)
     total = frames.count_frames(paths)
@@ -284,42 +254,24 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         raise InputError(f"no usable detection in any of the {total} frame(s)"
                          + (f" ({notes[0]}{more})" if notes else ""))
     folder = out.parent if str(out.parent) else Path(".")
-    units = args.units
-    if units is None and args.fiducials is None:
-        # board makers print millimetres; a square under 0.5 is surely metres
-        units = "mm" if args.square >= 5 else "m" if args.square < 0.5 else None
-        found.warnings.append(
-            f"units not given: the --square {args.square:g} is taken as {units} (pass --units)"
-            if units else f"units not given and --square {args.square:g} could be cm or in: "
-            "none recorded (pass --units)")
-    data = detect.observation_dict(found, camera, args.pixel_sigma, folder, units)
-    from mirror_factors.calibration.observations import parse_observations
-    from mirror_factors.calibration.repeats import repeated_images
-
-    sigma = args.pixel_sigma if isinstance(args.pixel_sigma, float) else 0.5
-    repeats = repeated_images(parse_observations(data, str(out)), sigma)
-    if repeats:
-        found.warnings.append(f"{len(repeats)} frame(s) repeat the mirror pose of an earlier "
-                              "one (a still mirror): calibrate counts each pose once")
-    write_json_atomic(out, data, force=args.force)
+    obs, notes = detect.observation_set(found, camera, args.pixel_sigma, folder, args.units,
+                                        square=None if args.fiducials else args.square)
+    found.warnings += notes
+    write_observations(out, obs, force=args.force)
     for w in found.warnings:
         _say(f"warning: {w}", file=sys.stderr)
-    _say(f"{len(data['images'])} of {total} frame(s) detected ({found.method}); written to "
+    _say(f"{len(obs.images)} of {total} frame(s) detected ({found.method}); written to "
           f"{out}")
     return 0
 
 
 def _cmd_pick(args: argparse.Namespace) -> int:
-    from mirror_factors.calibration.observations import parse_points
     from mirror_factors.frontend import frames
+    from mirror_factors.frontend.fiducials import read_fiducial_points
     from mirror_factors.frontend.picking import click_points, interactive_pyplot
 
     out = check_output(args.output, args.force)
-    data = read_json(args.fiducials)
-    if not isinstance(data, dict) or len(
-            parse_points(data.get("points"), f"{args.fiducials}: points")) < 3:
-        raise InputError(f"{args.fiducials}: expected {{'points': {{id: [x, y, z] | null}}}} "
-                         "with at least 3 points")
+    data = read_fiducial_points(args.fiducials)
     plt = interactive_pyplot()
     # the first frame of the input: the one detect --fiducials starts tracking from
     notes: list[str] = []

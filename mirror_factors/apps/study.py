@@ -30,8 +30,6 @@ import numpy as np
 from gtsam.symbol_shorthand import K, M, X
 
 from mirror_factors.apps.plotting import pyplot, save
-from mirror_factors.apps.simulation import Scenario, perturbed, simulate
-from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.problem import Problem, build_batched, build_graph
 from mirror_factors.core.geometry import (
     plane_from_normal_distance,
@@ -40,6 +38,7 @@ from mirror_factors.core.geometry import (
 )
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import levenberg_marquardt
+from mirror_factors.core.simulation import Scenario, perturbed, simulate
 from mirror_factors.errors import DegenerateGeometryError
 
 STANDARD: dict[str, float] = {"pixel_sigma": 1.0, "n_images": 200, "mirror_distance": 0.5,
@@ -75,7 +74,7 @@ def scenario_graph(sc: Scenario, intrinsics: Sequence[str] = ()
 
 def _scenario_problem(sc: Scenario, intrinsics: Sequence[str]) -> tuple[Problem, gtsam.Values]:
     truth = sc.values()
-    problem = Problem.of(parse_observations(sc.observation_dict()))
+    problem = Problem.of(sc.observation_set())
     if intrinsics:
         problem.intrinsics = IntrinsicsModel(sc.camera, intrinsics)
         truth.insert(K(0), problem.intrinsics.initial())
@@ -125,7 +124,7 @@ def run_trial(setting: dict[str, float], seed: int) -> dict[str, Any]:
     sc = simulate(np.random.default_rng(seed), **kwargs)
     out: dict[str, Any] = {"seed": seed}
     try:
-        res = calibrate(parse_observations(sc.observation_dict()), robust="none", seed=seed)
+        res = calibrate(sc.observation_set(), robust="none", seed=seed)
     except DegenerateGeometryError as e:
         out["failed"] = str(e)
         return out

@@ -8,14 +8,14 @@
 ```
 
 ``points`` are base-frame coordinates in any unit; ``null`` marks a point unknown in the base
-frame. Pixels are raw (distorted) image coordinates. Every error names where it is.
+frame. Pixels are raw (distorted) image coordinates. Every error names where it is. The
+types themselves are in :mod:`mirror_factors.core.observations` (in memory, no file).
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -23,42 +23,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.observations import (
+    INTRINSIC_GROUPS,
+    MAX_COORDINATE,
+    PIXEL_SIGMA_RANGE,
+    UNITS,
+    ImageObservations,
+    ObservationSet,
+)
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import is_number, read_json, vector
+from mirror_factors.io.output import write_json_atomic
 
-UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}  # metres per unit
-MAX_COORDINATE = 1e9  # |x| of a base point: beyond it float precision of the model breaks
-
-
-@dataclass(slots=True)
-class ImageObservations:
-    """The pixels of one image: ``point_ids`` (k,) and raw ``pixels`` (k, 2)."""
-
-    name: str
-    point_ids: list[str]
-    pixels: NDArray[np.float64]
-    path: str | None = None  # the image file, relative to the observation file's folder
-
-
-@dataclass
-class ObservationSet:
-    """A whole observation file: ``refine_intrinsics`` names the camera parameter groups to
-    estimate by default (``detect`` sets it when it estimated the camera itself)."""
-
-    camera: Camera
-    points_in_base: dict[str, NDArray[np.float64] | None]
-    pixel_sigma: float | None  # per-axis pixel noise; None: "auto", estimated from residuals
-    images: list[ImageObservations]
-    refine_intrinsics: tuple[str, ...] = ()
-    units: str | None = None  # the unit of the points: m, cm, mm or in (None: not stated)
-
-    @property
-    def known_ids(self) -> list[str]:
-        return [k for k, v in self.points_in_base.items() if v is not None]
-
-    @property
-    def unknown_ids(self) -> list[str]:
-        return [k for k, v in self.points_in_base.items() if v is None]
+__all__ = ["UNITS", "ImageObservations", "ObservationSet", "load_observations",
+           "parse_observations", "parse_points", "write_observations"]
 
 
 def _known_keys(data: dict[str, Any], allowed: tuple[str, ...], where: str) -> None:
@@ -124,7 +102,7 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     sigma = data.get("pixel_sigma", 1.0)
     if sigma == "auto":
         sigma = None
-    elif not is_number(sigma) or not 1e-6 <= sigma <= 1e4:
+    elif not is_number(sigma) or not PIXEL_SIGMA_RANGE[0] <= sigma <= PIXEL_SIGMA_RANGE[1]:
         raise InputError(f"{source}: pixel_sigma must be \"auto\" or a number of pixels in "
                          f"[1e-6, 1e4], got {json.dumps(sigma)[:40]}")
     if not isinstance(data["images"], list):
@@ -162,8 +140,7 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     if not images:
         raise InputError(f"{source}: images: the list is empty")
     refine = data.get("refine_intrinsics", [])
-    if not (isinstance(refine, list) and all(g in ("focal", "principal", "distortion")
-                                             for g in refine)):
+    if not (isinstance(refine, list) and all(g in INTRINSIC_GROUPS for g in refine)):
         raise InputError(f"{source}: refine_intrinsics: expected a list of focal, principal, "
                          "distortion")
     units = data.get("units")
@@ -177,3 +154,8 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
 def load_observations(path: str | Path) -> ObservationSet:
     """Read and validate an observation file."""
     return parse_observations(read_json(path), source=str(path), consume=True)
+
+
+def write_observations(path: str | Path, obs: ObservationSet, force: bool = False) -> None:
+    """Write ``obs`` as an observation file, atomically (nothing replaced without ``force``)."""
+    write_json_atomic(path, obs.to_dict(), force=force)

@@ -48,19 +48,18 @@ from mirror_factors.calibration.quality import (
     weak_directions,
 )
 from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
-from mirror_factors.calibration.repeats import repeated_images
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import normal_distance_from_plane, tangent_to_camera_frame
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
+from mirror_factors.core.repeats import AUTO_REPEAT_SIGMA, repeated_images
 from mirror_factors.core.slam import initial_mirror
 from mirror_factors.errors import DegenerateGeometryError, InputError, first_line
 
 FloatArray = NDArray[np.float64]
 ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
 SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the residuals' estimate is replaced
-AUTO_REPEAT_SIGMA = 0.5  # px: the repeat test's sigma where the file says "auto"
 HYPOTHESIS_IMAGES = 20  # below this many usable images, several starts are tried
 
 

@@ -3,7 +3,7 @@
 Each takes an iterable of grey frames (:func:`mirror_factors.frontend.frames.frames`) and
 returns a :class:`Detection`: the base-frame points, one entry per frame with a usable
 detection, the warnings, and a line saying how the correspondences were found.
-:func:`observation_dict` turns it into an observation file.
+:func:`observation_set` turns it into observations (an observation file when written).
 """
 
 from __future__ import annotations
@@ -14,11 +14,12 @@ from collections.abc import Callable, Iterable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.observations import ImageObservations, ObservationSet
+from mirror_factors.core.repeats import AUTO_REPEAT_SIGMA, repeated_images
 from mirror_factors.errors import InputError
 from mirror_factors.frontend.fiducials import Fiducials
 from mirror_factors.frontend.frames import Frame, relpath
@@ -184,7 +185,11 @@ def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
                      progress: Progress = None, min_points: int = 3,
                      camera: Camera | None = None) -> Detection:
     """Fiducials tracked from their first-frame pixels, or ArUco markers tracked and
-    re-detected; frames with fewer than ``min_points`` are left out."""
+    re-detected; frames with fewer than ``min_points`` are left out. ``camera`` is required
+    (a few points cannot calibrate the intrinsics)."""
+    if camera is None:
+        raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
+                         "intrinsics)")
     frames = _frame_size(frames, [], camera)
     if fiducials.aruco is None:
         frames = _first_frame_inside(frames, fiducials)
@@ -208,28 +213,52 @@ def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
     return Detection(dict(fiducials.points), found, warnings, method)
 
 
-def observation_dict(detection: Detection, camera: Camera | None, pixel_sigma: float | str,
-                     folder: Path, units: str | None = None) -> dict[str, Any]:
-    """The observation file of a detection; image paths relative to ``folder`` (where the
-    file goes), names made unique (a stem seen in two folders gets its index in front).
-    Without ``camera``, the detection's estimated one, marked to be refined; ``units``: the
-    unit of the points (recorded when known)."""
+def units_from_square(square: float) -> tuple[str | None, str]:
+    """The unit a board's square side is most likely in, and the warning that says so: board
+    makers print millimetres (5 or more), a square under 0.5 is surely metres; between them
+    (cm or in?) none."""
+    units = "mm" if square >= 5 else "m" if square < 0.5 else None
+    return units, (f"units not given: the --square {square:g} is taken as {units} (pass "
+                   "--units)" if units else f"units not given and --square {square:g} could "
+                   "be cm or in: none recorded (pass --units)")
+
+
+def observation_set(detection: Detection, camera: Camera | None, pixel_sigma: float | str,
+                    folder: Path, units: str | None = None, square: float | None = None
+                    ) -> tuple[ObservationSet, list[str]]:
+    """The observations of a detection and the warnings about them.
+
+    Image paths relative to ``folder`` (where the file goes), names made unique (a stem seen
+    in two folders gets its index in front). Without ``camera``, the detection's estimated
+    one, marked to be refined; ``units``: the unit of the points (None with a board's
+    ``square`` given: guessed from it, with a warning); ``pixel_sigma``: pixels or "auto".
+    A warning counts the frames that repeat an earlier mirror pose (a still mirror)."""
     if not detection.frames:
         raise InputError("no usable detection in any frame")
-    extra: dict[str, Any] = {}
+    refine: tuple[str, ...] = ()
     if camera is None:
         if detection.camera is None:
             raise InputError("no intrinsics given and none could be estimated from the views")
         camera = detection.camera
-        extra["refine_intrinsics"] = ["focal", "principal", "distortion"]
+        refine = ("focal", "principal", "distortion")
+    warnings = []
+    if units is None and square is not None:
+        units, note = units_from_square(square)
+        warnings.append(note)
     names = [f.name for f in detection.frames]
     unique = len(set(names)) == len(names)
-    images = [{"name": f.name if unique else f"{k:05d}_{f.name}",
-               "path": relpath(f.path, folder),
-               "observations": {pid: np.asarray(uv, dtype=float).tolist()
-                                for pid, uv in f.observations.items()}}
+    images = [ImageObservations(f.name if unique else f"{k:05d}_{f.name}",
+                                list(f.observations),
+                                np.array([np.asarray(uv, dtype=float) for uv in
+                                          f.observations.values()]).reshape(-1, 2),
+                                relpath(f.path, folder))
               for k, f in enumerate(detection.frames)]
-    if units is not None:
-        extra["units"] = units
-    return {"camera": camera.to_dict(), **extra, "points": detection.points,
-            "pixel_sigma": pixel_sigma, "images": images}
+    obs = ObservationSet.from_arrays(camera, detection.points, images,
+                                     None if pixel_sigma == "auto" else float(pixel_sigma),
+                                     refine, units)
+    sigma = obs.pixel_sigma if obs.pixel_sigma is not None else AUTO_REPEAT_SIGMA
+    repeats = repeated_images(obs, sigma)
+    if repeats:
+        warnings.append(f"{len(repeats)} frame(s) repeat the mirror pose of an earlier one "
+                        "(a still mirror): calibrate counts each pose once")
+    return obs, warnings

@@ -67,3 +67,14 @@ def parse_fiducials(data: Any, source: str, min_points: int = 3) -> Fiducials:
 def read_fiducials(path: str | Path) -> Fiducials:
     """Read and validate a fiducials file."""
     return parse_fiducials(read_json(path), str(path))
+
+
+def read_fiducial_points(path: str | Path, min_points: int = 3) -> dict[str, Any]:
+    """A fiducials file whose clicks are still to be made (``pick``): its decoded content,
+    checked to hold ``points`` with at least ``min_points`` of them."""
+    data = read_json(path)
+    if not isinstance(data, dict) or len(
+            parse_points(data.get("points"), f"{path}: points")) < min_points:
+        raise InputError(f"{path}: expected {{'points': {{id: [x, y, z] | null}}}} with at "
+                         f"least {min_points} points")
+    return data

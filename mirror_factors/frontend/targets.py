@@ -239,9 +239,9 @@ def _settle_across_images(views: list[BoardView], target: ChessboardTarget,
     least reprojection error.
     """
     from initializers import analytic_solution
-    from mirror_factors.calibration.observations import ImageObservations, ObservationSet
     from mirror_factors.core.geometry import transform_points
     from mirror_factors.core.mirror_fit import mirror_from_rays, ray_residuals
+    from mirror_factors.core.observations import ImageObservations, ObservationSet
 
     pts = target.points()
     ids = target.ids

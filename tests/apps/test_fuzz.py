@@ -16,14 +16,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mirror_factors.apps.cli import main
-from mirror_factors.apps.simulation import simulate
+from mirror_factors.core.simulation import simulate
 
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "40"))
 SETTINGS = settings(max_examples=EXAMPLES, deadline=None, derandomize=True,
                     suppress_health_check=[HealthCheck.function_scoped_fixture,
                                            HealthCheck.too_slow])
 
-BASE = simulate(np.random.default_rng(0), n_images=8, pixel_sigma=0.5).observation_dict()
+BASE = simulate(np.random.default_rng(0), n_images=8, pixel_sigma=0.5).observation_set().to_dict()
 
 # JSON integers have no bound: beyond the float range too
 big_integers = st.sampled_from([10**400, -10**400, 2**64, 2**63])

@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 
 from mirror_factors.apps.cli import main
-from mirror_factors.apps.simulation import simulate
+from mirror_factors.core.simulation import simulate
 
-BASE = simulate(np.random.default_rng(21), n_images=12, pixel_sigma=0.5).observation_dict()
+BASE = simulate(np.random.default_rng(21), n_images=12, pixel_sigma=0.5).observation_set().to_dict()
 
 
 def _pixels(f):

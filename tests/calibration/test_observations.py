@@ -5,11 +5,11 @@ import json
 import numpy as np
 import pytest
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.core.simulation import simulate
 from mirror_factors.errors import InputError
 
-DOC = simulate(np.random.default_rng(3), n_images=6, pixel_sigma=0.5).observation_dict()
+DOC = simulate(np.random.default_rng(3), n_images=6, pixel_sigma=0.5).observation_set().to_dict()
 
 
 def test_numpy_scalars_read_as_json_numbers():

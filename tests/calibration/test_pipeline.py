@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.pipeline import calibrate
 from mirror_factors.core.geometry import pose_error
+from mirror_factors.core.simulation import simulate
 
 
 @pytest.mark.parametrize("seed", [0, 2, 5])
@@ -15,14 +15,14 @@ def test_clean_data_flags_nothing(seed):
     # (the kernel puts an image's noise on one point); the least-squares re-check gives
     # them back.
     sc = simulate(np.random.default_rng(seed), n_images=200)
-    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    res = calibrate(sc.observation_set(), seed=seed)
     assert res.outliers == [] and all(res.used)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_no_gross_outlier_stays_in_the_estimate(seed):
     sc = simulate(np.random.default_rng(seed), n_images=200, outlier_fraction=0.02)
-    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    res = calibrate(sc.observation_set(), seed=seed)
     names = [f"sim_{j:04d}" for j in range(200)]
     kept = {(names[j], k) for j, k in sc.outliers if res.used[j]}
     assert kept <= set(res.outliers)  # flagged, or its whole image dropped
@@ -39,7 +39,7 @@ def test_refine_intrinsics_from_a_wrong_focal_length():
     estimate lands within its 3-sigma of the truth, and the extrinsic uncertainty grows."""
     import pytest
 
-    from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA
+    from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA
     from mirror_factors.errors import InputError
 
     j, i = np.mgrid[0:6, 0:9]
@@ -47,7 +47,7 @@ def test_refine_intrinsics_from_a_wrong_focal_length():
     cam = STRONG_DISTORTION_CAMERA
     sc = simulate(np.random.default_rng(4), n_images=12, pixel_sigma=0.5, camera=cam,
                   points_in_base=board)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     fixed = calibrate(parse_observations(data), robust="none")
     data["camera"]["params"] = [1.1 * cam.params[0], 1.1 * cam.params[1], *cam.params[2:]]
     res = calibrate(parse_observations(data), refine_intrinsics=["focal", "principal",
@@ -69,7 +69,7 @@ def test_units_flow_to_robotics_outputs_in_metres():
     from mirror_factors.calibration.results import result_dict
 
     sc = simulate(np.random.default_rng(9), n_images=30)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     t_m = sc.cam_from_base.inverse().translation()
     outs = {}
     for units, scale in (("m", 1.0), ("mm", 1000.0), ("cm", 100.0), ("in", 1 / 0.0254),
@@ -110,7 +110,8 @@ def test_result_versions_match_the_installed_distributions():
 
 
 def _scaled_pixels(factor: float):
-    doc = simulate(np.random.default_rng(12), n_images=12, pixel_sigma=0.5).observation_dict()
+    sc = simulate(np.random.default_rng(12), n_images=12, pixel_sigma=0.5)
+    doc = sc.observation_set().to_dict()
     for img in doc["images"]:
         img["observations"] = {k: [factor * u, factor * v]
                                for k, (u, v) in img["observations"].items()}

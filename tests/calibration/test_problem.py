@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import K, L, M, X
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.pipeline import calibrate
@@ -16,11 +15,12 @@ from mirror_factors.calibration.problem import Problem, build_batched, build_gra
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.factors import MirrorImageFactor, MirrorLandmarkFactor
 from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.simulation import simulate
 
 
 def _problem_and_values(n_unknown: int, intrinsics: bool):
     sc = simulate(np.random.default_rng(5), n_images=12, pixel_sigma=1.0, n_unknown=n_unknown)
-    problem = Problem.of(parse_observations(sc.observation_dict()))
+    problem = Problem.of(sc.observation_set())
     rng = np.random.default_rng(6)
     v = gtsam.Values()
     v.insert(X(0), sc.cam_from_base.retract(1e-3 * rng.normal(size=6)))
@@ -58,7 +58,7 @@ def test_calibrating_leaves_no_factor_objects_behind():
     cannot free: the pipeline must not make factor objects (one calibration of 100 000
     images would otherwise keep ~1 kB per image, every further one as much again)."""
     sc = simulate(np.random.default_rng(9), n_images=30, pixel_sigma=1.0, n_unknown=1)
-    obs = parse_observations(sc.observation_dict())
+    obs = sc.observation_set()
 
     def alive() -> int:
         gc.collect()
@@ -76,7 +76,7 @@ def test_points_far_off_in_millimetres_are_not_called_indeterminate():
     bulk elimination must judge determinacy on the unit-diagonal scaling (as GTSAM's
     elimination effectively does), not call this well-posed problem singular."""
     sc = simulate(np.random.default_rng(21), n_images=200, pixel_sigma=1.0)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     offset = np.full(3, -30.0)
     data["points"] = {k: (1000.0 * (np.array(p) + offset)).tolist()
                       for k, p in data["points"].items()}
@@ -96,7 +96,7 @@ def test_bulk_and_sparse_elimination_give_the_same_calibration(monkeypatch):
     (forced: no bulk above 0 shared dimensions) reaches the same pose, covariance and
     reconstructed point."""
     sc = simulate(np.random.default_rng(17), n_images=40, pixel_sigma=1.0, n_unknown=1)
-    obs = parse_observations(sc.observation_dict())
+    obs = sc.observation_set()
     bulk = calibrate(obs)
     monkeypatch.setattr("mirror_factors.core.batch.MAX_SHARED_DIMS", 0)
     sparse = calibrate(obs)
@@ -115,7 +115,7 @@ def test_image_residuals_of_known_points_equal_the_general_path():
     from mirror_factors.calibration.problem import image_residuals
 
     sc = simulate(np.random.default_rng(4), n_images=30, pixel_sigma=1.0, outlier_fraction=0.05)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     data["images"][3]["observations"].pop(next(iter(data["images"][3]["observations"])))
     known = Problem.of(parse_observations(data))
     with_unknown_id = parse_observations(data)

@@ -7,8 +7,8 @@ import pytest
 
 from mirror_factors import calibrate, parse_observations, pose_error
 from mirror_factors.apps.cli import main
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.quality import axis_name, chi2_upper, median
+from mirror_factors.core.simulation import simulate
 
 
 def test_chi2_upper_matches_known_quantiles():
@@ -29,13 +29,13 @@ def test_median_is_numpys_over_the_finite_values():
 
 def test_clean_data_is_good():
     sc = simulate(np.random.default_rng(3), n_images=30)
-    res = calibrate(parse_observations(sc.observation_dict()))
+    res = calibrate(sc.observation_set())
     assert res.quality.verdict == "good", res.quality.reasons
 
 
 def test_rotated_labels_are_suspect():
     sc = simulate(np.random.default_rng(1), n_images=20)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     for img in data["images"]:
         o = img["observations"]
         img["observations"] = {"P1": o["P2"], "P2": o["P3"], "P3": o["P1"]}
@@ -46,7 +46,7 @@ def test_rotated_labels_are_suspect():
 @pytest.mark.parametrize("stated", [0.1, 0.01])
 def test_understated_sigma_is_replaced_and_the_covariance_stays_honest(stated):
     sc = simulate(np.random.default_rng(2), n_images=20)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     data["pixel_sigma"] = stated
     res = calibrate(parse_observations(data))
     assert res.quality.verdict == "suspect"
@@ -58,7 +58,7 @@ def test_understated_sigma_is_replaced_and_the_covariance_stays_honest(stated):
 
 def test_auto_sigma_estimates_the_noise():
     sc = simulate(np.random.default_rng(5), n_images=60, pixel_sigma=2.0)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     data["pixel_sigma"] = "auto"
     res = calibrate(parse_observations(data))
     assert res.quality.verdict == "good"
@@ -67,7 +67,7 @@ def test_auto_sigma_estimates_the_noise():
 
 def test_repeated_mirror_poses_count_once():
     sc = simulate(np.random.default_rng(6), n_images=6)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     once = calibrate(parse_observations(data))
     data["images"] = [dict(img, name=f"{img['name']}_{k}") for img in data["images"]
                       for k in range(10)]
@@ -80,7 +80,7 @@ def test_repeated_mirror_poses_count_once():
 def test_coplanar_normals_name_the_weak_axis():
     """Every mirror rotated about the camera x axis only: the attitude about x is weak."""
     sc = simulate(np.random.default_rng(7), n_images=50, tilt_axes="x")
-    res = calibrate(parse_observations(sc.observation_dict()))
+    res = calibrate(sc.observation_set())
     text = " ".join(res.quality.weak)
     assert "attitude about the camera x (right) axis" in text, res.quality.weak
     assert "tilted" in text
@@ -93,7 +93,7 @@ def test_axis_names():
 
 def test_cli_exit_3_for_a_suspect_fit_with_the_result_written(tmp_path):
     sc = simulate(np.random.default_rng(1), n_images=20)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     for img in data["images"]:
         o = img["observations"]
         img["observations"] = {"P1": o["P2"], "P2": o["P3"], "P3": o["P1"]}

@@ -2,22 +2,22 @@
 
 import numpy as np
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.pipeline import calibrate
 from mirror_factors.calibration.reconstruction import triangulate
+from mirror_factors.core.simulation import simulate
 
 
 def test_points_within_20cm_at_1px_are_reconstructed_to_1cm():
     sc = simulate(np.random.default_rng(11), n_images=200, pixel_sigma=1.0, n_unknown=4)
-    res = calibrate(parse_observations(sc.observation_dict()))
+    res = calibrate(sc.observation_set())
     err = [np.linalg.norm(p - sc.points_in_base[k]) for k, (p, _) in res.points.items()]
     assert len(err) == 4 and np.sqrt(np.mean(np.square(err))) < 0.01
 
 
 def test_point_seen_once_or_from_one_virtual_camera_is_not_made_up():
     sc = simulate(np.random.default_rng(12), n_images=20, pixel_sigma=0.5, n_unknown=2)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     for j, img in enumerate(data["images"]):
         if j > 0:
             img["observations"].pop("U1")  # U1 in one image only

@@ -9,8 +9,8 @@ import yaml
 
 from mirror_factors import parse_observations, pose_error
 from mirror_factors.apps.cli import main
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.calibration.rig import calibrate_rig, relatives
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.errors import InputError
 
 
@@ -26,7 +26,7 @@ def test_relative_transforms_are_inside_their_uncertainty():
     for seed in range(8):
         scenes = rig_scenes(seed)
         rig = calibrate_rig([f"c{k}" for k in range(3)],
-                            [parse_observations(s.observation_dict()) for s in scenes])
+                            [s.observation_set() for s in scenes])
         for r in relatives(rig):
             i, j = int(r["from"][1]), int(r["to"][1])
             truth = scenes[j].cam_from_base * scenes[i].cam_from_base.inverse()
@@ -45,7 +45,7 @@ def test_rig_command_writes_every_format(tmp_path):
     files = []
     for k, sc in enumerate(scenes):
         f = tmp_path / f"cam{k}.json"
-        f.write_text(json.dumps(sc.observation_dict()))
+        f.write_text(json.dumps(sc.observation_set().to_dict()))
         files.append(str(f))
     out = tmp_path / "rig.json"
     assert main(["calibrate", *files, "-o", str(out)]) in (0, 3)
@@ -70,7 +70,7 @@ def test_rig_command_writes_every_format(tmp_path):
 
 def test_rig_refuses_inconsistent_points():
     a, b = rig_scenes(2, n=2, images=10)
-    da, db = a.observation_dict(), b.observation_dict()
+    da, db = a.observation_set().to_dict(), b.observation_set().to_dict()
     db["points"]["P1"] = [9.0, 9.0, 9.0]
     with pytest.raises(InputError, match="one base frame, one position"):
         calibrate_rig(["a", "b"], [parse_observations(da), parse_observations(db)])
@@ -79,7 +79,7 @@ def test_rig_refuses_inconsistent_points():
 def test_rig_command_on_the_two_camera_example(tmp_path):
     """The examples/two_cameras.py case (cameras back to back, 30 views each) through the
     command: its cam2_from_cam1 is the example's cam1_from_cam2 inverted, within 3-sigma."""
-    from mirror_factors.apps.simulation import TRIANGLE
+    from mirror_factors.core.simulation import TRIANGLE
 
     fiducials = TRIANGLE + np.array([0.0, 0.0, 0.05])
     poses = (gtsam.Pose3(gtsam.Rot3.Ypr(0.1, 0.05, -0.02), [-0.10, -0.05, -0.08]),
@@ -89,7 +89,7 @@ def test_rig_command_on_the_two_camera_example(tmp_path):
         sc = simulate(np.random.default_rng(100 * 4 + 10 * 30 + c), n_images=30,
                       pixel_sigma=0.5, points_in_base=fiducials, cam_from_base=pose)
         f = tmp_path / f"cam{c + 1}.json"
-        f.write_text(json.dumps(sc.observation_dict()))
+        f.write_text(json.dumps(sc.observation_set().to_dict()))
         files.append(str(f))
     assert main(["calibrate", *files, "-o", str(tmp_path / "rig.json")]) in (0, 3)
     r = json.loads((tmp_path / "rig.json").read_text())["relative"][0]
@@ -104,7 +104,7 @@ def test_rig_files_named_alike_and_one_file_twice(tmp_path, capsys):
     for side, sc in zip(("left", "right"), scenes, strict=True):
         (tmp_path / side).mkdir()
         f = tmp_path / side / "obs.json"
-        f.write_text(json.dumps(sc.observation_dict()))
+        f.write_text(json.dumps(sc.observation_set().to_dict()))
         files.append(str(f))
     out = tmp_path / "rig.json"
     assert main(["calibrate", *files, "-o", str(out)]) in (0, 3)

@@ -14,8 +14,8 @@ from mirror_factors import (
     MirrorProjectionFactor,
     VectorKernel,
 )
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.core.geometry import mirror_matrix, normal_distance_from_plane
+from mirror_factors.core.simulation import simulate
 
 UNIT2 = gtsam.noiseModel.Unit.Create(2)
 

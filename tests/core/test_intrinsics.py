@@ -7,8 +7,8 @@ from conftest import CAMERAS
 from gtsam.symbol_shorthand import K, M, X
 
 from mirror_factors import BatchedGraph, MirrorImageFactor
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.simulation import simulate
 from mirror_factors.errors import InputError
 
 

@@ -4,8 +4,8 @@ import gtsam
 import numpy as np
 
 from mirror_factors import add_mirror_image, initial_mirror, normal_distance_from_plane
-from mirror_factors.apps.simulation import perturbed, simulate
 from mirror_factors.core.geometry import transform_points
+from mirror_factors.core.simulation import perturbed, simulate
 
 
 def test_initial_mirror_from_rough_guesses_faces_the_camera():

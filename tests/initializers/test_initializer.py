@@ -3,9 +3,9 @@ import pytest
 
 from initializers import analytic_solution
 from initializers.rotations import average_rotations, quaternions_from_matrices, so3_exp
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.core.geometry import normal_distance_from_plane, rotation_angle_deg
+from mirror_factors.core.simulation import simulate
 from mirror_factors.errors import DegenerateGeometryError
 
 
@@ -22,7 +22,7 @@ def test_exact_on_noiseless_minimal_data():
     for seed in range(40):
         rng = np.random.default_rng(seed)
         sc = simulate(rng, n_images=3, pixel_sigma=0.0)
-        sol = analytic_solution(parse_observations(sc.observation_dict()), seed=seed)
+        sol = analytic_solution(sc.observation_set(), seed=seed)
         assert rotation_angle_deg(sol.cam_from_base.rotation().matrix(),
                                   sc.cam_from_base.rotation().matrix()) < 1e-6
         np.testing.assert_allclose(sol.cam_from_base.translation(),
@@ -37,7 +37,7 @@ def test_exact_on_noiseless_minimal_data():
 
 def test_many_images_with_noise_is_close():
     sc = simulate(np.random.default_rng(5), n_images=200, pixel_sigma=1.0)
-    sol = analytic_solution(parse_observations(sc.observation_dict()))
+    sol = analytic_solution(sc.observation_set())
     assert rotation_angle_deg(sol.cam_from_base.rotation().matrix(),
                               sc.cam_from_base.rotation().matrix()) < 1.5
     assert np.linalg.norm(sol.cam_from_base.translation() - sc.cam_from_base.translation()) < 0.05
@@ -49,7 +49,7 @@ def _data(points, n_images=5, rotation_deg=30.0, one_axis=False, seed=0):
     rng = np.random.default_rng(seed)
     sc = simulate(rng, n_images=n_images, pixel_sigma=0.0, points_in_base=points,
                   rotation_deg=rotation_deg)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     return data, sc
 
 
@@ -68,8 +68,8 @@ def test_too_few_images_are_rejected():
 
 
 def test_mirror_rotating_about_one_axis_is_degenerate():
-    from mirror_factors.apps.simulation import DEFAULT_CAMERA, TRIANGLE
     from mirror_factors.core.geometry import plane_from_normal_distance, reflect_points
+    from mirror_factors.core.simulation import DEFAULT_CAMERA, TRIANGLE
 
     data, sc = _data(None, n_images=6)
     pts = np.array([sc.cam_from_base.transformFrom(p) for p in TRIANGLE])

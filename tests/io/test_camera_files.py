@@ -174,7 +174,7 @@ def test_malformed_yaml_is_one_line_error(tmp_path, text, message):
 
 
 def test_colmap_text_round_trip_of_every_model(tmp_path):
-    from mirror_factors.apps.simulation import MODEL_EXAMPLES
+    from mirror_factors.core.simulation import MODEL_EXAMPLES
 
     lines = [f"{i + 1} {c.model} {c.width} {c.height} " + " ".join(map(repr, c.params))
              for i, c in enumerate(MODEL_EXAMPLES.values())]

@@ -16,7 +16,9 @@ from collections import defaultdict
 
 import numpy as np
 
-from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.observations import ObservationSet
+
+AUTO_REPEAT_SIGMA = 0.5  # px: the repeat test's sigma where the pixel sigma is "auto"
 
 
 def repeated_images(obs: ObservationSet, pixel_sigma: float) -> dict[int, int]:
