@@ -30,9 +30,9 @@ def trial(job: tuple[int, argparse.Namespace]) -> dict:
                   camera=cam, mirror_distance=a.mirror_distance, rotation_deg=a.rotation_deg)
     res = calibrate(sc.observation_set(), seed=s)
     e = pose_error(res.cam_from_base, sc.cam_from_base)
-    return {"init": pose_error(res.initial, sc.cam_from_base), "mle": e,
+    return {"init": pose_error(res.estimate.initial, sc.cam_from_base), "mle": e,
             "nees": float(e @ np.linalg.solve(res.covariance, e)),
-            "crb": cramer_rao(sc), "iterations": res.iterations}
+            "crb": cramer_rao(sc), "iterations": res.timing.iterations}
 
 
 def rms(e: np.ndarray) -> tuple[float, float]:

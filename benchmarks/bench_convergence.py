@@ -42,7 +42,7 @@ def trial(job):
     best = levenberg_marquardt(graph, truth).values
     mine = gtsam.Values()
     mine.insert(X(0), res.cam_from_base)
-    for j, m in enumerate(res.mirrors):
+    for j, m in enumerate(res.estimate.mirrors):
         mine.insert(M(j), m if m is not None else sc.mirrors[j])
     e_best, e_mine = graph.error(best), graph.error(mine)
     ok = e_mine <= e_best * (1 + 1e-6) + 1e-12
@@ -53,7 +53,7 @@ def trial(job):
         naive_ok = graph.error(naive.values) <= e_best * (1 + 1e-6) + 1e-12
     else:  # e.g. every point invalid from that start
         naive_its, naive_ok = -1, False
-    return ok, res.iterations, naive_its, naive_ok, same_pose
+    return ok, res.timing.iterations, naive_its, naive_ok, same_pose
 
 
 def main() -> None:

@@ -20,6 +20,7 @@ import json
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from typing import Any
 
 import gtsam
@@ -95,22 +96,22 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
     e = pose_error(res.cam_from_base, truth)
     out["ratio"] = max(np.linalg.norm(e[:3]) / bound[0], np.linalg.norm(e[3:]) / bound[1])
     out["nees"] = float(e @ np.linalg.solve(res.covariance, e))
-    out["dropped"] = len(res.used) - sum(res.used)
+    out["dropped"] = len(res.data.used) - sum(res.data.used)
     out["verdict"] = res.quality.verdict
     # global minimum: LM from the truth on the result's own inlier factors
     obs = parse_observations(data)
-    problem = Problem.of(obs, used=res.used, pixel_sigma=res.pixel_sigma_used)
-    bad = {tuple(o) for o in res.outliers}
-    for jj, img in enumerate(obs.images):
-        problem.active[jj] = np.array([(img.name, pid) not in bad for pid in img.point_ids])
+    bad = {tuple(o) for o in res.data.outliers}
+    problem = replace(Problem.of(obs, used=res.data.used, pixel_sigma=res.sigmas.used),
+                      active=tuple(np.array([(img.name, pid) not in bad for pid in
+                                             img.point_ids]) for img in obs.images))
     start = gtsam.Values()
     start.insert(X(0), truth)
     mine = gtsam.Values()
     mine.insert(X(0), res.cam_from_base)
-    for jj, used in enumerate(res.used):
+    for jj, used in enumerate(res.data.used):
         if used:
-            start.insert(M(jj), sc.mirrors[jj] if scale == 1.0 else res.mirrors[jj])
-            mine.insert(M(jj), res.mirrors[jj])
+            start.insert(M(jj), sc.mirrors[jj] if scale == 1.0 else res.estimate.mirrors[jj])
+            mine.insert(M(jj), res.estimate.mirrors[jj])
     graph = build_graph(problem, None, start)
     best = levenberg_marquardt(graph, start).values
     out["global"] = bool(graph.error(mine) <= graph.error(best) * (1 + 1e-6) + 1e-9)

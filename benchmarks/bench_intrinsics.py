@@ -46,12 +46,12 @@ def trial(job: tuple[int, int]) -> tuple[np.ndarray, ...]:
     res = calibrate(parse_observations(data), robust="none", seed=seed,
                     refine_intrinsics=GROUPS)
     err = pose_error(res.cam_from_base, sc.cam_from_base)
-    d_cam = np.asarray(res.camera.params) - np.asarray(cam.params)
+    d_cam = np.asarray(res.estimate.camera.params) - np.asarray(cam.params)
     graph, truth = scenario_graph(sc, GROUPS)
     cov_k = gtsam.Marginals(graph, truth).marginalCovariance(K(0))
     crb = cramer_rao(sc, GROUPS)
     free = np.arange(8)
-    nees_k = float(d_cam[free] @ np.linalg.solve(res.camera_covariance[np.ix_(free, free)],
+    nees_k = float(d_cam[free] @ np.linalg.solve(res.uncertainty.camera[np.ix_(free, free)],
                                                  d_cam[free]))
     return (err, np.diag(crb), float(err @ np.linalg.solve(res.covariance, err)), d_cam,
             np.diag(cov_k), nees_k)

@@ -26,9 +26,9 @@ def trial(job: tuple[int, float, int]) -> tuple[int, int, int, int, float, float
     sc = simulate(np.random.default_rng(seed), n_images=n_images, outlier_fraction=fraction)
     res = calibrate(sc.observation_set(), seed=seed)
     names = [f"sim_{j:04d}" for j in range(n_images)]
-    dropped = {n for n, used in zip(names, res.used, strict=True) if not used}
+    dropped = {n for n, used in zip(names, res.data.used, strict=True) if not used}
     planted = {(names[j], k) for j, k in sc.outliers}
-    flagged = {tuple(o) for o in res.outliers}
+    flagged = {tuple(o) for o in res.data.outliers}
     removed = {o for o in planted if o[0] in dropped or o in flagged}
     false_alarms = {o for o in flagged - planted if o[0] not in dropped}
     e = pose_error(res.cam_from_base, sc.cam_from_base)

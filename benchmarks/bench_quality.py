@@ -43,7 +43,7 @@ def _verdict(data: dict[str, Any], seed: int) -> tuple[str, list[str], Any]:
         res = calibrate(parse_observations(data), seed=seed)
     except InputError as e:  # a refusal is not a confident wrong answer
         return "refused", [str(e)], None
-    return res.quality.verdict, res.quality.reasons, res
+    return res.quality.verdict, [r.text for r in res.quality.reasons], res
 
 
 def clean(job: tuple[str, int]) -> tuple[str, list[str]]:

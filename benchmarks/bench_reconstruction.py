@@ -25,10 +25,11 @@ def trial(job):
                   n_unknown=4)
     res = calibrate(sc.observation_set(), seed=seed)
     out = []
-    for pid, (p, cov) in res.points.items():
+    for pid, p in res.estimate.points.items():
+        cov = res.uncertainty.points[pid]
         e = p - sc.points_in_base[pid]
         out.append((float(e @ e), float(e @ np.linalg.solve(cov, e))))
-    return out, res.seconds
+    return out, res.timing.seconds
 
 
 def main() -> None:

@@ -20,7 +20,8 @@ def main(n_images: int = 100, seed: int = 3, verbose: bool = True) -> dict[str, 
                   n_unknown=5)
     result = calibrate(sc.observation_set(), seed=seed)
     errors, nees = [], []
-    for pid, (p, cov) in result.points.items():
+    for pid, p in result.estimate.points.items():
+        cov = result.uncertainty.points[pid]
         e = p - sc.points_in_base[pid]
         errors.append(float(np.linalg.norm(e)))
         nees.append(float(e @ np.linalg.solve(cov, e)))

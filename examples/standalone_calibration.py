@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> CalibrationResult:
             path.write_text(json.dumps(scenario.observation_set().to_dict()))
         obs = load_observations(path)
         result = calibrate(obs)
-    print(summary(result, obs))
+    print(summary(result))
     return result
 
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 from itertools import combinations
-from typing import Any
 
 import gtsam
 import numpy as np
@@ -51,6 +50,18 @@ MAX_SINGLE_HYPOTHESES = 10  # sine below which a triplet's normals are taken as 
 _WARN_SPREAD_DEG = 3.0
 
 
+@dataclass(frozen=True)
+class InitializerDiagnostics:
+    """What the analytical solution used and found."""
+
+    usable_images: int  # images with a mirror solution (P3P / RANSAC passed)
+    triplets_tried: int  # triplets of images solved in closed form
+    cluster_size: int  # triplet solutions in the chosen cluster (0: the bootstrap's only)
+    mirror_spread_deg: float  # rms angle of the mirror normals out of their common plane
+    per_image_residual_px: list[float | None]  # rms reprojection per input image (None: unused)
+    rejected: dict[str, str]  # image name -> why the initializer could not use it
+
+
 @dataclass
 class AnalyticSolution:
     """cam_from_base, one mirror per input image (None where rejected), diagnostics."""
@@ -58,7 +69,7 @@ class AnalyticSolution:
     cam_from_base: gtsam.Pose3
     mirrors: list[gtsam.OrientedPlane3 | None]
     covariance: FloatArray
-    diagnostics: dict[str, Any] = field(default_factory=dict)
+    diagnostics: InitializerDiagnostics
     warnings: list[str] = field(default_factory=list)
     alternatives: list[gtsam.Pose3] = field(default_factory=list)  # other clusters' poses
 
@@ -455,13 +466,13 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
         mirrors[j] = plane_from_normal_distance(res.n[u], scale * float(res.d[u]))
         residual_px[j] = float(res.rms[u] * focal)
     pose = gtsam.Pose3(gtsam.Rot3(R), t)
-    diagnostics = {
-        "usable_images": U,
-        "triplets_tried": int(tried),
-        "cluster_size": int(cluster),
-        "mirror_spread_deg": spread_deg,
-        "per_image_residual_px": residual_px,
-        "rejected": {obs.images[j].name: r for j, r in enumerate(reasons) if r},
-    }
+    diagnostics = InitializerDiagnostics(
+        usable_images=U,
+        triplets_tried=int(tried),
+        cluster_size=int(cluster),
+        mirror_spread_deg=spread_deg,
+        per_image_residual_px=residual_px,
+        rejected={obs.images[j].name: r for j, r in enumerate(reasons) if r},
+    )
     return AnalyticSolution(pose, mirrors, cov, diagnostics, warnings,
                             [gtsam.Pose3(gtsam.Rot3(Ra), ta) for Ra, ta in alternatives])

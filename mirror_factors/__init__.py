@@ -53,6 +53,7 @@ _EXPORTS = {
     "parse_observations": "mirror_factors.calibration.observations",
     "write_observations": "mirror_factors.calibration.observations",
     "calibrate": "mirror_factors.calibration.pipeline",
+    "initial_solution": "mirror_factors.calibration.pipeline",
     "CalibrationResult": "mirror_factors.calibration.pipeline",
     "InputError": "mirror_factors.errors",
     "DegenerateGeometryError": "mirror_factors.errors",

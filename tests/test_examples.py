@@ -18,7 +18,7 @@ def load(name):
 def test_standalone(capsys):
     result = load("standalone_calibration").main([])
     assert "cam_from_base" in capsys.readouterr().out
-    assert result.reprojection_rms_px < 1.5 and len(result.outliers) >= 1
+    assert result.data.reprojection_rms_px < 1.5 and len(result.data.outliers) >= 1
 
 
 def test_robot_isam2():

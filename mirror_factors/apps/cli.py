@@ -51,7 +51,7 @@ def _imports_done() -> None:
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from mirror_factors.calibration.observations import load_observations
-    from mirror_factors.calibration.pipeline import calibrate
+    from mirror_factors.calibration.pipeline import calibrate, initial_solution
     from mirror_factors.calibration.results import result_dict, summary
 
     _imports_done()
@@ -69,13 +69,14 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     obs = load_observations(args.observations[0])
     status = _status_line()
     try:
-        result = calibrate(obs, robust=args.robust, seed=args.seed, init_only=args.init_only,
-                           refine_intrinsics=groups, progress=status)
+        result = (initial_solution(obs, seed=args.seed) if args.init_only else
+                  calibrate(obs, robust=args.robust, seed=args.seed, refine_intrinsics=groups,
+                            progress=status))
     finally:
         if status is not None:
             status.close()
-    write_json_atomic(out, result_dict(result, obs), force=args.force)
-    _say(summary(result, obs, init_only=args.init_only))
+    write_json_atomic(out, result_dict(result), force=args.force)
+    _say(summary(result))
     _say(f"result written to {out}")
     return EXIT_SUSPECT if result.quality is not None and result.quality.verdict != "good" \
         else 0

@@ -36,8 +36,8 @@ def run_demo(root: Path, robust: str = "auto", seed: int = 0, force: bool = Fals
         obs = parse_observations(data, source=f"takahashi2012 ({n} points)")
         result = calibrate(obs, robust=robust, seed=seed)
         write_json_atomic(root / f"observations_{n}.json", data, force=True)
-        write_json_atomic(root / f"result_{n}.json", result_dict(result, obs), force=True)
-        text += ["", f"== {n} points per image ==", summary(result, obs)]
+        write_json_atomic(root / f"result_{n}.json", result_dict(result), force=True)
+        text += ["", f"== {n} points per image ==", summary(result)]
     joined = "\n".join(text)
     write_text_atomic(root / "summary.txt", joined + "\n", force=True)
     return joined

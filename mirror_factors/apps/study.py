@@ -21,7 +21,7 @@ import math
 import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +76,7 @@ def _scenario_problem(sc: Scenario, intrinsics: Sequence[str]) -> tuple[Problem,
     truth = sc.values()
     problem = Problem.of(sc.observation_set())
     if intrinsics:
-        problem.intrinsics = IntrinsicsModel(sc.camera, intrinsics)
+        problem = replace(problem, intrinsics=IntrinsicsModel(sc.camera, intrinsics))
         truth.insert(K(0), problem.intrinsics.initial())
     return problem, truth
 
@@ -133,17 +133,17 @@ def run_trial(setting: dict[str, float], seed: int) -> dict[str, Any]:
     e_best = graph.error(best)
     mine = gtsam.Values()
     mine.insert(X(0), res.cam_from_base)
-    for j, m in enumerate(res.mirrors):
+    for j, m in enumerate(res.estimate.mirrors):
         mine.insert(M(j), m if m is not None else sc.mirrors[j])
     tol = 1e-6 * max(e_best, 1e-9) + 1e-9
-    init_err = pose_error(res.initial, sc.cam_from_base)
+    init_err = pose_error(res.estimate.initial, sc.cam_from_base)
     mle_err = pose_error(res.cam_from_base, sc.cam_from_base)
     crb = cramer_rao(sc)
     out.update({
         "init_err": init_err.tolist(), "mle_err": mle_err.tolist(),
         "crb_diag": np.diag(crb).tolist(),
         "nees": float(mle_err @ np.linalg.solve(res.covariance, mle_err)),
-        "iterations": res.iterations,
+        "iterations": res.timing.iterations,
         "suspect": res.quality.verdict != "good",
         "global_minimum": bool(graph.error(mine) <= e_best + tol),
     })

@@ -1,12 +1,16 @@
 """The robust stage of the pipeline: mirror refits, the chi-square outlier test, the
 re-admission of inliers and the images that cannot be trusted.
 
-Private to :mod:`mirror_factors.calibration.pipeline`; thresholds at 99.9 %.
+Private to :mod:`mirror_factors.calibration.pipeline`; thresholds at 99.9 %
+(:mod:`~mirror_factors.calibration.statistics`). Each function returns a new
+:class:`~mirror_factors.calibration.problem.Problem` (and new values) rather than changing
+the ones it is given.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import gtsam
 import numpy as np
@@ -14,7 +18,11 @@ from gtsam.symbol_shorthand import M, X
 from numpy.typing import NDArray
 
 from mirror_factors.calibration.problem import Problem, image_residuals
-from mirror_factors.calibration.quality import median
+from mirror_factors.calibration.statistics import (
+    CHI2_1DOF_999,
+    CHI2_2DOF_999,
+    sigma_from_norms,
+)
 from mirror_factors.core.geometry import (
     normal_distance_from_plane,
     plane_from_normal_distance,
@@ -25,8 +33,6 @@ from mirror_factors.core.mirror_fit import mirror_from_rays, robust_mirror
 from mirror_factors.core.projection import BatchProjector, reflected_projection
 
 FloatArray = NDArray[np.float64]
-CHI2_2DOF_999 = 13.815510557964274  # chi-square 99.9 % quantile, 2 dof
-CHI2_1DOF_999 = 10.827566170662733  # and 1 dof
 
 
 def robust_kernel(name: str) -> VectorKernel | None:
@@ -67,36 +73,41 @@ def _other_pair_fits(problem: Problem, values: gtsam.Values, j: int) -> bool:
     return False
 
 
-def drop_weak_images(problem: Problem, values: gtsam.Values, warnings: list[str],
-                      outliers: list[tuple[str, str]] = ()) -> None:
+def drop_weak_images(problem: Problem, values: gtsam.Values,
+                     outliers: list[tuple[str, str]] = ()) -> tuple[Problem, list[str]]:
     """Drop images whose inlier known points cannot fix a mirror (fewer than 2), and those
     left with 2 of 3 by the outlier test where another pair fits as well
-    (:func:`_other_pair_fits`): the outlier might be one of the two kept."""
+    (:func:`_other_pair_fits`): the outlier might be one of the two kept. Returns the
+    problem without them and a line for each."""
     rejected = {name for name, _ in outliers}
+    notes = []
     for j, img in enumerate(problem.obs.images):
         if not problem.used[j]:
             continue
         k = len(problem.known_rows(j))
         if k < 2:
-            problem.used[j] = False
-            warnings.append(f"image '{img.name}' dropped: fewer than 2 inlier known points")
+            problem = problem.with_used(j, False)
+            notes.append(f"image '{img.name}' dropped: fewer than 2 inlier known points")
         elif k == 2 and img.name in rejected and _other_pair_fits(problem, values, j):
-            problem.used[j] = False
-            warnings.append(f"image '{img.name}' dropped: its outlier cannot be told from "
-                            "its other points")
+            problem = problem.with_used(j, False)
+            notes.append(f"image '{img.name}' dropped: its outlier cannot be told from "
+                         "its other points")
+    return problem, notes
 
 
 def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel | None
-                  ) -> int:
+                  ) -> tuple[Problem, gtsam.Values, int]:
     """Mirrors of suspicious images re-chosen robustly given the current cam_from_base.
 
     An image's analytical mirror comes from its own P3P, which an outlier among its few
     points corrupts, and a robust solve started there can stay in that basin. For every image
     with a residual failing the chi-square test, :func:`robust_mirror` also tries the mirror
     of every pair of its points. Images the initializer could not use (2 known points) get a
-    mirror here too. Returns the number of mirrors changed or added.
+    mirror here too. Returns the problem (those images used), the values with the new
+    mirrors (a copy) and the number of mirrors changed or added.
     """
     obs = problem.obs
+    values = gtsam.Values(values)
     threshold = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
     residuals = image_residuals(problem, values)
     changed = 0
@@ -135,23 +146,25 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
             values.update(M(j), plane)
         else:
             values.insert(M(j), plane)
-            problem.used[j] = True
-            problem.not_used.pop(j, None)
-    return changed
+            problem = problem.with_used(j, True)
+    return problem, values, changed
 
 
-def reject_outliers(problem: Problem, values: gtsam.Values) -> list[tuple[str, str]]:
-    """Deactivate observations whose whitened squared residual fails the chi-square test."""
+def reject_outliers(problem: Problem, values: gtsam.Values
+                    ) -> tuple[Problem, list[tuple[str, str]]]:
+    """The problem without the observations whose whitened squared residual fails the
+    chi-square test, and those (image name, point id)."""
     threshold = CHI2_2DOF_999 * problem.pixel_sigma**2
     outliers = []
+    active = []
     for j, r in enumerate(image_residuals(problem, values)):
         img = problem.obs.images[j]
         with np.errstate(invalid="ignore"):
             bad = np.isinf(r) | (np.isfinite(r) & (r**2 > threshold))
-        for i in np.flatnonzero(bad & problem.active[j]):
-            problem.active[j][i] = False
-            outliers.append((img.name, img.point_ids[i]))
-    return outliers
+        bad &= problem.active[j]
+        active.append(problem.active[j] & ~bad)
+        outliers += [(img.name, img.point_ids[i]) for i in np.flatnonzero(bad)]
+    return replace(problem, active=tuple(active)), outliers
 
 
 def _gaussian_mirror(problem: Problem, values: gtsam.Values, j: int, rows: NDArray[np.intp],
@@ -180,15 +193,15 @@ def _gaussian_mirror(problem: Problem, values: gtsam.Values, j: int, rows: NDArr
     return np.where(valid, np.linalg.norm(uv - z, axis=1), np.inf)
 
 
-def reinstate(problem: Problem, values: gtsam.Values,
-               outliers: list[tuple[str, str]]) -> list[tuple[str, str]]:
+def reinstate(problem: Problem, values: gtsam.Values, outliers: list[tuple[str, str]]
+              ) -> tuple[Problem, list[tuple[str, str]]]:
     """Give back the flagged known-point observations of images that pass the test whole.
 
     A robust kernel prefers to explain an image's noise by one large residual (the mirror
     fits the other points closely), so at the robust estimate an inlier can fail the
     chi-square test. An image whose flagged observations all pass it after a plain
     least-squares refit of its mirror on all its known points, cam_from_base fixed, had
-    none: they are active again. Returns the outliers that remain.
+    none: they are active again. Returns the problem and the outliers that remain.
     """
     obs = problem.obs
     threshold = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
@@ -196,6 +209,7 @@ def reinstate(problem: Problem, values: gtsam.Values,
     for name, pid in outliers:
         flagged.setdefault(name, set()).add(pid)
     back: set[tuple[str, str]] = set()
+    active = list(problem.active)
     for j, img in enumerate(obs.images):
         ids = flagged.get(img.name)
         if not ids or not problem.used[j] or not values.exists(M(j)):
@@ -206,25 +220,19 @@ def reinstate(problem: Problem, values: gtsam.Values,
         if len(rows) < 3 or not all(obs.points_in_base[pid] is not None for pid in ids):
             continue
         if np.all(_gaussian_mirror(problem, values, j, rows) <= threshold):
+            active[j] = active[j].copy()
             for i, pid in enumerate(img.point_ids):
                 if pid in ids:
-                    problem.active[j][i] = True
+                    active[j][i] = True
                     back.add((img.name, pid))
-    return [o for o in outliers if o not in back]
-
-
-RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))  # median of |r| / sigma, 2-d Gaussian
+    return replace(problem, active=tuple(active)), [o for o in outliers if o not in back]
 
 
 def robust_sigma(problem: Problem, values: gtsam.Values) -> float | None:
     """Per-axis pixel sigma from the median residual norm of the active observations
-    (robust to up to half of them being outliers), corrected for the degrees of freedom the
-    fit takes; None with fewer than 10 residuals or none left to spare."""
+    (:func:`~mirror_factors.calibration.statistics.sigma_from_norms`)."""
     residuals = image_residuals(problem, values)
     norms = np.concatenate([r[a & np.isfinite(r)] for j, (r, a) in
                             enumerate(zip(residuals, problem.active, strict=True))
                             if problem.used[j]])
-    dof = 2 * len(norms) - values.dim()
-    if len(norms) < 10 or dof <= 0:
-        return None
-    return float(median(norms) / RAYLEIGH_MEDIAN * math.sqrt(2 * len(norms) / dof))
+    return sigma_from_norms(norms, values.dim())

@@ -7,7 +7,8 @@ Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unk
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gtsam
@@ -15,7 +16,6 @@ import numpy as np
 from gtsam.symbol_shorthand import K, L, M, X
 from numpy.typing import NDArray
 
-from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.core.batch import BatchedGraph, MirrorTerm
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.factors import (
@@ -27,6 +27,7 @@ from mirror_factors.core.factors import (
 )
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.kernels import Kernel, VectorKernel
+from mirror_factors.core.observations import ObservationSet
 from mirror_factors.core.projection import (
     BatchProjector,
     PaddedImages,
@@ -38,53 +39,67 @@ from mirror_factors.core.slam import add_mirror_image
 FloatArray = NDArray[np.float64]
 
 
-@dataclass
+@dataclass(frozen=True)
 class Problem:
-    """The inputs of one solve: which observations of which image are active.
+    """The inputs of one solve: which observations of which image are active. Immutable:
+    each stage of the calibration makes a new one (:func:`dataclasses.replace`).
 
     ``camera`` is the current estimate of the intrinsics (the observation file's, or
     refined ones) and ``calibration`` its GTSAM calibration; ``active[j]`` masks image j's
-    observations, ``used[j]`` says whether image j (its mirror) takes part,
-    ``unknown_index`` numbers the unknown points still to be placed, ``not_used`` holds the
-    reason of each image left out so far (image index -> reason), and ``intrinsics`` the
-    free intrinsics when they are refined (variable ``K(0)``).
+    observations (never changed in place), ``used[j]`` says whether image j (its mirror)
+    takes part, ``unknown_index`` numbers the unknown points still to be placed,
+    ``not_used`` holds the reason of each image left out so far (image index -> reason),
+    ``intrinsics`` the free intrinsics when they are refined (variable ``K(0)``),
+    ``pixel_sigma`` the per-axis pixel sigma in use (stated, or estimated) and ``excluded``
+    the images never to use (repeats of an earlier mirror pose).
     """
 
     obs: ObservationSet
     camera: Camera
     calibration: Any
-    active: list[NDArray[np.bool_]]
-    used: list[bool]
-    unknown_index: dict[str, int]
-    not_used: dict[int, str] = field(default_factory=dict)
+    active: tuple[NDArray[np.bool_], ...]
+    used: tuple[bool, ...]
+    unknown_index: Mapping[str, int]
+    not_used: Mapping[int, str] = field(default_factory=dict)
     intrinsics: IntrinsicsModel | None = None
-    pixel_sigma: float = 1.0  # the per-axis pixel sigma in use (stated, or estimated)
-    excluded: set[int] = field(default_factory=set)  # images never to use (repeats)
-    _padded: PaddedImages | None = field(default=None, repr=False, compare=False)
+    pixel_sigma: float = 1.0
+    excluded: frozenset[int] = frozenset()
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
-    def of(cls, obs: ObservationSet, used: list[bool] | None = None,
+    def of(cls, obs: ObservationSet, used: Sequence[bool] | None = None,
            pixel_sigma: float | None = None) -> Problem:
         """Every observation active; every image used unless ``used`` says otherwise; the
         pixel sigma stated in ``obs`` unless ``pixel_sigma`` is given (1 px for "auto")."""
         sigma = pixel_sigma if pixel_sigma is not None else (obs.pixel_sigma or 1.0)
         return cls(obs, obs.camera, obs.camera.calibration(),
-                   [np.ones(len(img.point_ids), dtype=bool) for img in obs.images],
-                   [True] * len(obs.images) if used is None else list(used),
+                   tuple(np.ones(len(img.point_ids), dtype=bool) for img in obs.images),
+                   (True,) * len(obs.images) if used is None else tuple(used),
                    {pid: i for i, pid in enumerate(obs.unknown_ids)}, pixel_sigma=sigma)
 
     def padded_images(self) -> PaddedImages:
-        """Every image's base points and pixels in padded arrays (all points known)."""
-        if self._padded is None:
+        """Every image's base points and pixels in padded arrays (all points known); made
+        once per observation set and shared by the problems made from this one."""
+        if self._cache.get("obs") is not self.obs:
             pts = self.obs.points_in_base
-            self._padded = PaddedImages.of(
+            self._cache["padded"] = PaddedImages.of(
                 [np.array([pts[pid] for pid in img.point_ids]).reshape(-1, 3)
                  for img in self.obs.images], [img.pixels for img in self.obs.images])
-        return self._padded
+            self._cache["obs"] = self.obs
+        return self._cache["padded"]
 
-    def set_camera(self, camera: Camera) -> None:
-        """Use ``camera`` (refined intrinsics) from now on."""
-        self.camera, self.calibration = camera, camera.calibration()
+    def with_camera(self, camera: Camera) -> Problem:
+        """This problem with ``camera`` (refined intrinsics)."""
+        return replace(self, camera=camera, calibration=camera.calibration())
+
+    def with_used(self, j: int, used: bool, reason: str | None = None) -> Problem:
+        """This problem with image j used or not (``reason``: why it is left out)."""
+        flags = list(self.used)
+        flags[j] = used
+        not_used = {k: v for k, v in self.not_used.items() if k != j}
+        if reason is not None:
+            not_used[j] = reason
+        return replace(self, used=tuple(flags), not_used=not_used)
 
     def known_rows(self, j: int) -> NDArray[np.intp]:
         img = self.obs.images[j]

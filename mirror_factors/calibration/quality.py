@@ -1,7 +1,7 @@
 """A verdict on every calibration, and which mirror motion would constrain a weak direction.
 
 ``good`` or ``suspect``, with reasons. Suspect when (thresholds measured in the notes of
-issue 10 and stated in the README):
+the README):
 
 * the fit is worse than the noise allows: the chi-square of the residuals at the pixel sigma
   in use fails its upper 1e-4 quantile over the residual degrees of freedom (a stated sigma
@@ -13,8 +13,12 @@ issue 10 and stated in the README):
   left out;
 * fewer than 4 usable images (the problem is too nonlinear for the covariance to hold);
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
-  by more than 3 sigma + 1 px: the camera file is for another resolution (checked in the
-  pipeline's assessment, with the focal-length Wald test).
+  by more than 3 sigma + 1 px: the camera file is for another resolution;
+* the data reject the given focal length (a Wald test of one Gauss-Newton step with it
+  free, at the 1e-4 tail), when the intrinsics were not refined.
+
+:func:`assess` applies every rule; each reason is a :class:`Reason` with a ``code`` a
+program can react to and the ``text`` a person reads.
 
 Weak directions come from the reported covariance (not from noisy per-image normals): when
 the largest 1-sigma of the attitude (or position) is more than 3x the smallest and above
@@ -26,81 +30,211 @@ within 45 deg of the mean one, is given as advice.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
+from gtsam.symbol_shorthand import K, M, X
 from numpy.typing import NDArray
 
-from initializers.triplets import triplet_jacobians
+from mirror_factors.calibration.problem import Problem, build_batched
+from mirror_factors.calibration.statistics import chi2_upper, median
+from mirror_factors.core.geometry import normal_distance_from_plane
+from mirror_factors.core.information import view_information
+from mirror_factors.core.intrinsics import IntrinsicsModel
 
 FloatArray = NDArray[np.float64]
-CHI2_TAIL_Z = 3.719  # standard normal quantile of 1 - 1e-4
 MAX_AUTO_SIGMA_PX = 2.0
 MAX_OUTLIER_FRACTION = 0.10
 MAX_DROPPED_FRACTION = 0.20
 MIN_IMAGES = 4  # measured NEES: 8.4 at 3 images (6 % beyond 99.9 %), 6.7 at 4, 6.3 at 5
 WEAK_RATIO = 3.0
+OUTSIDE_FRACTION = 0.01  # of the inlier observations, and at least OUTSIDE_MIN of them
+OUTSIDE_MIN = 3
 
 
-@dataclass
+@dataclass(frozen=True)
+class Reason:
+    """Why a calibration is suspect: ``code`` names the rule (one of :data:`REASON_CODES`),
+    ``text`` says it with the figures."""
+
+    code: str
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
+REASON_CODES = {
+    "residuals_exceed_sigma": "the chi-square of the residuals fails at the sigma in use",
+    "sigma_understated": "the stated pixel sigma was far below the residuals' and replaced",
+    "sigma_too_large": "an estimated pixel sigma beyond any point detector's error",
+    "many_outliers": "more than 10 % of the observations are outliers",
+    "outside_image": "inlier observations outside the camera's image",
+    "many_images_left_out": "more than 20 % of the images were left out",
+    "few_images": "fewer than 4 usable mirror poses",
+    "intrinsics_misfit": "the data reject the given focal length",
+}
+
+
+@dataclass(frozen=True)
 class Quality:
-    """``verdict`` (``good`` / ``suspect``), its ``reasons``, and ``weak`` direction lines."""
+    """``verdict`` (``good`` / ``suspect``), its ``reasons`` (:class:`Reason`), and ``weak``
+    direction lines (advice; they do not make a calibration suspect)."""
 
     verdict: str = "good"
-    reasons: list[str] = field(default_factory=list)
-    weak: list[str] = field(default_factory=list)
+    reasons: tuple[Reason, ...] = ()
+    weak: tuple[str, ...] = ()
 
-    def suspect(self, reason: str) -> None:
-        self.verdict = "suspect"
-        self.reasons.append(reason)
-
-
-def chi2_survival(x: float, dof: int) -> float:
-    """P(chi-square(dof) > x), in closed form (Poisson sums; erfc for odd dof)."""
-    h = 0.5 * x
-    if dof % 2 == 0:
-        term, total = 1.0, 1.0
-        for i in range(1, dof // 2):
-            term *= h / i
-            total += term
-        return math.exp(-h) * total
-    total = math.erfc(math.sqrt(h))
-    term = math.sqrt(h) / math.gamma(1.5)
-    for i in range(1, (dof - 1) // 2 + 1):
-        if i > 1:
-            term *= h / (i - 0.5)
-        total += math.exp(-h) * term
-    return total
+    @property
+    def codes(self) -> list[str]:
+        return [r.code for r in self.reasons]
 
 
-def median(x: FloatArray) -> float:
-    """The median of the finite values ``x`` (any shape); NaN if there are none.
+@dataclass(frozen=True)
+class SigmaRecord:
+    """The pixel sigmas of one calibration (px, per axis): ``stated`` in the observations
+    (None: "auto"), ``robust`` the residuals' median estimate after the robust stage
+    (None: not made), ``replaced`` whether the stated one gave way to it, ``used`` the sigma
+    of the outlier test and the covariance, ``a_posteriori`` the chi-square of the final fit
+    over its ``dof`` degrees of freedom (NaN without them)."""
 
-    ``np.median`` would load ``numpy.ma`` for its NaN check: 8 ms of every calibration's
-    start-up, for one statistic."""
-    x = np.asarray(x, dtype=float).ravel()
-    x = x[np.isfinite(x)]
-    if not len(x):
-        return float("nan")
-    k = len(x) // 2
-    if len(x) % 2:
-        return float(np.partition(x, k)[k])
-    part = np.partition(x, (k - 1, k))
-    return float(0.5 * (part[k - 1] + part[k]))
+    stated: float | None
+    robust: float | None
+    replaced: bool
+    used: float
+    a_posteriori: float
+    dof: int
+    fit_sigma: float  # the sigma the final fit's factors were weighted with
 
 
-def chi2_upper(dof: int, tail: float = 1e-4) -> float:
-    """The ``1 - tail`` quantile of chi-square(dof): exact (bisection) up to 200 dof, the
-    Wilson-Hilferty approximation beyond (within 0.1 % there)."""
-    if dof > 200:
-        k = 2.0 / (9.0 * dof)
-        return dof * (1.0 - k + CHI2_TAIL_Z * math.sqrt(k)) ** 3
-    lo, hi = 0.0, 10.0 * dof + 100.0
-    for _ in range(100):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if chi2_survival(mid, dof) > tail else (lo, mid)
-    return 0.5 * (lo + hi)
+def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None,
+           sigmas: SigmaRecord, outliers: list[tuple[str, str]], repeats: Mapping[int, int]
+           ) -> Quality:
+    """The verdict on a finished calibration: every rule of the module docstring.
+
+    ``problem`` and ``values`` are the final fit's (the covariance's sigma in
+    ``problem.pixel_sigma``), ``covariance`` the (6, 6) of cam_from_base in the camera frame
+    (None: no weak directions), ``repeats`` the images set aside as repeats."""
+    reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats)]
+    if problem.intrinsics is None:
+        focal = focal_length_reason(problem, values)
+        if focal is not None:
+            reasons.append(focal)
+    weak: list[str] = []
+    if covariance is not None:
+        obs = problem.obs
+        used = [j for j in range(len(obs.images)) if problem.used[j]]
+        planes = [normal_distance_from_plane(values.atOrientedPlane3(M(j))) for j in used]
+        known = np.array([p for p in obs.points_in_base.values() if p is not None])
+        weak = weak_directions(covariance, values.atPose3(X(0)),
+                               np.array([n for n, _ in planes]),
+                               np.array([d for _, d in planes]), known)
+    return Quality("suspect" if reasons else "good", tuple(reasons), tuple(weak))
+
+
+def _sigma_reasons(s: SigmaRecord) -> list[Reason]:
+    """The fit against its pixel sigma: the chi-square test, a replaced or implausible
+    sigma."""
+    out = []
+    if s.stated is not None and not s.replaced and s.dof > 0 and np.isfinite(s.a_posteriori):
+        chi2 = s.dof * (s.a_posteriori / s.used) ** 2
+        if chi2 > chi2_upper(s.dof):
+            out.append(Reason("residuals_exceed_sigma", (
+                f"the residuals ({s.a_posteriori:.3g} px a posteriori) do not fit the pixel "
+                f"sigma {s.used:g} px (chi-square {chi2:.0f} over {s.dof} dof, above its 1e-4 "
+                f"tail {chi2_upper(s.dof):.0f}): mislabelled points, wrong intrinsics or an "
+                "understated sigma")))
+    if s.replaced:
+        out.append(Reason("sigma_understated", (
+            f"the stated pixel sigma {s.stated:g} px is well below the residuals' "
+            f"{s.robust:.3g} px (replaced by it)")))
+    if s.stated is None and np.isfinite(s.a_posteriori) and s.a_posteriori > MAX_AUTO_SIGMA_PX:
+        out.append(Reason("sigma_too_large", (
+            f"the residuals need a pixel sigma of {s.a_posteriori:.3g} px, more than any point "
+            f"detector's error ({MAX_AUTO_SIGMA_PX:g} px): mislabelled points or wrong "
+            "intrinsics")))
+    return out
+
+
+def observation_count(problem: Problem, repeats: Mapping[int, int]) -> int:
+    """Observations of the images that are not repeats (the outlier fractions' base)."""
+    return sum(len(img.point_ids) for j, img in enumerate(problem.obs.images)
+               if j not in repeats)
+
+
+def _data_use_reasons(problem: Problem, outliers: list[tuple[str, str]],
+                      repeats: Mapping[int, int]) -> list[Reason]:
+    """How much of the data the fit kept, and whether the inliers lie in the image."""
+    out = []
+    obs = problem.obs
+    total = observation_count(problem, repeats)
+    if total and len(outliers) > MAX_OUTLIER_FRACTION * total:
+        out.append(Reason("many_outliers", (
+            f"{len(outliers)} of {total} observations are outliers (over "
+            f"{100 * MAX_OUTLIER_FRACTION:.0f} %)")))
+    outside, inliers = outside_the_image(problem, margin=3.0 * problem.pixel_sigma + 1.0)
+    if outside >= OUTSIDE_MIN and outside > OUTSIDE_FRACTION * inliers:
+        cam = obs.camera
+        out.append(Reason("outside_image", (
+            f"{outside} of {inliers} inlier observations lie outside the camera's "
+            f"{cam.width}x{cam.height} image: a camera file for another resolution (scale its "
+            "intrinsics to the images') or pixels in another unit")))
+    images = len(obs.images) - len(repeats)
+    left_out = images - sum(problem.used)
+    if images and left_out > MAX_DROPPED_FRACTION * images:
+        out.append(Reason("many_images_left_out", (
+            f"{left_out} of {images} images were left out (over "
+            f"{100 * MAX_DROPPED_FRACTION:.0f} %)")))
+    if sum(problem.used) < MIN_IMAGES:
+        out.append(Reason("few_images", (
+            f"only {sum(problem.used)} usable mirror poses: the problem is too nonlinear for "
+            "the covariance to hold (use 10 or more)")))
+    return out
+
+
+def outside_the_image(problem: Problem, margin: float) -> tuple[int, int]:
+    """Active observations of used images more than ``margin`` px outside the camera's
+    image (no detector finds a point there), and the count of all active ones."""
+    images = problem.obs.images
+    if not images:
+        return 0, 0
+    px = np.concatenate([img.pixels.reshape(-1, 2) for img in images])
+    keep = np.concatenate(problem.active) & np.repeat(
+        np.asarray(problem.used, dtype=bool), [len(img.point_ids) for img in images])
+    inside = problem.obs.camera.in_image(px[keep], margin)
+    return int(np.count_nonzero(~inside)), len(inside)
+
+
+def focal_length_reason(problem: Problem, values: gtsam.Values) -> Reason | None:
+    """Do the data agree with the given focal length? One Gauss-Newton step with the focal
+    length(s) free from the solution: the Wald statistic of the step against its marginal
+    covariance, tested at the 1e-4 tail of chi-square with as many dof. None where they
+    agree, or where the focal length is not determined (or unknown points are present:
+    free intrinsics are not combined with them)."""
+    if problem.unknown_index:
+        return None
+    model = IntrinsicsModel(problem.camera, ("focal",))
+    try:
+        trial = gtsam.Values(values)
+        trial.insert(K(0), model.initial())
+        delta, covariances = build_batched(
+            replace(problem, intrinsics=model), None).gauss_newton(trial, [K(0)])
+        step, cov = delta.at(K(0)), covariances[K(0)]
+        wald = float(step @ np.linalg.solve(cov, step))
+    except (RuntimeError, np.linalg.LinAlgError):
+        return None
+    if wald <= chi2_upper(model.dim):
+        return None
+    want = ", ".join(f"{n} {v:.5g} +- {3 * s:.2g}" for n, v, s in zip(
+        model.names, model.initial() + step, np.sqrt(np.diag(cov)), strict=True))
+    given = ", ".join(f"{v:.5g}" for v in model.initial())
+    return Reason("intrinsics_misfit", (
+        f"the given intrinsics do not fit these images: the data want the focal length "
+        f"{given} px at {want} (3-sigma; Wald {wald:.0f} above {chi2_upper(model.dim):.0f}); "
+        "wrong intrinsics or a missing distortion term bias the extrinsic: refine them "
+        "(refine_intrinsics, with a model that has distortion)"))
 
 
 _AXES = {"x (right)": 0, "y (down)": 1, "z (forward)": 2}
@@ -119,7 +253,7 @@ def _best_normal(direction: FloatArray, rotation: bool, cam_from_base: gtsam.Pos
                  normals: FloatArray, distances: FloatArray, points: FloatArray
                  ) -> FloatArray | None:
     """Among normals within 45 deg of the mean mirror normal, the one whose image (at the
-    mean distance) adds the most information along ``direction`` (camera frame, [d_theta;
+    median distance) adds the most information along ``direction`` (camera frame, [d_theta;
     d_t]), its own mirror marginalised; None when no candidate gives a valid view."""
     mean = normals.mean(axis=0)
     mean /= np.linalg.norm(mean)
@@ -134,20 +268,9 @@ def _best_normal(direction: FloatArray, rotation: bool, cam_from_base: gtsam.Pos
             cands.append(math.cos(t) * mean + math.sin(t) * (math.cos(phi) * u
                                                               + math.sin(phi) * w))
     n = np.array(cands)
-    C = len(n)
-    R = np.repeat(cam_from_base.rotation().matrix()[None], C, axis=0)
-    t = np.repeat(cam_from_base.translation()[None], C, axis=0)
-    d = np.full((C, 1), median(distances))
-    r, Hp, Hm, _ = triplet_jacobians(R, t, n[:, None, :], d, np.broadcast_to(
-        points, (C, 1) + points.shape).copy())
-    ok = np.isfinite(r).all(axis=(1, 2))
+    info, ok = view_information(cam_from_base, n, median(distances), points)
     if not ok.any():
         return None
-    Hp, Hm = Hp[:, 0], Hm[:, 0]
-    I_pp = np.einsum("cri,crk->cik", Hp, Hp)
-    I_pm = np.einsum("cri,crk->cik", Hp, Hm)
-    I_mm = np.einsum("cri,crk->cik", Hm, Hm)
-    info = I_pp - I_pm @ np.linalg.pinv(I_mm, hermitian=True) @ np.swapaxes(I_pm, -1, -2)
     v = np.zeros(6)
     if rotation:
         v[:3] = direction

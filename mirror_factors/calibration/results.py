@@ -8,9 +8,9 @@ from typing import Any
 import gtsam
 import numpy as np
 
-from mirror_factors.calibration.observations import UNITS, ObservationSet
 from mirror_factors.calibration.pipeline import CalibrationResult
 from mirror_factors.core.geometry import normal_distance_from_plane
+from mirror_factors.core.observations import UNITS
 
 
 def pose_entry(pose: gtsam.Pose3) -> dict[str, Any]:
@@ -71,15 +71,16 @@ def robotics_entries(cam_from_base: gtsam.Pose3, parent: str = "base",
     }
 
 
-def mirror_entries(result: CalibrationResult, obs: ObservationSet) -> list[dict[str, Any]]:
+def mirror_entries(result: CalibrationResult) -> list[dict[str, Any]]:
     """One entry per image: its mirror ``{x : normal . x = distance}`` (camera frame), used."""
     out = []
-    for img, plane, used in zip(obs.images, result.mirrors, result.used, strict=True):
+    for name, plane, used in zip(result.data.image_names, result.estimate.mirrors,
+                                 result.data.used, strict=True):
         if plane is None:
-            out.append({"image": img.name, "normal": None, "distance": None, "used": False})
+            out.append({"image": name, "normal": None, "distance": None, "used": False})
             continue
         n, d = normal_distance_from_plane(plane)
-        out.append({"image": img.name, "normal": n.tolist(), "distance": d, "used": used})
+        out.append({"image": name, "normal": n.tolist(), "distance": d, "used": used})
     return out
 
 
@@ -111,14 +112,16 @@ def versions() -> dict[str, str]:
     from mirror_factors import __version__
 
     return {"mirror_calib": __version__, "gtsam": installed_version(gtsam, "gtsam")}
-def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any]:
+def result_dict(result: CalibrationResult) -> dict[str, Any]:
+    """The result file's content (JSON types)."""
     cov = result.covariance
+    est, unc, data, sig = result.estimate, result.uncertainty, result.data, result.sigmas
     out: dict[str, Any] = {}
     q = result.quality
     out["quality"] = "initial_only" if q is None else q.verdict
-    out["quality_reasons"] = [] if q is None else list(q.reasons)
+    out["quality_reasons"] = [] if q is None else [r.text for r in q.reasons]
     out["weak_directions"] = [] if q is None else list(q.weak)
-    out["cam_from_base"] = pose_entry(result.cam_from_base)
+    out["cam_from_base"] = pose_entry(est.cam_from_base)
     if cov is not None:
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
         out["covariance"] = cov.tolist()
@@ -127,55 +130,68 @@ def result_dict(result: CalibrationResult, obs: ObservationSet) -> dict[str, Any
     else:
         out["covariance"] = None
         out["sigma3"] = None
-    if result.camera is not None:
-        cc = result.camera_covariance
-        out["camera"] = result.camera.to_dict()
-        out["camera"]["refined"] = list(result.refined_parameters)
+    if est.camera is not None:
+        cc = unc.camera
+        out["camera"] = est.camera.to_dict()
+        out["camera"]["refined"] = list(unc.refined_parameters)
         out["camera_covariance"] = None if cc is None else cc.tolist()
         out["camera_sigma3"] = None if cc is None else (
             3 * np.sqrt(np.maximum(np.diag(cc), 0.0))).tolist()
-        out["camera_given"] = obs.camera.to_dict()
-    out["initial"] = pose_entry(result.initial)
-    out["mirrors"] = mirror_entries(result, obs)
-    out["points"] = {pid: {"position": p.tolist(), "covariance": c.tolist()}
-                     for pid, (p, c) in result.points.items()}
-    out["outliers"] = [[img, pid] for img, pid in result.outliers]
-    out["warnings"] = list(result.warnings)
-    out["reprojection_rms_px"] = result.reprojection_rms_px
-    out["reprojection_mean_px"] = result.reprojection_mean_px
-    out["pixel_sigma"] = "auto" if obs.pixel_sigma is None else obs.pixel_sigma
-    out["pixel_sigma_used"] = result.pixel_sigma_used
-    out["pixel_sigma_robust"] = result.pixel_sigma_robust
-    out["pixel_sigma_estimated"] = result.pixel_sigma_estimated
-    out["iterations"] = result.iterations
-    out["seconds"] = result.seconds
-    to_m, note = metres_per_unit(obs.units, result.cam_from_base)
-    out["units"] = obs.units
-    out["transforms"] = robotics_entries(result.cam_from_base, to_metres=to_m)
+        out["camera_given"] = est.camera_given.to_dict()
+    out["initial"] = pose_entry(est.initial)
+    out["mirrors"] = mirror_entries(result)
+    out["points"] = {pid: {"position": p.tolist(), "covariance": unc.points[pid].tolist()}
+                     for pid, p in est.points.items()}
+    out["outliers"] = [[img, pid] for img, pid in data.outliers]
+    out["warnings"] = list(data.warnings)
+    out["reprojection_rms_px"] = data.reprojection_rms_px
+    out["reprojection_mean_px"] = data.reprojection_mean_px
+    out["pixel_sigma"] = "auto" if sig.stated is None else sig.stated
+    out["pixel_sigma_used"] = sig.used
+    out["pixel_sigma_robust"] = sig.robust
+    out["pixel_sigma_estimated"] = sig.a_posteriori
+    out["iterations"] = result.timing.iterations
+    out["seconds"] = result.timing.seconds
+    to_m, note = metres_per_unit(data.units, est.cam_from_base)
+    out["units"] = data.units
+    out["transforms"] = robotics_entries(est.cam_from_base, to_metres=to_m)
     out["transforms"]["units"] = "m" if to_m is not None else None
     if note:
         out["warnings"].append(note)
     out["versions"] = versions()
-    out["initializer"] = result.diagnostics.get("initializer", {})
-    out["timing_s"] = {k.removeprefix("seconds_"): v for k, v in result.diagnostics.items()
-                       if k.startswith("seconds_")}
+    out["initializer"] = initializer_entry(result)
+    out["timing_s"] = {"initializer": result.timing.initializer,
+                       "refinement": result.timing.refinement}
     return out
 
 
-def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = False) -> str:
+def initializer_entry(result: CalibrationResult) -> dict[str, Any]:
+    """The analytical solution's diagnostics (but the per-image residuals) and the
+    hypothesis kept."""
+    d = result.initializer.diagnostics
+    return {"usable_images": d.usable_images, "triplets_tried": d.triplets_tried,
+            "cluster_size": d.cluster_size, "mirror_spread_deg": d.mirror_spread_deg,
+            "rejected": dict(d.rejected), "hypotheses": result.initializer.hypotheses,
+            "hypothesis_chosen": result.initializer.hypothesis_chosen}
+
+
+def summary(result: CalibrationResult) -> str:
+    """The human summary of a calibration (the analytical solution alone when it has no
+    verdict)."""
     pose = result.cam_from_base
     q = pose.rotation().toQuaternion()
     t = pose.translation()
     verdict = result.quality
+    units = result.data.units
     lines = []
     if verdict is not None:
         lines.append(f"quality: {verdict.verdict.upper()}" + (
             "" if verdict.verdict == "good" else " - do not use without checking:"))
-        lines += [f"  - {r}" for r in verdict.reasons]
+        lines += [f"  - {r.text}" for r in verdict.reasons]
     lines += [
-        "cam_from_base (p_C = R p_B + t)" + ("  [analytical only]" if init_only else ""),
+        "cam_from_base (p_C = R p_B + t)" + ("  [analytical only]" if verdict is None else ""),
         f"  translation      [{t[0]: .6g}, {t[1]: .6g}, {t[2]: .6g}]"
-        + (f" {obs.units}" if obs.units else " (units not stated)"),
+        + (f" {units}" if units else " (units not stated)"),
         f"  quaternion xyzw  [{q.x(): .6f}, {q.y(): .6f}, {q.z(): .6f}, {q.w(): .6f}]",
     ]
     if result.covariance is not None:
@@ -183,23 +199,24 @@ def summary(result: CalibrationResult, obs: ObservationSet, init_only: bool = Fa
         r3, t3 = np.degrees(3 * sd[:3]), 3 * sd[3:]
         lines.append(f"  3-sigma rotation [{r3[0]:.4f}, {r3[1]:.4f}, {r3[2]:.4f}] deg")
         lines.append(f"  3-sigma transl.  [{t3[0]:.4g}, {t3[1]:.4g}, {t3[2]:.4g}]")
-    if result.camera is not None:
-        names = str(result.camera.params_info).split(", ")
-        sd = (np.sqrt(np.maximum(np.diag(result.camera_covariance), 0.0))
-              if result.camera_covariance is not None else np.full(len(names), np.nan))
-        lines.append(f"intrinsics refined ({result.camera.model}; 3-sigma):")
+    camera, cc = result.estimate.camera, result.uncertainty.camera
+    if camera is not None:
+        names = str(camera.params_info).split(", ")
+        sd = (np.sqrt(np.maximum(np.diag(cc), 0.0)) if cc is not None
+              else np.full(len(names), np.nan))
+        lines.append(f"intrinsics refined ({camera.model}; 3-sigma):")
         lines.append("  " + ", ".join(
             f"{n} {v:.6g}" + (f" +-{3 * s:.2g}" if s > 0 else "")
-            for n, v, s in zip(names, result.camera.params, sd, strict=True)))
-    used = sum(result.used)
-    lines.append(f"images used {used}/{len(obs.images)}, outliers {len(result.outliers)}, "
-                 f"reprojection RMS {result.reprojection_rms_px:.3f} px "
-                 f"(mean {result.reprojection_mean_px:.3f} px; a posteriori sigma "
-                 f"{result.pixel_sigma_estimated:.3f} px), LM iterations "
-                 f"{result.iterations}, {result.seconds:.2f} s")
-    for pid, (p, _) in result.points.items():
+            for n, v, s in zip(names, camera.params, sd, strict=True)))
+    data = result.data
+    lines.append(f"images used {sum(data.used)}/{len(data.used)}, outliers "
+                 f"{len(data.outliers)}, reprojection RMS {data.reprojection_rms_px:.3f} px "
+                 f"(mean {data.reprojection_mean_px:.3f} px; a posteriori sigma "
+                 f"{result.sigmas.a_posteriori:.3f} px), LM iterations "
+                 f"{result.timing.iterations}, {result.timing.seconds:.2f} s")
+    for pid, p in result.estimate.points.items():
         lines.append(f"point {pid} reconstructed at [{p[0]:.6g}, {p[1]:.6g}, {p[2]:.6g}]")
     if verdict is not None:
         lines.extend(verdict.weak)
-    lines.extend(f"warning: {w}" for w in result.warnings)
+    lines.extend(f"warning: {w}" for w in data.warnings)
     return "\n".join(lines)

@@ -139,7 +139,7 @@ def kalibr_camchain(rig: RigCalibration, to_metres: float) -> tuple[str, list[st
     missing = []
     for n, (name, obs, res) in enumerate(zip(rig.names, rig.observations, rig.results,
                                              strict=True)):
-        camera = res.camera or obs.camera
+        camera = res.estimate.camera or obs.camera
         entry: dict[str, Any] = {"rostopic": f"/{name}/image_raw",
                                  "resolution": [camera.width, camera.height]}
         intr = _kalibr_camera(camera)
@@ -191,8 +191,8 @@ def ros_tf_tree(rig: RigCalibration, to_metres: float, parent: str = "base") -> 
 def rig_dict(rig: RigCalibration) -> dict[str, Any]:
     """The rig result file: per-camera results, pairwise transforms, rig-format outputs."""
     cameras = []
-    for name, obs, res in zip(rig.names, rig.observations, rig.results, strict=True):
-        cameras.append({"name": name, **result_dict(res, obs)})
+    for name, res in zip(rig.names, rig.results, strict=True):
+        cameras.append({"name": name, **result_dict(res)})
     verdicts = [c["quality"] for c in cameras]
     out: dict[str, Any] = {
         "quality": "suspect" if "suspect" in verdicts else verdicts[0],
@@ -220,8 +220,8 @@ def rig_summary(rig: RigCalibration, data: dict[str, Any]) -> str:
     from mirror_factors.calibration.results import summary
 
     lines = [f"rig of {len(rig.names)} cameras: quality {data['quality'].upper()}"]
-    for name, obs, res in zip(rig.names, rig.observations, rig.results, strict=True):
-        lines += ["", f"== {name} ==", summary(res, obs)]
+    for name, res in zip(rig.names, rig.results, strict=True):
+        lines += ["", f"== {name} ==", summary(res)]
     lines.append("")
     unit = f" {data['units']}" if data["units"] else ""
     for r in data["relative"]:

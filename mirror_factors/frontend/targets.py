@@ -262,7 +262,7 @@ def _settle_across_images(views: list[BoardView], target: ChessboardTarget,
                                                  (views[2], o2)]))
             except InputError:
                 continue
-            r = np.nanmean([x for x in sol.diagnostics["per_image_residual_px"]
+            r = np.nanmean([x for x in sol.diagnostics.per_image_residual_px
                             if x is not None])
             if best is None or r < best[0]:
                 best, best_pose = (r, o1, o2), sol.cam_from_base

@@ -16,7 +16,7 @@ def test_clean_data_flags_nothing(seed):
     # them back.
     sc = simulate(np.random.default_rng(seed), n_images=200)
     res = calibrate(sc.observation_set(), seed=seed)
-    assert res.outliers == [] and all(res.used)
+    assert res.data.outliers == [] and all(res.data.used)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -24,9 +24,9 @@ def test_no_gross_outlier_stays_in_the_estimate(seed):
     sc = simulate(np.random.default_rng(seed), n_images=200, outlier_fraction=0.02)
     res = calibrate(sc.observation_set(), seed=seed)
     names = [f"sim_{j:04d}" for j in range(200)]
-    kept = {(names[j], k) for j, k in sc.outliers if res.used[j]}
-    assert kept <= set(res.outliers)  # flagged, or its whole image dropped
-    dropped = [n for n, u in zip(names, res.used, strict=True) if not u]
+    kept = {(names[j], k) for j, k in sc.outliers if res.data.used[j]}
+    assert kept <= set(res.data.outliers)  # flagged, or its whole image dropped
+    dropped = [n for n, u in zip(names, res.data.used, strict=True) if not u]
     planted_images = {names[j] for j, _ in sc.outliers}
     assert set(dropped) <= planted_images  # only images that held an outlier
     assert len(dropped) < len(planted_images)  # and not all of them: most are identified
@@ -52,12 +52,12 @@ def test_refine_intrinsics_from_a_wrong_focal_length():
     data["camera"]["params"] = [1.1 * cam.params[0], 1.1 * cam.params[1], *cam.params[2:]]
     res = calibrate(parse_observations(data), refine_intrinsics=["focal", "principal",
                                                                   "distortion"])
-    sd = np.sqrt(np.diag(res.camera_covariance))
-    assert np.all(np.abs(np.array(res.camera.params) - cam.params) <= 3 * sd + 1e-12)
+    sd = np.sqrt(np.diag(res.uncertainty.camera))
+    assert np.all(np.abs(np.array(res.estimate.camera.params) - cam.params) <= 3 * sd + 1e-12)
     err = pose_error(res.cam_from_base, sc.cam_from_base)
     assert err @ np.linalg.solve(res.covariance, err) < 22.5  # chi-square 6 dof, 99.9 %
     assert np.trace(res.covariance) > np.trace(fixed.covariance)
-    assert res.refined_parameters == ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
+    assert res.uncertainty.refined_parameters == ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
     unknown = dict(data, points={**data["points"], "U": None})
     with pytest.raises(InputError, match="unknown in the base frame"):
         calibrate(parse_observations(unknown), refine_intrinsics=["focal"])
@@ -80,7 +80,7 @@ def test_units_flow_to_robotics_outputs_in_metres():
         if units:
             d["units"] = units
         obs = parse_observations(d)
-        out = result_dict(calibrate(obs), obs)
+        out = result_dict(calibrate(obs))
         outs[(units, scale)] = out
         if units is None and scale == 1000.0:  # 1000x a robot's size: not metres
             assert "ros2_static_transform_publisher" not in out["transforms"]

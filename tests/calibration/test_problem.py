@@ -2,6 +2,7 @@
 from GTSAM factors, and calibrating leaves no factor objects behind."""
 
 import gc
+from dataclasses import replace
 
 import gtsam
 import numpy as np
@@ -29,7 +30,8 @@ def _problem_and_values(n_unknown: int, intrinsics: bool):
     for pid, i in problem.unknown_index.items():
         v.insert(L(i), sc.points_in_base[pid] + 1e-3)
     if intrinsics:
-        problem.intrinsics = IntrinsicsModel(problem.camera, ("focal", "principal"))
+        problem = replace(problem, intrinsics=IntrinsicsModel(problem.camera,
+                                                              ("focal", "principal")))
         v.insert(K(0), problem.intrinsics.initial() + 0.5)
     return problem, v
 
@@ -103,8 +105,10 @@ def test_bulk_and_sparse_elimination_give_the_same_calibration(monkeypatch):
     assert bulk.cam_from_base.equals(sparse.cam_from_base, 1e-7)
     np.testing.assert_allclose(bulk.covariance, sparse.covariance, rtol=1e-5,
                                atol=1e-9 * np.abs(bulk.covariance).max())
-    assert list(bulk.points) == list(sparse.points) and len(bulk.points) == 1
-    (pb, cb), (ps, cs) = (next(iter(r.points.values())) for r in (bulk, sparse))
+    assert list(bulk.estimate.points) == list(sparse.estimate.points)
+    assert len(bulk.estimate.points) == 1
+    (pb, cb), (ps, cs) = ((next(iter(r.estimate.points.values())),
+                           next(iter(r.uncertainty.points.values()))) for r in (bulk, sparse))
     np.testing.assert_allclose(pb, ps, atol=1e-7)
     np.testing.assert_allclose(cb, cs, rtol=1e-5, atol=1e-12)
 
@@ -121,8 +125,7 @@ def test_image_residuals_of_known_points_equal_the_general_path():
     with_unknown_id = parse_observations(data)
     with_unknown_id.points_in_base["never_seen"] = None
     general = Problem.of(with_unknown_id)
-    for p in (known, general):
-        p.used[5] = False
+    known, general = (p.with_used(5, False) for p in (known, general))
     fast, slow = image_residuals(known, sc.values()), image_residuals(general, sc.values())
     assert len(fast) == len(slow) == 30 and np.isnan(fast[5]).all()
     for a, b in zip(fast, slow, strict=True):
@@ -131,9 +134,10 @@ def test_image_residuals_of_known_points_equal_the_general_path():
 
 def test_restrict_keeps_the_pose_used_mirrors_placed_points_and_intrinsics():
     problem, v = _problem_and_values(2, True)
-    problem.used[3] = problem.used[7] = False
-    dropped = next(iter(problem.unknown_index))
-    gone = L(problem.unknown_index.pop(dropped))
+    problem = problem.with_used(3, False).with_used(7, False)
+    index = dict(problem.unknown_index)
+    gone = L(index.pop(next(iter(index))))
+    problem = replace(problem, unknown_index=index)
     out = restrict(v, problem)
     assert set(out.keys()) == set(v.keys()) - {M(3), M(7), gone}
     assert np.array_equal(out.atOrientedPlane3(M(0)).planeCoefficients(),

@@ -50,8 +50,8 @@ def test_understated_sigma_is_replaced_and_the_covariance_stays_honest(stated):
     data["pixel_sigma"] = stated
     res = calibrate(parse_observations(data))
     assert res.quality.verdict == "suspect"
-    assert 0.7 < res.pixel_sigma_used < 1.4  # the residuals' estimate of the true 1 px
-    assert len(res.outliers) <= 2 and all(res.used)
+    assert 0.7 < res.sigmas.used < 1.4  # the residuals' estimate of the true 1 px
+    assert len(res.data.outliers) <= 2 and all(res.data.used)
     err = pose_error(res.cam_from_base, sc.cam_from_base)
     assert err @ np.linalg.solve(res.covariance, err) < 22.5  # chi-square 6 dof, 99.9 %
 
@@ -62,7 +62,7 @@ def test_auto_sigma_estimates_the_noise():
     data["pixel_sigma"] = "auto"
     res = calibrate(parse_observations(data))
     assert res.quality.verdict == "good"
-    assert 1.6 < res.pixel_sigma_estimated < 2.4 and 1.6 < res.pixel_sigma_used < 2.4
+    assert 1.6 < res.sigmas.a_posteriori < 2.4 and 1.6 < res.sigmas.used < 2.4
 
 
 def test_repeated_mirror_poses_count_once():
@@ -73,8 +73,8 @@ def test_repeated_mirror_poses_count_once():
                       for k in range(10)]
     many = calibrate(parse_observations(data))
     np.testing.assert_allclose(many.covariance, once.covariance, rtol=1e-6)
-    assert sum(many.used) == 6 and any("repeat an earlier mirror pose" in w
-                                       for w in many.warnings)
+    assert sum(many.data.used) == 6 and any("repeat an earlier mirror pose" in w
+                                       for w in many.data.warnings)
 
 
 def test_coplanar_normals_name_the_weak_axis():

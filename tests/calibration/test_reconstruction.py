@@ -11,7 +11,7 @@ from mirror_factors.core.simulation import simulate
 def test_points_within_20cm_at_1px_are_reconstructed_to_1cm():
     sc = simulate(np.random.default_rng(11), n_images=200, pixel_sigma=1.0, n_unknown=4)
     res = calibrate(sc.observation_set())
-    err = [np.linalg.norm(p - sc.points_in_base[k]) for k, (p, _) in res.points.items()]
+    err = [np.linalg.norm(p - sc.points_in_base[k]) for k, p in res.estimate.points.items()]
     assert len(err) == 4 and np.sqrt(np.mean(np.square(err))) < 0.01
 
 
@@ -26,8 +26,8 @@ def test_point_seen_once_or_from_one_virtual_camera_is_not_made_up():
     # images 3 and 4 become the same mirror view: one virtual camera centre for U2
     data["images"][4]["observations"] = dict(data["images"][3]["observations"])
     res = calibrate(parse_observations(data))
-    assert "U1" not in res.points and "U2" not in res.points
-    text = " ".join(res.warnings)
+    assert "U1" not in res.estimate.points and "U2" not in res.estimate.points
+    text = " ".join(res.data.warnings)
     assert "'U1' not reconstructed: seen in 1 usable image(s)" in text
     # the copied image repeats a mirror pose: counted once, so U2 has a single view
     assert "'U2' not reconstructed: seen in 1 usable image(s)" in text

@@ -41,7 +41,7 @@ def test_many_images_with_noise_is_close():
     assert rotation_angle_deg(sol.cam_from_base.rotation().matrix(),
                               sc.cam_from_base.rotation().matrix()) < 1.5
     assert np.linalg.norm(sol.cam_from_base.translation() - sc.cam_from_base.translation()) < 0.05
-    assert sol.diagnostics["cluster_size"] > 50
+    assert sol.diagnostics.cluster_size > 50
     assert all(m is not None for m in sol.mirrors)
 
 

@@ -1,0 +1,404 @@
+"""The stages of :func:`~mirror_factors.calibration.pipeline.calibrate`, each a function from
+the previous stage's frozen record to its own.
+
+``start`` (:class:`Start`: the analytical solution, its hypotheses, repeats set aside) ->
+``choose_start`` (with few images, the hypothesis of least robust cost) -> ``place_points``
+(unknown points triangulated) -> ``robust_fit`` (:class:`RobustFit`: robust LM, the pixel
+sigma settled, suspicious mirrors refitted) -> ``inliers`` (:class:`Inliers`: the outlier
+test, re-admissions, weak images dropped) -> ``final_fit`` (:class:`Fit`: plain LM on the
+inliers) -> ``uncertainty`` (:class:`Uncertainty`: the a posteriori sigma and the marginal
+covariances at the sigma used). Each record keeps the notes (warnings) of its stage. The
+values and the problem a stage is given are never changed: it returns new ones.
+
+Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i,
+``K(0)`` the free intrinsics (:mod:`mirror_factors.calibration.problem`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import K, L, M, X
+from numpy.typing import NDArray
+
+from initializers import AnalyticSolution, analytic_solution
+from mirror_factors.calibration import _robust
+from mirror_factors.calibration.problem import Problem, build_batched, restrict
+from mirror_factors.calibration.quality import SigmaRecord, observation_count
+from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
+from mirror_factors.core.batch import BatchedGraph
+from mirror_factors.core.geometry import tangent_to_camera_frame
+from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.kernels import VectorKernel
+from mirror_factors.core.observations import ObservationSet
+from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
+from mirror_factors.core.repeats import AUTO_REPEAT_SIGMA, repeated_images
+from mirror_factors.core.slam import initial_mirror
+from mirror_factors.errors import DegenerateGeometryError, InputError, first_line
+
+FloatArray = NDArray[np.float64]
+Progress = Callable[[str], object] | None
+SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the residuals' estimate is replaced
+HYPOTHESIS_IMAGES = 20  # below this many usable images, several starts are tried
+
+
+def solve(batched: BatchedGraph, values: gtsam.Values, relative_tol: float,
+          progress: Progress = None, stage: str = "", required: bool = True
+          ) -> OptimizerResult:
+    """Levenberg-Marquardt (the one way every stage runs it); an indeterminate system is a
+    :class:`DegenerateGeometryError` where the result is ``required``. ``progress`` gets a
+    line per iteration (``stage``: what is being solved)."""
+    hook = None if progress is None else (
+        lambda k, e: progress(f"{stage}: iteration {k}, cost {e:.6g}"))
+    result = levenberg_marquardt(batched.graph, values,
+                                 default_params(relative_tol=relative_tol), batched=batched,
+                                 on_iteration=hook)
+    if required and not result.succeeded:
+        raise DegenerateGeometryError("the calibration is not determined by the data ("
+                                      f"{result.message})")
+    return result
+
+
+@dataclass(frozen=True)
+class Start:
+    """The analytical solution as the start: ``problem`` (the initializer's images used,
+    repeats excluded, the reason of each image left out), ``values`` (``X(0)``, the mirrors
+    and, once placed, the unknown points), the ``solution`` (its mirrors are in ``values``),
+    ``repeats`` (image -> the earlier image it repeats), ``hypothesis`` (0: the analytical
+    solution, k: the k-th of the alternatives that gave a start), ``notes`` (points not
+    reconstructed), ``seconds`` (the analytical solution's)."""
+
+    problem: Problem
+    values: gtsam.Values
+    solution: AnalyticSolution
+    repeats: Mapping[int, int]
+    seconds: float
+    hypothesis: int = 0
+    notes: tuple[str, ...] = ()
+
+
+def start(obs: ObservationSet, seed: int) -> Start:
+    """The analytical solution on the images that do not repeat an earlier mirror pose."""
+    begin = time.perf_counter()
+    repeat_sigma = obs.pixel_sigma if obs.pixel_sigma is not None else AUTO_REPEAT_SIGMA
+    repeats = repeated_images(obs, repeat_sigma)
+    init = _analytic_without_repeats(obs, repeats, seed, 0.5 * repeat_sigma)
+    seconds = time.perf_counter() - begin
+    not_used = {}
+    for j, img in enumerate(obs.images):
+        if j in repeats:
+            not_used[j] = f"repeats the mirror pose of image '{obs.images[repeats[j]].name}'"
+        elif init.mirrors[j] is None:
+            not_used[j] = init.diagnostics.rejected.get(img.name, "rejected by the initializer")
+    problem = replace(Problem.of(obs, used=[m is not None for m in init.mirrors]),
+                      excluded=frozenset(repeats), not_used=not_used)
+    values = gtsam.Values()
+    values.insert(X(0), init.cam_from_base)
+    for j, plane in enumerate(init.mirrors):
+        if plane is not None:
+            values.insert(M(j), plane)
+    return Start(problem, values, replace(init, mirrors=[]), repeats, seconds)
+
+
+def _analytic_without_repeats(obs: ObservationSet, repeats: Mapping[int, int], seed: int,
+                              tolerance: float) -> AnalyticSolution:
+    """The analytical solution on the images that do not repeat an earlier mirror pose
+    (every pixel within ``tolerance`` px), mirrors mapped back to every input image (None
+    for the repeats)."""
+    if not repeats:
+        return analytic_solution(obs, seed=seed)
+    keep = [j for j in range(len(obs.images)) if j not in repeats]
+    try:
+        init = analytic_solution(replace(obs, images=[obs.images[j] for j in keep]),
+                                 seed=seed)
+    except DegenerateGeometryError as e:
+        raise DegenerateGeometryError(
+            f"{e}; {len(repeats)} of {len(obs.images)} images were set aside as repeats of "
+            f"an earlier mirror pose (every pixel within {tolerance:.3g} px of it)") from None
+    mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
+    for k, j in enumerate(keep):
+        mirrors[j] = init.mirrors[k]
+    return replace(init, mirrors=mirrors)
+
+
+def hypothesis_values(problem: Problem, pose: gtsam.Pose3) -> gtsam.Values | None:
+    """Values from another cam_from_base hypothesis: every used image's mirror refitted to
+    it in closed form (None where one cannot be)."""
+    obs = problem.obs
+    v = gtsam.Values()
+    v.insert(X(0), pose)
+    for j, img in enumerate(obs.images):
+        if not problem.used[j]:
+            continue
+        rows = problem.known_rows(j)
+        plane = initial_mirror(pose, img.pixels[rows],
+                               np.array([obs.points_in_base[img.point_ids[i]] for i in rows]),
+                               problem.calibration)
+        if plane is None:
+            return None
+        v.insert(M(j), plane)
+    return v
+
+
+def choose_start(s: Start, robust: str) -> Start:
+    """With few images the cost can have several minima: from the analytical solution and
+    from each alternative hypothesis (other clusters' poses, every mirror refitted in closed
+    form), a robust LM; the values of the lowest cost and which hypothesis gave them.
+    Unchanged with 20 usable images or more, unknown points, or no alternative."""
+    problem = s.problem
+    if (not s.solution.alternatives or problem.obs.unknown_ids
+            or sum(problem.used) >= HYPOTHESIS_IMAGES):
+        return s
+    starts = [s.values] + [v for pose in s.solution.alternatives
+                           if (v := hypothesis_values(problem, pose)) is not None]
+    if len(starts) == 1:
+        return s
+    kernel = _robust.robust_kernel(robust if robust != "none" else "auto")
+    best, best_error, chosen = s.values, np.inf, 0
+    for k, v in enumerate(starts):
+        r = solve(build_batched(problem, kernel), v, 1e-6, required=False)
+        if r.succeeded and r.error < best_error * (1 - 1e-9):
+            best, best_error, chosen = r.values, r.error, k
+    return replace(s, values=best, hypothesis=chosen)
+
+
+def place_points(s: Start) -> Start:
+    """Triangulate every unknown point (Appendix 2); those that cannot be placed are left
+    out of the problem, with a note."""
+    problem, obs = s.problem, s.problem.obs
+    if not problem.unknown_index:
+        return s
+    values = gtsam.Values(s.values)
+    pose = values.atPose3(X(0))
+    rays: dict[str, tuple[list[FloatArray], list[FloatArray]]] = {
+        pid: ([], []) for pid in problem.unknown_index}
+    for j, img in enumerate(obs.images):
+        rows = problem.unknown_rows(j) if problem.used[j] else []
+        if not rows:
+            continue
+        xy = problem.camera.normalized_from_pixels(img.pixels[rows])
+        origin, dirs = mirror_rays_in_base(pose, values.atOrientedPlane3(M(j)), xy)
+        for r, i in enumerate(rows):
+            if np.all(np.isfinite(dirs[r])):
+                rays[img.point_ids[i]][0].append(origin)
+                rays[img.point_ids[i]][1].append(dirs[r])
+    known = np.array([p for p in obs.points_in_base.values() if p is not None])
+    scale = float(np.linalg.norm(known - known.mean(axis=0), axis=1).max())
+    index, notes = dict(problem.unknown_index), list(s.notes)
+    for pid in list(index):
+        origins, dirs = rays[pid]
+        p, reason = triangulate(np.array(origins).reshape(-1, 3),
+                                np.array(dirs).reshape(-1, 3), min_baseline=1e-3 * scale)
+        if p is None:
+            notes.append(f"point '{pid}' not reconstructed: {reason}")
+            del index[pid]
+        else:
+            values.insert(L(index[pid]), p)
+    return replace(s, problem=replace(problem, unknown_index=index), values=values,
+                   notes=tuple(notes))
+
+
+def with_intrinsics(s: Start, model: IntrinsicsModel | None) -> Start:
+    """The start with the free intrinsics ``K(0)`` (None: the camera held)."""
+    if model is None:
+        return s
+    values = gtsam.Values(s.values)
+    values.insert(K(0), model.initial())
+    return replace(s, problem=replace(s.problem, intrinsics=model), values=values)
+
+
+def updated_camera(problem: Problem, values: gtsam.Values) -> Problem:
+    """The problem with the intrinsics in ``values`` as its camera (unchanged when held)."""
+    if problem.intrinsics is None:
+        return problem
+    theta = values.atVector(K(0))
+    try:
+        return problem.with_camera(problem.intrinsics.camera_at(theta))
+    except InputError as e:
+        raise DegenerateGeometryError(f"the refined intrinsics are not a valid camera ({e}): "
+                                      "the views do not determine them") from None
+
+
+@dataclass(frozen=True)
+class RobustFit:
+    """After the robust stage: ``problem`` at the settled pixel sigma, ``values``, LM
+    ``iterations``, the residuals' ``robust_sigma`` (None: too few) and whether it
+    ``replaced`` a stated sigma far below it."""
+
+    problem: Problem
+    values: gtsam.Values
+    iterations: int = 0
+    robust_sigma: float | None = None
+    replaced: bool = False
+
+
+def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None) -> RobustFit:
+    """Robust LM; the pixel sigma settled from the residuals where it is "auto" or where
+    the stated one is far too small; then the mirrors of suspicious images refitted. With
+    no kernel (``robust="none"``), the start unchanged."""
+    problem, values = s.problem, s.values
+    if kernel is None:
+        return RobustFit(problem, values)
+    stated = problem.obs.pixel_sigma
+    iterations, robust, replaced = 0, None, False
+    for _ in range(8):  # from a sigma far too small the estimate grows over a few rounds
+        graph = build_batched(problem, kernel)
+        step = solve(graph, values, 1e-4, progress, "robust stage")
+        values, iterations = step.values, iterations + step.iterations
+        problem = updated_camera(problem, values)
+        robust = _robust.robust_sigma(problem, values)
+        if robust is None:
+            break
+        if stated is not None and robust <= SIGMA_UNDERSTATED * stated:
+            break  # the stated sigma is plausible: keep it
+        if abs(robust / problem.pixel_sigma - 1.0) < 0.1:
+            break
+        problem, replaced = replace(problem, pixel_sigma=robust), stated is not None
+    used_before = sum(problem.used)
+    problem, values, changed = _robust.refit_mirrors(problem, values, kernel)
+    if changed:
+        if sum(problem.used) != used_before:  # images given a mirror: their factors
+            graph = build_batched(problem, kernel)
+        step = solve(graph, values, 1e-4)
+        values, iterations = step.values, iterations + step.iterations
+        problem = updated_camera(problem, values)
+    return RobustFit(problem, values, iterations, robust, replaced)
+
+
+@dataclass(frozen=True)
+class Inliers:
+    """After the outlier test: ``problem`` (its masks without the outliers, the images
+    dropped), ``values`` without their mirrors, the ``outliers`` (image name, point id),
+    the robust fit it came from and ``notes`` (each image dropped and why)."""
+
+    problem: Problem
+    values: gtsam.Values
+    outliers: tuple[tuple[str, str], ...]
+    fit: RobustFit
+    notes: tuple[str, ...] = ()
+
+
+def inliers(fit: RobustFit, repeats: Mapping[int, int], tested: bool,
+            progress: Progress = None) -> Inliers:
+    """The chi-square outlier test at the settled sigma, the flagged observations of
+    images that fit whole given back, the images that cannot be trusted dropped; a
+    :class:`DegenerateGeometryError` when fewer than 3 images are left. ``tested`` False
+    (no robust stage): every observation kept."""
+    if not tested:
+        return Inliers(fit.problem, fit.values, (), fit)
+    if progress is not None:
+        progress("outlier test")
+    problem, flagged = _robust.reject_outliers(fit.problem, fit.values)
+    problem, outliers = _robust.reinstate(problem, fit.values, flagged)
+    problem, notes = _robust.drop_weak_images(problem, fit.values, outliers)
+    if sum(problem.used) < 3:  # the fewest mirror poses that fix cam_from_base
+        raise DegenerateGeometryError(
+            f"only {sum(problem.used)} image(s) left after the outlier test "
+            f"({len(outliers)} of {observation_count(problem, repeats)} observations "
+            f"rejected at {problem.pixel_sigma:.3g} px): the model does not fit these data "
+            "(wrong intrinsics, units or pixel coordinates?)")
+    return Inliers(problem, restrict(fit.values, problem), tuple(outliers), fit, tuple(notes))
+
+
+@dataclass(frozen=True)
+class Fit:
+    """The maximum-likelihood fit on the inliers: ``problem`` (refined camera), ``result``
+    (its :class:`~mirror_factors.core.optimize.OptimizerResult`), the ``graph`` it was
+    solved on (for the covariance; None once that is made), its pixel ``sigma`` and the LM
+    ``iterations`` of every stage."""
+
+    problem: Problem
+    result: OptimizerResult
+    graph: BatchedGraph | None
+    sigma: float
+    iterations: int
+
+    @property
+    def values(self) -> gtsam.Values:
+        return self.result.values
+
+
+def final_fit(inl: Inliers, progress: Progress = None) -> Fit:
+    """Plain-Gaussian Levenberg-Marquardt on the inliers."""
+    graph = build_batched(inl.problem, None)
+    step = solve(graph, inl.values, 1e-8, progress, "maximum likelihood")
+    if progress is not None:
+        progress("covariance and self-check")
+    return Fit(updated_camera(inl.problem, step.values), step, graph, inl.problem.pixel_sigma,
+               inl.fit.iterations + step.iterations)
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """The covariances at the pixel sigma used: ``sigmas``, ``problem`` (at that sigma),
+    ``covariance`` (6, 6) of cam_from_base in the camera frame (rad, the points' unit),
+    ``points`` (id -> (3, 3)), ``camera`` (P, P) over the camera's parameters (0 where held;
+    None unless refined), ``notes`` about the sigma and the intrinsics."""
+
+    sigmas: SigmaRecord
+    problem: Problem
+    covariance: FloatArray
+    points: dict[str, FloatArray]
+    camera: FloatArray | None
+    notes: tuple[str, ...] = ()
+
+
+def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
+    """The a posteriori sigma, the sigma for the covariance ("auto": the a posteriori one),
+    and the marginal covariances at it; a :class:`DegenerateGeometryError` for a singular
+    information matrix."""
+    problem, values = fit.problem, fit.values
+    stated, robust = problem.obs.pixel_sigma, inl.fit
+    notes = []
+    sigma_hat = float("nan")
+    dof = problem.measurement_count() - values.dim()
+    if dof > 0:
+        # a posteriori pixel sigma: chi-square of the MLE over its degrees of freedom
+        sigma_hat = fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof))
+        if stated is None:
+            problem = replace(problem, pixel_sigma=sigma_hat)
+        elif robust.replaced:
+            notes.append(f"the stated pixel sigma {stated:g} px is well below the residuals' "
+                         f"{robust.robust_sigma:.3g} px: the outlier test and the covariance "
+                         f"use {problem.pixel_sigma:.3g} px")
+        elif sigma_hat < 0.5 * stated:
+            notes.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, below "
+                         f"the stated {stated:g} px: the covariance is conservative")
+    sigmas = SigmaRecord(stated, robust.robust_sigma, robust.replaced, problem.pixel_sigma,
+                         sigma_hat, dof, fit.sigma)
+    model = problem.intrinsics
+    try:
+        wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
+        # every factor has the one pixel sigma: the covariance scales with its square
+        scale = (problem.pixel_sigma / fit.sigma) ** 2
+        marginal = {k: scale * c for k, c in fit.graph.marginal_covariances(
+            values, wanted + ([K(0)] if model is not None else [])).items()}
+    except RuntimeError as e:
+        raise DegenerateGeometryError(f"the calibration is not determined by the data "
+                                      f"(singular information matrix: {first_line(e)})"
+                                      ) from None
+    J = tangent_to_camera_frame(values.atPose3(X(0)))
+    points = {pid: marginal[L(i)] for pid, i in problem.unknown_index.items()}
+    camera = None
+    if model is not None:
+        camera = np.zeros((len(problem.obs.camera.params),) * 2)
+        camera[np.ix_(model.free, model.free)] = marginal[K(0)]
+        notes += _weak_intrinsics(problem, model, camera)
+    return Uncertainty(sigmas, problem, J @ marginal[X(0)] @ J.T, points, camera, tuple(notes))
+
+
+def _weak_intrinsics(problem: Problem, model: IntrinsicsModel, covariance: FloatArray
+                     ) -> list[str]:
+    """A warning when a focal length or the principal point is known to worse than 5 %."""
+    sd = np.sqrt(np.diag(covariance)[model.free])
+    theta = np.asarray(problem.camera.params)[model.free]
+    weak = [f"{n} ({v:.4g} +- {s:.2g})" for n, v, s in zip(model.names, theta, sd, strict=True)
+            if n in ("f", "fx", "fy", "cx", "cy") and s > 0.05 * abs(v)]
+    if not weak:
+        return []
+    return ["the views barely determine the intrinsics " + ", ".join(weak)
+            + ": tilt the mirror more, use more poses or points, or fix them"]
