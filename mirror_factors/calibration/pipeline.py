@@ -187,9 +187,9 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     fit = stages.final_fit(inliers, progress)
     unc = stages.uncertainty(fit, inliers)
     fit = replace(fit, graph=None)  # free the evaluator before the self-check builds another
-    quality = assess(unc.problem, fit.values, unc.covariance, unc.sigmas,
+    quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
                      list(inliers.outliers), placed.repeats)
-    return _result(placed, unc.problem, fit.values, unc.sigmas, began, fit.iterations,
+    return _result(placed, unc.problem, fit.result.values, unc.sigmas, began, fit.iterations,
                    list(inliers.outliers), [*placed.notes, *inliers.notes], unc.notes, unc,
                    quality)
 

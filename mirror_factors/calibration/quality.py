@@ -232,7 +232,8 @@ def focal_length_reason(problem: Problem, values: gtsam.Values) -> Reason | None
     given = ", ".join(f"{v:.5g}" for v in model.initial())
     return Reason("intrinsics_misfit", (
         f"the given intrinsics do not fit these images: the data want the focal length "
-        f"{given} px at {want} (3-sigma; Wald {wald:.0f} above {chi2_upper(model.dim):.0f}); "
+        f"{want} px (3-sigma) where the camera has {given} px (Wald {wald:.0f} above "
+        f"{chi2_upper(model.dim):.0f}); "
         "wrong intrinsics or a missing distortion term bias the extrinsic: refine them "
         "(refine_intrinsics, with a model that has distortion)"))
 

@@ -317,10 +317,6 @@ class Fit:
     sigma: float
     iterations: int
 
-    @property
-    def values(self) -> gtsam.Values:
-        return self.result.values
-
 
 def final_fit(inl: Inliers, progress: Progress = None) -> Fit:
     """Plain-Gaussian Levenberg-Marquardt on the inliers."""
@@ -351,7 +347,7 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
     """The a posteriori sigma, the sigma for the covariance ("auto": the a posteriori one),
     and the marginal covariances at it; a :class:`DegenerateGeometryError` for a singular
     information matrix."""
-    problem, values = fit.problem, fit.values
+    problem, values = fit.problem, fit.result.values
     stated, robust = problem.obs.pixel_sigma, inl.fit
     notes = []
     sigma_hat = float("nan")

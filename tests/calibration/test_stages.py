@@ -89,3 +89,13 @@ def test_reasons_carry_codes():
     assert res.quality.verdict == "suspect" and "intrinsics_misfit" in res.quality.codes
     assert set(res.quality.codes) <= set(REASON_CODES)
     assert all(r.text and str(r) == r.text for r in res.quality.reasons)
+
+
+def test_focal_reason_says_the_wanted_focal_length_and_the_given_one_in_order():
+    """The bundled camera.txt gives fx 2445.7 px; the data want about 2613: the reason must
+    say so in that order (it had the two swapped)."""
+    res = calibrate(parse_observations(takahashi2012(70)))
+    text = next(r.text for r in res.quality.reasons if r.code == "intrinsics_misfit")
+    wanted = text.split("the data want the focal length ", 1)[1]
+    assert wanted.startswith("fx 26"), text
+    assert "where the camera has 2445.7, 2442.4 px" in text, text
