@@ -71,7 +71,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     try:
         result = (initial_solution(obs, seed=args.seed) if args.init_only else
                   calibrate(obs, robust=args.robust, seed=args.seed, refine_intrinsics=groups,
-                            progress=status))
+                            progress=status, lens_model=args.lens_model))
     finally:
         if status is not None:
             status.close()
@@ -109,7 +109,7 @@ def _calibrate_rig(args: argparse.Namespace, out: Path, groups: list[str] | None
         check_output(path, args.force)
     sets = [load_observations(o) for o in args.observations]
     rig = calibrate_rig(names, sets, robust=args.robust, seed=args.seed,
-                        refine_intrinsics=groups)
+                        refine_intrinsics=groups, lens_model=args.lens_model)
     data = rig_dict(rig)
     write_json_atomic(out, data, force=args.force)
     if "kalibr_camchain_yaml" in data:
@@ -399,6 +399,9 @@ def build_parser() -> argparse.ArgumentParser:
                    const="focal,principal,distortion", default=None,
                    help="estimate these camera parameters jointly: a comma list of focal, "
                         "principal, distortion (all three without a value)")
+    c.add_argument("--lens-model", metavar="MODEL",
+                   help="calibrate in this COLMAP camera model, the file's camera extended "
+                        "with zero terms (OPENCV: a pinhole camera with distortion to refine)")
     c.add_argument("--force", action="store_true", help="overwrite an existing result")
     c.set_defaults(func=_cmd_calibrate)
 

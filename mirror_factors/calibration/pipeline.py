@@ -35,7 +35,7 @@ from mirror_factors.calibration import _robust, stages
 from mirror_factors.calibration.problem import Problem, image_residuals
 from mirror_factors.calibration.quality import Quality, SigmaRecord, assess
 from mirror_factors.core.cameras import Camera
-from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.intrinsics import IntrinsicsModel, extended_camera
 from mirror_factors.core.observations import ObservationSet
 from mirror_factors.errors import InputError
 
@@ -158,7 +158,7 @@ class CalibrationResult:
 
 def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
               refine_intrinsics: Sequence[str] | None = None,
-              progress: Progress = None) -> CalibrationResult:
+              progress: Progress = None, lens_model: str | None = None) -> CalibrationResult:
     """Calibrate cam_from_base from an observation set (see the module docstring).
 
     ``robust``: the per-observation kernel of the robust stage (``auto`` = Cauchy, or
@@ -168,12 +168,20 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     ``refine_intrinsics``, usually none); the result then holds the refined camera and
     its covariance, and the extrinsic covariance includes the intrinsic uncertainty.
     ``progress`` (a callable taking one line of text) is told the stages and iterations.
+    ``lens_model``: a COLMAP model with more terms to calibrate in (``OPENCV`` for a pinhole
+    camera whose distortion is to be refined): the camera extended with zeros
+    (:func:`~mirror_factors.core.intrinsics.extended_camera`), with a warning.
 
     The pixel sigma is the set's, or estimated from the residuals where it says "auto"
     (robustly after the robust stage, then the a posteriori one for the covariance); a stated
     sigma well below the residuals' is replaced by their estimate, with a warning. Images
     that repeat an earlier mirror pose are counted once. Every result carries a verdict.
     """
+    extended = ()
+    if lens_model is not None and lens_model != obs.camera.model:
+        extended = (f"the {obs.camera.model} camera is calibrated as {lens_model}, its added "
+                    "terms started at zero",)
+        obs = replace(obs, camera=extended_camera(obs.camera, lens_model))
     model = _intrinsics_model(obs, robust, refine_intrinsics)
     began = time.perf_counter()
     if progress is not None:
@@ -188,10 +196,10 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     unc = stages.uncertainty(fit, inliers)
     fit = replace(fit, graph=None)  # free the evaluator before the self-check builds another
     quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
-                     list(inliers.outliers), placed.repeats)
+                     list(inliers.outliers), placed.repeats, unc.camera)
     return _result(placed, unc.problem, fit.result.values, unc.sigmas, began, fit.iterations,
-                   list(inliers.outliers), [*placed.notes, *inliers.notes], unc.notes, unc,
-                   quality)
+                   list(inliers.outliers), [*extended, *placed.notes, *inliers.notes],
+                   unc.notes, unc, quality)
 
 
 def initial_solution(obs: ObservationSet, seed: int = 0) -> CalibrationResult:

@@ -15,7 +15,9 @@ the README):
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
   by more than 3 sigma + 1 px: the camera file is for another resolution;
 * the data reject the given focal length (a Wald test of one Gauss-Newton step with it
-  free, at the 1e-4 tail), when the intrinsics were not refined.
+  free, at the 1e-4 tail), when the intrinsics were not refined; or, refined in a model
+  without distortion terms, the focal length moved as far from the given one (a focal
+  length alone absorbs a missing distortion term).
 
 :func:`assess` applies every rule; each reason is a :class:`Reason` with a ``code`` a
 program can react to and the ``text`` a person reads.
@@ -74,7 +76,8 @@ REASON_CODES = {
     "outside_image": "inlier observations outside the camera's image",
     "many_images_left_out": "more than 20 % of the images were left out",
     "few_images": "fewer than 4 usable mirror poses",
-    "intrinsics_misfit": "the data reject the given focal length",
+    "intrinsics_misfit": "the data reject the given focal length (or, refined without a "
+                         "distortion term, moved far from it)",
 }
 
 
@@ -110,18 +113,21 @@ class SigmaRecord:
 
 
 def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None,
-           sigmas: SigmaRecord, outliers: list[tuple[str, str]], repeats: Mapping[int, int]
-           ) -> Quality:
+           sigmas: SigmaRecord, outliers: list[tuple[str, str]], repeats: Mapping[int, int],
+           camera_covariance: FloatArray | None = None) -> Quality:
     """The verdict on a finished calibration: every rule of the module docstring.
 
     ``problem`` and ``values`` are the final fit's (the covariance's sigma in
     ``problem.pixel_sigma``), ``covariance`` the (6, 6) of cam_from_base in the camera frame
-    (None: no weak directions), ``repeats`` the images set aside as repeats."""
+    (None: no weak directions), ``repeats`` the images set aside as repeats,
+    ``camera_covariance`` the (P, P) of refined intrinsics."""
     reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats)]
     if problem.intrinsics is None:
         focal = focal_length_reason(problem, values)
-        if focal is not None:
-            reasons.append(focal)
+    else:
+        focal = undistorted_focal_reason(problem, camera_covariance)
+    if focal is not None:
+        reasons.append(focal)
     weak: list[str] = []
     if covariance is not None:
         obs = problem.obs
@@ -207,6 +213,37 @@ def outside_the_image(problem: Problem, margin: float) -> tuple[int, int]:
     return int(np.count_nonzero(~inside)), len(inside)
 
 
+def undistorted_focal_reason(problem: Problem, camera_covariance: FloatArray | None
+                             ) -> Reason | None:
+    """A focal length refined in a model with no distortion term, moved from the camera's by
+    more than the 1e-4 tail of its Wald test: the focal-length test at the given intrinsics
+    rejects them as well, and a focal length alone absorbs a missing distortion term, biasing
+    the extrinsic (the bundled data: 105 mm along the optical axis). None otherwise."""
+    model = problem.intrinsics
+    given = problem.obs.camera
+    if (model is None or camera_covariance is None or "focal" not in model.groups
+            or len(given.colmap.extra_params_idxs())):
+        return None
+    idx = np.asarray(given.colmap.focal_length_idxs(), dtype=np.intp)
+    shift = np.asarray(problem.camera.params, dtype=float)[idx] - np.asarray(given.params)[idx]
+    cov = camera_covariance[np.ix_(idx, idx)]
+    try:
+        wald = float(shift @ np.linalg.solve(cov, shift))
+    except np.linalg.LinAlgError:
+        return None
+    if wald <= chi2_upper(len(idx)):
+        return None
+    refined = ", ".join(f"{problem.camera.params[i]:.5g} +- {3 * math.sqrt(cov[k, k]):.2g}"
+                        for k, i in enumerate(idx))
+    return Reason("intrinsics_misfit", (
+        f"the focal length refined in the {given.model} model moved to {refined} px (3-sigma) "
+        f"from the camera's {', '.join(f'{given.params[i]:.5g}' for i in idx)} px (Wald "
+        f"{wald:.0f} above {chi2_upper(len(idx)):.0f}), with no distortion term to share the "
+        "misfit: a missing distortion term biases the focal length and the extrinsic alike; "
+        "refine with a model that has distortion (calibrate --refine-intrinsics --lens-model "
+        "OPENCV)"))
+
+
 def focal_length_reason(problem: Problem, values: gtsam.Values) -> Reason | None:
     """Do the data agree with the given focal length? One Gauss-Newton step with the focal
     length(s) free from the solution: the Wald statistic of the step against its marginal
@@ -234,8 +271,9 @@ def focal_length_reason(problem: Problem, values: gtsam.Values) -> Reason | None
         f"the given intrinsics do not fit these images: the data want the focal length "
         f"{want} px (3-sigma) where the camera has {given} px (Wald {wald:.0f} above "
         f"{chi2_upper(model.dim):.0f}); "
-        "wrong intrinsics or a missing distortion term bias the extrinsic: refine them "
-        "(refine_intrinsics, with a model that has distortion)"))
+        "wrong intrinsics or a missing distortion term bias the extrinsic: refine them in a "
+        "model that has distortion (refine_intrinsics, with lens model OPENCV for a pinhole "
+        "camera: calibrate --refine-intrinsics --lens-model OPENCV)"))
 
 
 _AXES = {"x (right)": 0, "y (down)": 1, "z (forward)": 2}

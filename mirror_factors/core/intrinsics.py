@@ -37,10 +37,15 @@ class IntrinsicsModel:
                  "distortion": cam.extra_params_idxs()}
         self.camera = camera
         self.groups = tuple(g for g in PARAMETER_GROUPS if g in groups)
+        empty = [g for g in self.groups if not len(index[g])]
+        if empty:  # never drop a requested group silently: the fit would not be the one asked
+            others = [g for g in self.groups if g not in empty]
+            raise InputError(
+                f"the {camera.model} model has no {' or '.join(empty)} parameters to refine: "
+                + (f"refine {', '.join(others)} only, or " if others else "")
+                + "use a model that has them (a pinhole camera extended with zero distortion: "
+                "lens model OPENCV, calibrate --lens-model OPENCV)")
         self.free = np.array(sorted(i for g in self.groups for i in index[g]), dtype=np.intp)
-        if not len(self.free):
-            raise InputError(f"the {camera.model} model has no {' or '.join(self.groups)} "
-                             "parameters to refine")
         self.names = [str(cam.params_info).split(", ")[i] for i in self.free]
 
     @property
@@ -100,3 +105,36 @@ class IntrinsicsProjector:
             D[:, :, k] = (up - down) / (2 * h)
         self.d_theta = D.reshape(xy.shape + (self.model.dim,))
         return uv.reshape(xy.shape), Dp.reshape(xy.shape + (2,))
+
+
+def extended_camera(camera: Camera, model: str) -> Camera:
+    """``camera`` as the COLMAP ``model``, one with more terms: the focal length(s) and the
+    principal point carried over, every other parameter 0 (the same projection where the
+    added terms are distortion). An :class:`InputError` where that would change the
+    projection (the camera's own distortion terms have no place in ``model``, or one focal
+    length would stand for two different ones)."""
+    if model == camera.model:
+        return camera
+    import pycolmap
+
+    try:
+        target = pycolmap.Camera(model=model, width=camera.width, height=camera.height)
+    except (ValueError, RuntimeError, TypeError):
+        raise InputError(f"unknown lens model {model!r}") from None
+    given = dict(zip(str(camera.params_info).split(", "), camera.params, strict=True))
+    if "f" in given:
+        given.setdefault("fx", given["f"])
+        given.setdefault("fy", given["f"])
+    names = str(target.params_info).split(", ")
+    if "f" in names and "f" not in given:
+        if given["fx"] != given["fy"]:
+            raise InputError(f"the {model} model has one focal length; the {camera.model} "
+                             f"camera has fx {given['fx']:g} and fy {given['fy']:g}")
+        given["f"] = given["fx"]
+    focal_or_centre = {"f", "fx", "fy", "cx", "cy"}
+    lost = [n for n, v in given.items() if n not in focal_or_centre and n not in names and v]
+    if lost:
+        raise InputError(f"the {camera.model} camera's {', '.join(lost)} terms have no place "
+                         f"in the {model} model")
+    return Camera(model, camera.width, camera.height,
+                  tuple(float(given.get(n, 0.0)) for n in names))

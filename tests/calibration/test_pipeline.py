@@ -1,5 +1,7 @@
 """The robust stage: no false alarms on clean data, no gross outlier left in the estimate."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -7,6 +9,7 @@ from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.pipeline import calibrate
 from mirror_factors.core.geometry import pose_error
 from mirror_factors.core.simulation import simulate
+from mirror_factors.errors import InputError
 
 
 @pytest.mark.parametrize("seed", [0, 2, 5])
@@ -135,3 +138,29 @@ def test_too_few_images_says_how_many_were_repeats():
     with pytest.raises(DegenerateGeometryError, match="11 of 12 images were set aside as "
                                                       "repeats"):
         calibrate(_scaled_pixels(1e-6))
+
+
+def test_pinhole_distortion_is_refused_or_modelled_and_a_pinhole_refit_is_suspect(tmp_path):
+    """The bundled PINHOLE data: asking for its (absent) distortion group is refused with
+    the way out; the focal length refined without distortion moves as far as the held
+    test rejects and is suspect (it was GOOD with t_z 449.8 mm); in OPENCV, extended with
+    zeros, the fit agrees with every distortion-modelling estimate (t_z 342-346 mm)."""
+    from mirror_factors.apps.cli import main
+    from mirror_factors.apps.datasets import takahashi2012
+
+    obs = parse_observations(takahashi2012(70))
+    with pytest.raises(InputError, match="no distortion parameters.*--lens-model OPENCV"):
+        calibrate(obs, refine_intrinsics=("focal", "principal", "distortion"))
+    pinhole = calibrate(obs, refine_intrinsics=("focal", "principal"))
+    assert pinhole.quality.verdict == "suspect" and "intrinsics_misfit" in pinhole.quality.codes
+    opencv = calibrate(obs, refine_intrinsics=("focal", "principal", "distortion"),
+                       lens_model="OPENCV")
+    assert opencv.estimate.camera.model == "OPENCV"
+    assert opencv.uncertainty.refined_parameters[-4:] == ["k1", "k2", "p1", "p2"]
+    assert 340 < opencv.cam_from_base.translation()[2] < 350
+    assert any("calibrated as OPENCV" in w for w in opencv.data.warnings)
+    path = tmp_path / "obs.json"
+    path.write_text(json.dumps(takahashi2012(70)))
+    assert main(["calibrate", str(path), "-o", str(tmp_path / "r.json"),
+                 "--refine-intrinsics", "--lens-model", "OPENCV"]) in (0, 3)
+    assert json.loads((tmp_path / "r.json").read_text())["camera"]["model"] == "OPENCV"

@@ -7,6 +7,7 @@ from conftest import CAMERAS
 from gtsam.symbol_shorthand import K, M, X
 
 from mirror_factors import BatchedGraph, MirrorImageFactor
+from mirror_factors.core.cameras import Camera
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.simulation import simulate
 from mirror_factors.errors import InputError
@@ -32,7 +33,9 @@ def setup(camera, groups, seed=0):
 
 @pytest.mark.parametrize("camera", CAMERAS, ids=lambda c: c.model)
 def test_intrinsics_jacobian_matches_numerical(camera):
-    f, v, model, z, pts, noise = setup(camera, ("focal", "principal", "distortion"))
+    groups = ("focal", "principal") + (("distortion",) if len(
+        camera.colmap.extra_params_idxs()) else ())
+    f, v, model, z, pts, noise = setup(camera, groups)
     A, b = f.linearize(v).jacobian()
     theta = v.atVector(K(0))
     # at the given intrinsics the factor is the plain one of the camera at theta
@@ -77,3 +80,20 @@ def test_bad_groups():
         IntrinsicsModel(camera, ["distortion"])
     with pytest.raises(InputError, match="some of focal"):
         IntrinsicsModel(camera, ["zoom"])
+
+
+def test_extended_camera_keeps_the_projection_and_refuses_to_lose_terms():
+    from mirror_factors.core.intrinsics import extended_camera
+
+    pinhole = Camera("PINHOLE", 800, 600, (500.0, 510.0, 400.0, 300.0))
+    opencv = extended_camera(pinhole, "OPENCV")
+    assert opencv.params == (500.0, 510.0, 400.0, 300.0, 0.0, 0.0, 0.0, 0.0)
+    xy = np.array([[0.1, -0.2], [0.3, 0.25]])
+    np.testing.assert_allclose(opencv.pixels_from_points(np.column_stack([xy, [1, 1]])),
+                               pinhole.pixels_from_points(np.column_stack([xy, [1, 1]])))
+    assert extended_camera(pinhole, "PINHOLE") is pinhole
+    with pytest.raises(InputError, match="one focal length"):
+        extended_camera(pinhole, "SIMPLE_RADIAL")
+    with pytest.raises(InputError, match="no place"):
+        extended_camera(opencv.__class__("OPENCV", 800, 600, (*opencv.params[:4], 0.1, 0, 0, 0)),
+                        "PINHOLE")
