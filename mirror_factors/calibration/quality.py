@@ -14,6 +14,8 @@ the README):
 * fewer than 4 usable images (the problem is too nonlinear for the covariance to hold);
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
   by more than 3 sigma + 1 px: the camera file is for another resolution;
+* the stated unit of the points puts the mirrors outside 0.1-5 m of the camera or the
+  known points outside a 1 cm - 5 m span (a unit 10x off);
 * the data reject the given focal length (a Wald test of one Gauss-Newton step with it
   free, at the 1e-4 tail), when the intrinsics were not refined; or, refined in a model
   without distortion terms, the focal length moved as far from the given one (a focal
@@ -45,6 +47,7 @@ from mirror_factors.calibration.statistics import chi2_upper, median
 from mirror_factors.core.geometry import normal_distance_from_plane
 from mirror_factors.core.information import view_information
 from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.observations import UNITS
 
 FloatArray = NDArray[np.float64]
 MAX_AUTO_SIGMA_PX = 2.0
@@ -54,6 +57,8 @@ MIN_IMAGES = 4  # measured NEES: 8.4 at 3 images (6 % beyond 99.9 %), 6.7 at 4, 
 WEAK_RATIO = 3.0
 OUTSIDE_FRACTION = 0.01  # of the inlier observations, and at least OUTSIDE_MIN of them
 OUTSIDE_MIN = 3
+MIRROR_METRES = (0.1, 5.0)  # plausible camera-to-mirror distances (median over the images)
+EXTENT_METRES = (0.01, 5.0)  # plausible spans of the known points (largest bounding-box side)
 
 
 @dataclass(frozen=True)
@@ -76,6 +81,8 @@ REASON_CODES = {
     "outside_image": "inlier observations outside the camera's image",
     "many_images_left_out": "more than 20 % of the images were left out",
     "few_images": "fewer than 4 usable mirror poses",
+    "implausible_units": "the stated unit puts the mirrors or the points at an implausible "
+                         "scale",
     "intrinsics_misfit": "the data reject the given focal length (or, refined without a "
                          "distortion term, moved far from it)",
 }
@@ -122,6 +129,9 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
     (None: no weak directions), ``repeats`` the images set aside as repeats,
     ``camera_covariance`` the (P, P) of refined intrinsics."""
     reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats)]
+    units = units_reason(problem, values)
+    if units is not None:
+        reasons.append(units)
     if problem.intrinsics is None:
         focal = focal_length_reason(problem, values)
     else:
@@ -211,6 +221,38 @@ def outside_the_image(problem: Problem, margin: float) -> tuple[int, int]:
         np.asarray(problem.used, dtype=bool), [len(img.point_ids) for img in images])
     inside = problem.obs.camera.in_image(px[keep], margin)
     return int(np.count_nonzero(~inside)), len(inside)
+
+
+def units_reason(problem: Problem, values: gtsam.Values) -> Reason | None:
+    """Is the stated unit of the points plausible? In metres, the mirrors of a mirror
+    calibration are 0.1-5 m from the camera (held by hand, or on a stand) and the known
+    points span 1 cm to 5 m; a unit 10x off puts the mirrors at 7 m or 7 cm. None where no
+    unit is stated, or the stated one fits; else the reason, with a unit that would fit."""
+    obs = problem.obs
+    if obs.units is None:
+        return None
+    used = [j for j in range(len(obs.images)) if problem.used[j]]
+    if not used:
+        return None
+    mirror = median(np.array([normal_distance_from_plane(values.atOrientedPlane3(M(j)))[1]
+                              for j in used]))
+    known = np.array([p for p in obs.points_in_base.values() if p is not None])
+    extent = float(np.ptp(known, axis=0).max())
+
+    def plausible(to_m: float) -> bool:
+        return (MIRROR_METRES[0] <= mirror * to_m <= MIRROR_METRES[1]
+                and EXTENT_METRES[0] <= extent * to_m <= EXTENT_METRES[1])
+
+    if plausible(UNITS[obs.units]):
+        return None
+    fits = sorted((abs(math.log(mirror * m / 0.5)), u) for u, m in UNITS.items() if plausible(m))
+    hint = (f"; in {fits[0][1]} they would be {mirror * UNITS[fits[0][1]]:.3g} m and "
+            f"{extent * UNITS[fits[0][1]]:.3g} m" if fits else "")
+    return Reason("implausible_units", (
+        f"the stated unit '{obs.units}' puts the mirrors {mirror * UNITS[obs.units]:.3g} m from "
+        f"the camera (median) and makes the known points {extent * UNITS[obs.units]:.3g} m "
+        f"across, not a mirror calibration's scale{hint}: state the points' unit (detect "
+        "--units, or \"units\" in the observation file); the ROS / URDF transforms use it"))
 
 
 def undistorted_focal_reason(problem: Problem, camera_covariance: FloatArray | None

@@ -7,7 +7,9 @@ import pytest
 
 from mirror_factors import calibrate, parse_observations, pose_error
 from mirror_factors.apps.cli import main
-from mirror_factors.calibration.quality import axis_name, chi2_upper, median
+from mirror_factors.apps.datasets import takahashi2012
+from mirror_factors.calibration.quality import axis_name
+from mirror_factors.calibration.statistics import chi2_upper, median
 from mirror_factors.core.simulation import simulate
 
 
@@ -102,3 +104,18 @@ def test_cli_exit_3_for_a_suspect_fit_with_the_result_written(tmp_path):
     assert main(["calibrate", str(obs), "-o", str(tmp_path / "r.json")]) == 3
     r = json.loads((tmp_path / "r.json").read_text())
     assert r["quality"] == "suspect" and r["quality_reasons"]
+
+
+@pytest.mark.parametrize("units, scale, fits", [("cm", 1.0, "mm"), ("mm", 0.1, "cm")])
+def test_a_unit_ten_times_off_is_suspect_and_the_fitting_one_named(units, scale, fits):
+    """The bundled 3-point data (mm, GOOD) stated in cm (mirrors 8 m away), or scaled as
+    a 2.75 board square stated in mm where cm was meant (mirrors 8 cm away): suspect."""
+    import dataclasses
+
+    obs = parse_observations(takahashi2012(3))
+    assert calibrate(obs).quality.verdict == "good"
+    wrong = dataclasses.replace(obs, units=units, points_in_base={
+        k: scale * p for k, p in obs.points_in_base.items()})
+    q = calibrate(wrong).quality
+    assert q.verdict == "suspect" and q.codes == ["implausible_units"], q.reasons
+    assert f"in {fits} they would be 0.8" in q.reasons[0].text
