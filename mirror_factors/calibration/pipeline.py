@@ -2,7 +2,9 @@
 
 1. :func:`initializers.analytic_solution` gives cam_from_base and every mirror (images that
    repeat an earlier mirror pose set aside); with few images, each of its hypotheses is
-   tried; unknown points are triangulated from their mirror views (Appendix 2);
+   tried (with more, where the chosen start ends suspect: the lowest robust cost is kept,
+   and the calibration run again from it); unknown points are triangulated from their
+   mirror views (Appendix 2);
 2. robust stage (``auto`` = Cauchy): Levenberg-Marquardt on the robust cost, GTSAM's
    m-estimator applied to each observation separately (``MirrorImageFactor(point_kernel=)``,
    ``noiseModel.Robust`` for unknown-point factors); the pixel sigma settled;
@@ -37,7 +39,7 @@ from mirror_factors.calibration.quality import Quality, SigmaRecord, assess
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.intrinsics import IntrinsicsModel, extended_camera
 from mirror_factors.core.observations import ObservationSet
-from mirror_factors.errors import InputError
+from mirror_factors.errors import DegenerateGeometryError, InputError
 
 FloatArray = NDArray[np.float64]
 ROBUST_KERNELS = ("auto", "huber", "cauchy", "none")
@@ -188,6 +190,25 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
         progress(f"analytical solution ({len(obs.images)} images)")
     first = stages.start(obs, seed)
     chosen = stages.choose_start(first, robust)
+    result = _refined(chosen, model, robust, began, extended, progress)
+    if result.quality.verdict == "good" or chosen is not first:
+        return result
+    # a wrong start kept (many images: the hypotheses were not compared): compare them now
+    other = stages.choose_start(first, robust, any_count=True)
+    if other.hypothesis == 0:
+        return result
+    note = (f"the analytical solution's start ended suspect; its hypothesis "
+            f"{other.hypothesis} of lower robust cost is kept",)
+    try:
+        return _refined(other, model, robust, began, (*extended, *note), progress)
+    except DegenerateGeometryError:
+        return result
+
+
+def _refined(chosen: stages.Start, model: IntrinsicsModel | None, robust: str, began: float,
+             notes: Sequence[str], progress: Progress) -> CalibrationResult:
+    """Every stage after the start: the robust fit, the inliers, the final fit, the
+    uncertainty and the verdict; ``notes`` go before the stages' warnings."""
     placed = stages.with_intrinsics(stages.place_points(chosen), model)
     kernel = _robust.robust_kernel(robust)
     robust_fit = stages.robust_fit(placed, kernel, progress)
@@ -198,7 +219,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
                      list(inliers.outliers), placed.repeats, unc.camera)
     return _result(placed, unc.problem, fit.result.values, unc.sigmas, began, fit.iterations,
-                   list(inliers.outliers), [*extended, *placed.notes, *inliers.notes],
+                   list(inliers.outliers), [*notes, *placed.notes, *inliers.notes],
                    unc.notes, unc, quality)
 
 

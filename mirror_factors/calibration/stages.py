@@ -144,14 +144,15 @@ def hypothesis_values(problem: Problem, pose: gtsam.Pose3) -> gtsam.Values | Non
     return v
 
 
-def choose_start(s: Start, robust: str) -> Start:
+def choose_start(s: Start, robust: str, any_count: bool = False) -> Start:
     """With few images the cost can have several minima: from the analytical solution and
     from each alternative hypothesis (other clusters' poses, every mirror refitted in closed
     form), a robust LM; the values of the lowest cost and which hypothesis gave them.
-    Unchanged with 20 usable images or more, unknown points, or no alternative."""
+    Unchanged with unknown points, no alternative, or (unless ``any_count``) 20 usable
+    images or more."""
     problem = s.problem
     if (not s.solution.alternatives or problem.obs.unknown_ids
-            or sum(problem.used) >= HYPOTHESIS_IMAGES):
+            or (sum(problem.used) >= HYPOTHESIS_IMAGES and not any_count)):
         return s
     starts = [s.values] + [v for pose in s.solution.alternatives
                            if (v := hypothesis_values(problem, pose)) is not None]

@@ -99,3 +99,40 @@ def test_focal_reason_says_the_wanted_focal_length_and_the_given_one_in_order():
     wanted = text.split("the data want the focal length ", 1)[1]
     assert wanted.startswith("fx 26"), text
     assert "where the camera has 2445.7, 2442.4 px" in text, text
+
+
+def test_a_suspect_start_with_many_images_tries_the_other_hypotheses(monkeypatch):
+    """Robot-like geometry (the points beside and behind the camera, the mirror 1.5 m away,
+    640x480, 50 images): where the initializer's chosen cluster is the wrong one (1 trial in
+    40; here made so, its pose turned 90 deg, the right one left as its alternative), the
+    calibration from it ends suspect 118 deg off; the alternatives are then compared at any
+    image count and the one of least robust cost kept."""
+    import gtsam
+
+    from mirror_factors.core.cameras import Camera
+    from mirror_factors.core.geometry import pose_error
+    from mirror_factors.core.simulation import TRIANGLE, random_rotation
+    from mirror_factors.core.slam import initial_mirror
+
+    rng = np.random.default_rng(1)
+    R = random_rotation(rng)
+    phi, r = rng.uniform(0, 2 * np.pi), rng.uniform(0.25, 0.45)
+    c = np.array([r * np.cos(phi), r * np.sin(phi), rng.uniform(-0.3, 0.0)])
+    sc = simulate(rng, n_images=50, mirror_distance=1.5, rotation_deg=20.0,
+                  camera=Camera("PINHOLE", 640, 480, (525.0, 525.0, 320.0, 240.0)),
+                  cam_from_base=gtsam.Pose3(R, c - R.matrix() @ TRIANGLE.mean(axis=0)))
+    obs = sc.observation_set()
+    right = stages.analytic_solution(obs, seed=0)
+    pose = right.cam_from_base
+    wrong = gtsam.Pose3(gtsam.Rot3.Expmap(np.radians([0.0, 90.0, 0.0])) * pose.rotation(),
+                        pose.translation())
+    mirrors = [initial_mirror(wrong, img.pixels, np.array([obs.points_in_base[p] for p in
+                                                          img.point_ids]), obs.camera.calibration())
+               for img in obs.images]
+    fake = dataclasses.replace(right, cam_from_base=wrong, mirrors=mirrors, alternatives=[pose])
+    monkeypatch.setattr(stages, "analytic_solution", lambda o, seed=0: fake)
+    res = calibrate(obs)
+    e = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert res.quality.verdict == "good" and np.degrees(np.linalg.norm(e[:3])) < 5
+    assert res.initializer.hypothesis_chosen == 1
+    assert any("start ended suspect" in w for w in res.data.warnings)
