@@ -23,9 +23,8 @@ import numpy as np
 from gtsam.symbol_shorthand import M, X
 
 from mirror_factors import calibrate, levenberg_marquardt
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.apps.study import naive_start, scenario_graph
-from mirror_factors.calibration.observations import parse_observations
+from mirror_factors.core.simulation import simulate
 
 SETTINGS = {
     "standard (200 images, 1 px, 0.5 m)": dict(n_images=200, pixel_sigma=1.0),
@@ -38,12 +37,12 @@ SETTINGS = {
 def trial(job):
     seed, kwargs = job
     sc = simulate(np.random.default_rng(seed), **kwargs)
-    res = calibrate(parse_observations(sc.observation_dict()), robust="none", seed=seed)
+    res = calibrate(sc.observation_set(), robust="none", seed=seed)
     graph, truth = scenario_graph(sc)
     best = levenberg_marquardt(graph, truth).values
     mine = gtsam.Values()
     mine.insert(X(0), res.cam_from_base)
-    for j, m in enumerate(res.mirrors):
+    for j, m in enumerate(res.estimate.mirrors):
         mine.insert(M(j), m if m is not None else sc.mirrors[j])
     e_best, e_mine = graph.error(best), graph.error(mine)
     ok = e_mine <= e_best * (1 + 1e-6) + 1e-12
@@ -54,7 +53,7 @@ def trial(job):
         naive_ok = graph.error(naive.values) <= e_best * (1 + 1e-6) + 1e-12
     else:  # e.g. every point invalid from that start
         naive_its, naive_ok = -1, False
-    return ok, res.iterations, naive_its, naive_ok, same_pose
+    return ok, res.timing.iterations, naive_its, naive_ok, same_pose
 
 
 def main() -> None:

@@ -20,6 +20,7 @@ import json
 import math
 import os
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from typing import Any
 
 import gtsam
@@ -27,10 +28,10 @@ import numpy as np
 from gtsam.symbol_shorthand import M, X
 
 from mirror_factors import calibrate, levenberg_marquardt, parse_observations, pose_error
-from mirror_factors.apps.simulation import perturbed, simulate
 from mirror_factors.apps.study import cramer_rao
 from mirror_factors.calibration.problem import Problem, build_graph
 from mirror_factors.core.geometry import rotation_angle_deg
+from mirror_factors.core.simulation import perturbed, simulate
 from mirror_factors.errors import InputError
 
 j, i = np.mgrid[0:6, 0:9]
@@ -60,7 +61,7 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
     offset, scale = kw.pop("offset", 0.0), kw.pop("scale", 1.0)
     rng = np.random.default_rng(seed)
     sc = simulate(rng, **kw)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     crb_full = cramer_rao(sc)
     if offset or scale != 1.0:  # the bound in the shifted, scaled base frame
         Ro = sc.cam_from_base.rotation().matrix() @ np.full(3, offset)
@@ -83,7 +84,7 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
                                                                                      offset)))
         from initializers import analytic_solution
 
-        ref = analytic_solution(parse_observations(sc.observation_dict()), seed=seed)
+        ref = analytic_solution(sc.observation_set(), seed=seed)
         mine = analytic_solution(parse_observations(data), seed=seed)
         out["init_rot_diff_deg"] = rotation_angle_deg(mine.cam_from_base.rotation().matrix(),
                                                       ref.cam_from_base.rotation().matrix())
@@ -95,22 +96,22 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
     e = pose_error(res.cam_from_base, truth)
     out["ratio"] = max(np.linalg.norm(e[:3]) / bound[0], np.linalg.norm(e[3:]) / bound[1])
     out["nees"] = float(e @ np.linalg.solve(res.covariance, e))
-    out["dropped"] = len(res.used) - sum(res.used)
+    out["dropped"] = len(res.data.used) - sum(res.data.used)
     out["verdict"] = res.quality.verdict
     # global minimum: LM from the truth on the result's own inlier factors
     obs = parse_observations(data)
-    problem = Problem.of(obs, used=res.used, pixel_sigma=res.pixel_sigma_used)
-    bad = {tuple(o) for o in res.outliers}
-    for jj, img in enumerate(obs.images):
-        problem.active[jj] = np.array([(img.name, pid) not in bad for pid in img.point_ids])
+    bad = {tuple(o) for o in res.data.outliers}
+    problem = replace(Problem.of(obs, used=res.data.used, pixel_sigma=res.sigmas.used),
+                      active=tuple(np.array([(img.name, pid) not in bad for pid in
+                                             img.point_ids]) for img in obs.images))
     start = gtsam.Values()
     start.insert(X(0), truth)
     mine = gtsam.Values()
     mine.insert(X(0), res.cam_from_base)
-    for jj, used in enumerate(res.used):
+    for jj, used in enumerate(res.data.used):
         if used:
-            start.insert(M(jj), sc.mirrors[jj] if scale == 1.0 else res.mirrors[jj])
-            mine.insert(M(jj), res.mirrors[jj])
+            start.insert(M(jj), sc.mirrors[jj] if scale == 1.0 else res.estimate.mirrors[jj])
+            mine.insert(M(jj), res.estimate.mirrors[jj])
     graph = build_graph(problem, None, start)
     best = levenberg_marquardt(graph, start).values
     out["global"] = bool(graph.error(mine) <= graph.error(best) * (1 + 1e-6) + 1e-9)

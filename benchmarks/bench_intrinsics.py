@@ -23,8 +23,8 @@ import numpy as np
 from gtsam.symbol_shorthand import K
 
 from mirror_factors import calibrate, parse_observations, pose_error
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.apps.study import cramer_rao, rms_against_bound, scenario_graph
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 GROUPS = ("focal", "principal", "distortion")
 j, i = np.mgrid[0:6, 0:9]
@@ -36,7 +36,7 @@ def trial(job: tuple[int, int]) -> tuple[np.ndarray, ...]:
     cam = STRONG_DISTORTION_CAMERA
     sc = simulate(np.random.default_rng(seed), n_images=images, pixel_sigma=0.5, camera=cam,
                   points_in_base=BOARD)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     p = list(cam.params)
     p[0] *= 1.1
     p[1] *= 1.1
@@ -46,12 +46,12 @@ def trial(job: tuple[int, int]) -> tuple[np.ndarray, ...]:
     res = calibrate(parse_observations(data), robust="none", seed=seed,
                     refine_intrinsics=GROUPS)
     err = pose_error(res.cam_from_base, sc.cam_from_base)
-    d_cam = np.asarray(res.camera.params) - np.asarray(cam.params)
+    d_cam = np.asarray(res.estimate.camera.params) - np.asarray(cam.params)
     graph, truth = scenario_graph(sc, GROUPS)
     cov_k = gtsam.Marginals(graph, truth).marginalCovariance(K(0))
     crb = cramer_rao(sc, GROUPS)
     free = np.arange(8)
-    nees_k = float(d_cam[free] @ np.linalg.solve(res.camera_covariance[np.ix_(free, free)],
+    nees_k = float(d_cam[free] @ np.linalg.solve(res.uncertainty.camera[np.ix_(free, free)],
                                                  d_cam[free]))
     return (err, np.diag(crb), float(err @ np.linalg.solve(res.covariance, err)), d_cam,
             np.diag(cov_k), nees_k)

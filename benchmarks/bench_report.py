@@ -21,8 +21,8 @@ import numpy as np
 
 from mirror_factors.apps.cli import main as cli
 from mirror_factors.apps.report import make_report
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.calibration.observations import load_observations
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 
 def main() -> None:
@@ -38,7 +38,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         obs_path, res_path = folder / "obs.json", folder / "res.json"
-        obs_path.write_text(json.dumps(scene.observation_dict()))
+        obs_path.write_text(json.dumps(scene.observation_set().to_dict()))
         args = ["calibrate", str(obs_path), "-o", str(res_path)]
         if a.refine_intrinsics:
             args += ["--refine-intrinsics", "focal,principal,distortion"]

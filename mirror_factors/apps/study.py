@@ -21,7 +21,7 @@ import math
 import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,8 +30,6 @@ import numpy as np
 from gtsam.symbol_shorthand import K, M, X
 
 from mirror_factors.apps.plotting import pyplot, save
-from mirror_factors.apps.simulation import Scenario, perturbed, simulate
-from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.problem import Problem, build_batched, build_graph
 from mirror_factors.core.geometry import (
     plane_from_normal_distance,
@@ -40,6 +38,7 @@ from mirror_factors.core.geometry import (
 )
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.optimize import levenberg_marquardt
+from mirror_factors.core.simulation import Scenario, perturbed, simulate
 from mirror_factors.errors import DegenerateGeometryError
 
 STANDARD: dict[str, float] = {"pixel_sigma": 1.0, "n_images": 200, "mirror_distance": 0.5,
@@ -75,9 +74,9 @@ def scenario_graph(sc: Scenario, intrinsics: Sequence[str] = ()
 
 def _scenario_problem(sc: Scenario, intrinsics: Sequence[str]) -> tuple[Problem, gtsam.Values]:
     truth = sc.values()
-    problem = Problem.of(parse_observations(sc.observation_dict()))
+    problem = Problem.of(sc.observation_set())
     if intrinsics:
-        problem.intrinsics = IntrinsicsModel(sc.camera, intrinsics)
+        problem = replace(problem, intrinsics=IntrinsicsModel(sc.camera, intrinsics))
         truth.insert(K(0), problem.intrinsics.initial())
     return problem, truth
 
@@ -125,7 +124,7 @@ def run_trial(setting: dict[str, float], seed: int) -> dict[str, Any]:
     sc = simulate(np.random.default_rng(seed), **kwargs)
     out: dict[str, Any] = {"seed": seed}
     try:
-        res = calibrate(parse_observations(sc.observation_dict()), robust="none", seed=seed)
+        res = calibrate(sc.observation_set(), robust="none", seed=seed)
     except DegenerateGeometryError as e:
         out["failed"] = str(e)
         return out
@@ -134,17 +133,17 @@ def run_trial(setting: dict[str, float], seed: int) -> dict[str, Any]:
     e_best = graph.error(best)
     mine = gtsam.Values()
     mine.insert(X(0), res.cam_from_base)
-    for j, m in enumerate(res.mirrors):
+    for j, m in enumerate(res.estimate.mirrors):
         mine.insert(M(j), m if m is not None else sc.mirrors[j])
     tol = 1e-6 * max(e_best, 1e-9) + 1e-9
-    init_err = pose_error(res.initial, sc.cam_from_base)
+    init_err = pose_error(res.estimate.initial, sc.cam_from_base)
     mle_err = pose_error(res.cam_from_base, sc.cam_from_base)
     crb = cramer_rao(sc)
     out.update({
         "init_err": init_err.tolist(), "mle_err": mle_err.tolist(),
         "crb_diag": np.diag(crb).tolist(),
         "nees": float(mle_err @ np.linalg.solve(res.covariance, mle_err)),
-        "iterations": res.iterations,
+        "iterations": res.timing.iterations,
         "suspect": res.quality.verdict != "good",
         "global_minimum": bool(graph.error(mine) <= e_best + tol),
     })

@@ -11,7 +11,8 @@ TAKAHASHI = Path(__file__).resolve().parents[2] / "mirror_factors/data/takahashi
 
 def test_refine_intrinsics_before_the_file_leaves_the_file_alone(tmp_path, monkeypatch):
     obs, truth = tmp_path / "obs.json", tmp_path / "truth.json"
-    assert main(["simulate", "-o", str(obs), "--truth", str(truth), "--images", "30"]) == 0
+    assert main(["simulate", "-o", str(obs), "--truth", str(truth), "--images", "30",
+                 "--distortion"]) == 0
     runs = {"bare": ["--refine-intrinsics", str(obs)],  # swallowed the file, then missing
             "value": ["--refine-intrinsics", "focal", str(obs)],
             "equals": [str(obs), "--refine-intrinsics=focal"],
@@ -23,7 +24,9 @@ def test_refine_intrinsics_before_the_file_leaves_the_file_alone(tmp_path, monke
         assert main(["calibrate", *args, "-o", str(res)]) in (0, 3), name
         refined = json.loads(res.read_text())["camera"]["refined"]
         everything = name in ("bare", "no_suffix")
-        assert refined == (["fx", "fy", "cx", "cy"] if everything else ["fx", "fy"]), name
+        # without a value, every group: the file's OPENCV camera has distortion to refine
+        assert (set(refined) >= {"fx", "fy", "cx", "cy", "k1"} if everything
+                else refined == ["fx", "fy"]), name
 
 
 def test_detect_with_an_image_as_the_camera_is_a_usage_error(tmp_path, capsys):

@@ -13,9 +13,9 @@ from mirror_factors.apps.datasets import takahashi2012_dir
 from mirror_factors.apps.figures import mirror_quads, sphere_coordinates
 from mirror_factors.apps.report import reprojections
 from mirror_factors.apps.report_html import reflect, residuals, suggested_normals
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
 from mirror_factors.calibration.observations import load_observations
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 
 def inlier_rms(reps):
@@ -58,7 +58,7 @@ def test_report_projects_with_the_refined_camera_of_detected_images(takahashi_de
 def test_report_with_refined_intrinsics_matches_calibrate(tmp_path):
     rng = np.random.default_rng(4)
     scene = simulate(rng, n_images=40, camera=STRONG_DISTORTION_CAMERA, pixel_sigma=0.5)
-    data = scene.observation_dict()
+    data = scene.observation_set().to_dict()
     p = list(STRONG_DISTORTION_CAMERA.params)
     p[0] *= 1.02
     p[1] *= 1.02

@@ -15,7 +15,7 @@ import pytest
 
 from mirror_factors.apps.cli import main
 from mirror_factors.apps.datasets import takahashi2012, takahashi2012_dir
-from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA, simulate
+from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 ROOT = Path(__file__).resolve().parents[2]
 SHOTS = ROOT / "out" / "screenshots"
@@ -125,7 +125,7 @@ def test_rig_report_in_a_browser(browser, tmp_path):
     for k, camera in enumerate([None, STRONG_DISTORTION_CAMERA]):
         scene = simulate(rng, n_images=20, **({"camera": camera} if camera else {}))
         files.append(tmp_path / f"cam{k}.json")
-        files[-1].write_text(json.dumps(scene.observation_dict()))
+        files[-1].write_text(json.dumps(scene.observation_set().to_dict()))
     res = tmp_path / "rig.json"
     assert main(["calibrate", *map(str, files), "-o", str(res)]) in (0, 3)
     result = json.loads(res.read_text())

@@ -1,12 +1,15 @@
 """The robust stage: no false alarms on clean data, no gross outlier left in the estimate."""
 
+import json
+
 import numpy as np
 import pytest
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.pipeline import calibrate
 from mirror_factors.core.geometry import pose_error
+from mirror_factors.core.simulation import simulate
+from mirror_factors.errors import InputError
 
 
 @pytest.mark.parametrize("seed", [0, 2, 5])
@@ -15,18 +18,18 @@ def test_clean_data_flags_nothing(seed):
     # (the kernel puts an image's noise on one point); the least-squares re-check gives
     # them back.
     sc = simulate(np.random.default_rng(seed), n_images=200)
-    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
-    assert res.outliers == [] and all(res.used)
+    res = calibrate(sc.observation_set(), seed=seed)
+    assert res.data.outliers == [] and all(res.data.used)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_no_gross_outlier_stays_in_the_estimate(seed):
     sc = simulate(np.random.default_rng(seed), n_images=200, outlier_fraction=0.02)
-    res = calibrate(parse_observations(sc.observation_dict()), seed=seed)
+    res = calibrate(sc.observation_set(), seed=seed)
     names = [f"sim_{j:04d}" for j in range(200)]
-    kept = {(names[j], k) for j, k in sc.outliers if res.used[j]}
-    assert kept <= set(res.outliers)  # flagged, or its whole image dropped
-    dropped = [n for n, u in zip(names, res.used, strict=True) if not u]
+    kept = {(names[j], k) for j, k in sc.outliers if res.data.used[j]}
+    assert kept <= set(res.data.outliers)  # flagged, or its whole image dropped
+    dropped = [n for n, u in zip(names, res.data.used, strict=True) if not u]
     planted_images = {names[j] for j, _ in sc.outliers}
     assert set(dropped) <= planted_images  # only images that held an outlier
     assert len(dropped) < len(planted_images)  # and not all of them: most are identified
@@ -39,7 +42,7 @@ def test_refine_intrinsics_from_a_wrong_focal_length():
     estimate lands within its 3-sigma of the truth, and the extrinsic uncertainty grows."""
     import pytest
 
-    from mirror_factors.apps.simulation import STRONG_DISTORTION_CAMERA
+    from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA
     from mirror_factors.errors import InputError
 
     j, i = np.mgrid[0:6, 0:9]
@@ -47,17 +50,17 @@ def test_refine_intrinsics_from_a_wrong_focal_length():
     cam = STRONG_DISTORTION_CAMERA
     sc = simulate(np.random.default_rng(4), n_images=12, pixel_sigma=0.5, camera=cam,
                   points_in_base=board)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     fixed = calibrate(parse_observations(data), robust="none")
     data["camera"]["params"] = [1.1 * cam.params[0], 1.1 * cam.params[1], *cam.params[2:]]
     res = calibrate(parse_observations(data), refine_intrinsics=["focal", "principal",
                                                                   "distortion"])
-    sd = np.sqrt(np.diag(res.camera_covariance))
-    assert np.all(np.abs(np.array(res.camera.params) - cam.params) <= 3 * sd + 1e-12)
+    sd = np.sqrt(np.diag(res.uncertainty.camera))
+    assert np.all(np.abs(np.array(res.estimate.camera.params) - cam.params) <= 3 * sd + 1e-12)
     err = pose_error(res.cam_from_base, sc.cam_from_base)
     assert err @ np.linalg.solve(res.covariance, err) < 22.5  # chi-square 6 dof, 99.9 %
     assert np.trace(res.covariance) > np.trace(fixed.covariance)
-    assert res.refined_parameters == ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
+    assert res.uncertainty.refined_parameters == ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
     unknown = dict(data, points={**data["points"], "U": None})
     with pytest.raises(InputError, match="unknown in the base frame"):
         calibrate(parse_observations(unknown), refine_intrinsics=["focal"])
@@ -69,7 +72,7 @@ def test_units_flow_to_robotics_outputs_in_metres():
     from mirror_factors.calibration.results import result_dict
 
     sc = simulate(np.random.default_rng(9), n_images=30)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     t_m = sc.cam_from_base.inverse().translation()
     outs = {}
     for units, scale in (("m", 1.0), ("mm", 1000.0), ("cm", 100.0), ("in", 1 / 0.0254),
@@ -80,7 +83,7 @@ def test_units_flow_to_robotics_outputs_in_metres():
         if units:
             d["units"] = units
         obs = parse_observations(d)
-        out = result_dict(calibrate(obs), obs)
+        out = result_dict(calibrate(obs))
         outs[(units, scale)] = out
         if units is None and scale == 1000.0:  # 1000x a robot's size: not metres
             assert "ros2_static_transform_publisher" not in out["transforms"]
@@ -110,7 +113,8 @@ def test_result_versions_match_the_installed_distributions():
 
 
 def _scaled_pixels(factor: float):
-    doc = simulate(np.random.default_rng(12), n_images=12, pixel_sigma=0.5).observation_dict()
+    sc = simulate(np.random.default_rng(12), n_images=12, pixel_sigma=0.5)
+    doc = sc.observation_set().to_dict()
     for img in doc["images"]:
         img["observations"] = {k: [factor * u, factor * v]
                                for k, (u, v) in img["observations"].items()}
@@ -134,3 +138,29 @@ def test_too_few_images_says_how_many_were_repeats():
     with pytest.raises(DegenerateGeometryError, match="11 of 12 images were set aside as "
                                                       "repeats"):
         calibrate(_scaled_pixels(1e-6))
+
+
+def test_pinhole_distortion_is_refused_or_modelled_and_a_pinhole_refit_is_suspect(tmp_path):
+    """The bundled PINHOLE data: asking for its (absent) distortion group is refused with
+    the way out; the focal length refined without distortion moves as far as the held
+    test rejects and is suspect (it was GOOD with t_z 449.8 mm); in OPENCV, extended with
+    zeros, the fit agrees with every distortion-modelling estimate (t_z 342-346 mm)."""
+    from mirror_factors.apps.cli import main
+    from mirror_factors.apps.datasets import takahashi2012
+
+    obs = parse_observations(takahashi2012(70))
+    with pytest.raises(InputError, match="no distortion parameters.*--lens-model OPENCV"):
+        calibrate(obs, refine_intrinsics=("focal", "principal", "distortion"))
+    pinhole = calibrate(obs, refine_intrinsics=("focal", "principal"))
+    assert pinhole.quality.verdict == "suspect" and "intrinsics_misfit" in pinhole.quality.codes
+    opencv = calibrate(obs, refine_intrinsics=("focal", "principal", "distortion"),
+                       lens_model="OPENCV")
+    assert opencv.estimate.camera.model == "OPENCV"
+    assert opencv.uncertainty.refined_parameters[-4:] == ["k1", "k2", "p1", "p2"]
+    assert 340 < opencv.cam_from_base.translation()[2] < 350
+    assert any("calibrated as OPENCV" in w for w in opencv.data.warnings)
+    path = tmp_path / "obs.json"
+    path.write_text(json.dumps(takahashi2012(70)))
+    assert main(["calibrate", str(path), "-o", str(tmp_path / "r.json"),
+                 "--refine-intrinsics", "--lens-model", "OPENCV"]) in (0, 3)
+    assert json.loads((tmp_path / "r.json").read_text())["camera"]["model"] == "OPENCV"

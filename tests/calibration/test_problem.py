@@ -2,13 +2,13 @@
 from GTSAM factors, and calibrating leaves no factor objects behind."""
 
 import gc
+from dataclasses import replace
 
 import gtsam
 import numpy as np
 import pytest
 from gtsam.symbol_shorthand import K, L, M, X
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.calibration.pipeline import calibrate
@@ -16,11 +16,12 @@ from mirror_factors.calibration.problem import Problem, build_batched, build_gra
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.factors import MirrorImageFactor, MirrorLandmarkFactor
 from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.simulation import simulate
 
 
 def _problem_and_values(n_unknown: int, intrinsics: bool):
     sc = simulate(np.random.default_rng(5), n_images=12, pixel_sigma=1.0, n_unknown=n_unknown)
-    problem = Problem.of(parse_observations(sc.observation_dict()))
+    problem = Problem.of(sc.observation_set())
     rng = np.random.default_rng(6)
     v = gtsam.Values()
     v.insert(X(0), sc.cam_from_base.retract(1e-3 * rng.normal(size=6)))
@@ -29,7 +30,8 @@ def _problem_and_values(n_unknown: int, intrinsics: bool):
     for pid, i in problem.unknown_index.items():
         v.insert(L(i), sc.points_in_base[pid] + 1e-3)
     if intrinsics:
-        problem.intrinsics = IntrinsicsModel(problem.camera, ("focal", "principal"))
+        problem = replace(problem, intrinsics=IntrinsicsModel(problem.camera,
+                                                              ("focal", "principal")))
         v.insert(K(0), problem.intrinsics.initial() + 0.5)
     return problem, v
 
@@ -58,7 +60,7 @@ def test_calibrating_leaves_no_factor_objects_behind():
     cannot free: the pipeline must not make factor objects (one calibration of 100 000
     images would otherwise keep ~1 kB per image, every further one as much again)."""
     sc = simulate(np.random.default_rng(9), n_images=30, pixel_sigma=1.0, n_unknown=1)
-    obs = parse_observations(sc.observation_dict())
+    obs = sc.observation_set()
 
     def alive() -> int:
         gc.collect()
@@ -76,7 +78,7 @@ def test_points_far_off_in_millimetres_are_not_called_indeterminate():
     bulk elimination must judge determinacy on the unit-diagonal scaling (as GTSAM's
     elimination effectively does), not call this well-posed problem singular."""
     sc = simulate(np.random.default_rng(21), n_images=200, pixel_sigma=1.0)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     offset = np.full(3, -30.0)
     data["points"] = {k: (1000.0 * (np.array(p) + offset)).tolist()
                       for k, p in data["points"].items()}
@@ -96,15 +98,17 @@ def test_bulk_and_sparse_elimination_give_the_same_calibration(monkeypatch):
     (forced: no bulk above 0 shared dimensions) reaches the same pose, covariance and
     reconstructed point."""
     sc = simulate(np.random.default_rng(17), n_images=40, pixel_sigma=1.0, n_unknown=1)
-    obs = parse_observations(sc.observation_dict())
+    obs = sc.observation_set()
     bulk = calibrate(obs)
     monkeypatch.setattr("mirror_factors.core.batch.MAX_SHARED_DIMS", 0)
     sparse = calibrate(obs)
     assert bulk.cam_from_base.equals(sparse.cam_from_base, 1e-7)
     np.testing.assert_allclose(bulk.covariance, sparse.covariance, rtol=1e-5,
                                atol=1e-9 * np.abs(bulk.covariance).max())
-    assert list(bulk.points) == list(sparse.points) and len(bulk.points) == 1
-    (pb, cb), (ps, cs) = (next(iter(r.points.values())) for r in (bulk, sparse))
+    assert list(bulk.estimate.points) == list(sparse.estimate.points)
+    assert len(bulk.estimate.points) == 1
+    (pb, cb), (ps, cs) = ((next(iter(r.estimate.points.values())),
+                           next(iter(r.uncertainty.points.values()))) for r in (bulk, sparse))
     np.testing.assert_allclose(pb, ps, atol=1e-7)
     np.testing.assert_allclose(cb, cs, rtol=1e-5, atol=1e-12)
 
@@ -115,14 +119,13 @@ def test_image_residuals_of_known_points_equal_the_general_path():
     from mirror_factors.calibration.problem import image_residuals
 
     sc = simulate(np.random.default_rng(4), n_images=30, pixel_sigma=1.0, outlier_fraction=0.05)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     data["images"][3]["observations"].pop(next(iter(data["images"][3]["observations"])))
     known = Problem.of(parse_observations(data))
     with_unknown_id = parse_observations(data)
     with_unknown_id.points_in_base["never_seen"] = None
     general = Problem.of(with_unknown_id)
-    for p in (known, general):
-        p.used[5] = False
+    known, general = (p.with_used(5, False) for p in (known, general))
     fast, slow = image_residuals(known, sc.values()), image_residuals(general, sc.values())
     assert len(fast) == len(slow) == 30 and np.isnan(fast[5]).all()
     for a, b in zip(fast, slow, strict=True):
@@ -131,9 +134,10 @@ def test_image_residuals_of_known_points_equal_the_general_path():
 
 def test_restrict_keeps_the_pose_used_mirrors_placed_points_and_intrinsics():
     problem, v = _problem_and_values(2, True)
-    problem.used[3] = problem.used[7] = False
-    dropped = next(iter(problem.unknown_index))
-    gone = L(problem.unknown_index.pop(dropped))
+    problem = problem.with_used(3, False).with_used(7, False)
+    index = dict(problem.unknown_index)
+    gone = L(index.pop(next(iter(index))))
+    problem = replace(problem, unknown_index=index)
     out = restrict(v, problem)
     assert set(out.keys()) == set(v.keys()) - {M(3), M(7), gone}
     assert np.array_equal(out.atOrientedPlane3(M(0)).planeCoefficients(),

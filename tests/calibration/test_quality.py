@@ -7,8 +7,10 @@ import pytest
 
 from mirror_factors import calibrate, parse_observations, pose_error
 from mirror_factors.apps.cli import main
-from mirror_factors.apps.simulation import simulate
-from mirror_factors.calibration.quality import axis_name, chi2_upper, median
+from mirror_factors.apps.datasets import takahashi2012
+from mirror_factors.calibration.quality import axis_name
+from mirror_factors.calibration.statistics import chi2_upper, median
+from mirror_factors.core.simulation import simulate
 
 
 def test_chi2_upper_matches_known_quantiles():
@@ -29,13 +31,13 @@ def test_median_is_numpys_over_the_finite_values():
 
 def test_clean_data_is_good():
     sc = simulate(np.random.default_rng(3), n_images=30)
-    res = calibrate(parse_observations(sc.observation_dict()))
+    res = calibrate(sc.observation_set())
     assert res.quality.verdict == "good", res.quality.reasons
 
 
 def test_rotated_labels_are_suspect():
     sc = simulate(np.random.default_rng(1), n_images=20)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     for img in data["images"]:
         o = img["observations"]
         img["observations"] = {"P1": o["P2"], "P2": o["P3"], "P3": o["P1"]}
@@ -46,41 +48,41 @@ def test_rotated_labels_are_suspect():
 @pytest.mark.parametrize("stated", [0.1, 0.01])
 def test_understated_sigma_is_replaced_and_the_covariance_stays_honest(stated):
     sc = simulate(np.random.default_rng(2), n_images=20)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     data["pixel_sigma"] = stated
     res = calibrate(parse_observations(data))
     assert res.quality.verdict == "suspect"
-    assert 0.7 < res.pixel_sigma_used < 1.4  # the residuals' estimate of the true 1 px
-    assert len(res.outliers) <= 2 and all(res.used)
+    assert 0.7 < res.sigmas.used < 1.4  # the residuals' estimate of the true 1 px
+    assert len(res.data.outliers) <= 2 and all(res.data.used)
     err = pose_error(res.cam_from_base, sc.cam_from_base)
     assert err @ np.linalg.solve(res.covariance, err) < 22.5  # chi-square 6 dof, 99.9 %
 
 
 def test_auto_sigma_estimates_the_noise():
     sc = simulate(np.random.default_rng(5), n_images=60, pixel_sigma=2.0)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     data["pixel_sigma"] = "auto"
     res = calibrate(parse_observations(data))
     assert res.quality.verdict == "good"
-    assert 1.6 < res.pixel_sigma_estimated < 2.4 and 1.6 < res.pixel_sigma_used < 2.4
+    assert 1.6 < res.sigmas.a_posteriori < 2.4 and 1.6 < res.sigmas.used < 2.4
 
 
 def test_repeated_mirror_poses_count_once():
     sc = simulate(np.random.default_rng(6), n_images=6)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     once = calibrate(parse_observations(data))
     data["images"] = [dict(img, name=f"{img['name']}_{k}") for img in data["images"]
                       for k in range(10)]
     many = calibrate(parse_observations(data))
     np.testing.assert_allclose(many.covariance, once.covariance, rtol=1e-6)
-    assert sum(many.used) == 6 and any("repeat an earlier mirror pose" in w
-                                       for w in many.warnings)
+    assert sum(many.data.used) == 6 and any("repeat an earlier mirror pose" in w
+                                       for w in many.data.warnings)
 
 
 def test_coplanar_normals_name_the_weak_axis():
     """Every mirror rotated about the camera x axis only: the attitude about x is weak."""
     sc = simulate(np.random.default_rng(7), n_images=50, tilt_axes="x")
-    res = calibrate(parse_observations(sc.observation_dict()))
+    res = calibrate(sc.observation_set())
     text = " ".join(res.quality.weak)
     assert "attitude about the camera x (right) axis" in text, res.quality.weak
     assert "tilted" in text
@@ -93,7 +95,7 @@ def test_axis_names():
 
 def test_cli_exit_3_for_a_suspect_fit_with_the_result_written(tmp_path):
     sc = simulate(np.random.default_rng(1), n_images=20)
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     for img in data["images"]:
         o = img["observations"]
         img["observations"] = {"P1": o["P2"], "P2": o["P3"], "P3": o["P1"]}
@@ -102,3 +104,18 @@ def test_cli_exit_3_for_a_suspect_fit_with_the_result_written(tmp_path):
     assert main(["calibrate", str(obs), "-o", str(tmp_path / "r.json")]) == 3
     r = json.loads((tmp_path / "r.json").read_text())
     assert r["quality"] == "suspect" and r["quality_reasons"]
+
+
+@pytest.mark.parametrize("units, scale, fits", [("cm", 1.0, "mm"), ("mm", 0.1, "cm")])
+def test_a_unit_ten_times_off_is_suspect_and_the_fitting_one_named(units, scale, fits):
+    """The bundled 3-point data (mm, GOOD) stated in cm (mirrors 8 m away), or scaled as
+    a 2.75 board square stated in mm where cm was meant (mirrors 8 cm away): suspect."""
+    import dataclasses
+
+    obs = parse_observations(takahashi2012(3))
+    assert calibrate(obs).quality.verdict == "good"
+    wrong = dataclasses.replace(obs, units=units, points_in_base={
+        k: scale * p for k, p in obs.points_in_base.items()})
+    q = calibrate(wrong).quality
+    assert q.verdict == "suspect" and q.codes == ["implausible_units"], q.reasons
+    assert f"in {fits} they would be 0.8" in q.reasons[0].text

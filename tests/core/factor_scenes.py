@@ -4,8 +4,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import M, P, X
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.core.geometry import mirror_matrix, normal_distance_from_plane
+from mirror_factors.core.simulation import simulate
 
 UNIT2 = gtsam.noiseModel.Unit.Create(2)
 

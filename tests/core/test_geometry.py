@@ -79,7 +79,7 @@ def test_camera_frame_covariance_makes_the_nees_of_pose_error_chi_square_6():
         camera_frame_covariance,
         levenberg_marquardt,
     )
-    from mirror_factors.apps.simulation import simulate
+    from mirror_factors.core.simulation import simulate
 
     right, raw = [], []
     for seed in range(30):

@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.calibration.observations import parse_observations
-from mirror_factors.calibration.repeats import repeated_images
+from mirror_factors.core.repeats import repeated_images
+from mirror_factors.core.simulation import simulate
 
 
 def still_video(jitter_px, poses=5, frames=10, seed=0):
@@ -13,7 +13,7 @@ def still_video(jitter_px, poses=5, frames=10, seed=0):
     rng = np.random.default_rng(seed)
     grid = np.array([[x, y, 0.0] for y in range(7) for x in range(10)]) * 0.02
     sc = simulate(rng, n_images=poses, pixel_sigma=0.3, points_in_base=grid - grid.mean(0))
-    data = sc.observation_dict()
+    data = sc.observation_set().to_dict()
     data["images"] = [
         {"name": f"{img['name']}_{k}", "observations": {
             pid: (np.asarray(uv) + rng.normal(scale=jitter_px, size=2)).tolist()

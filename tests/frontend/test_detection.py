@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from mirror_factors.apps.cli import main
-from mirror_factors.apps.simulation import simulate
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import reflect_points, transform_points
+from mirror_factors.core.simulation import simulate
 from mirror_factors.frontend.targets import (
     CharucoTarget,
     ChessboardTarget,
@@ -210,7 +210,7 @@ def test_transform_points_helper_consistency():
 
 def test_detect_cli_fiducials_in_a_video(tmp_path):
     """Three fiducials rendered as blobs in a video of a smoothly moving mirror, tracked."""
-    from mirror_factors.apps.simulation import mirror_normal
+    from mirror_factors.core.simulation import mirror_normal
 
     pts = np.array([[0.0, 0.0, 0.0], [0.12, 0.0, 0.0], [0.0, 0.1, 0.0]])
     sc = facing_scene(pts, 3, seed=4, rotation_deg=8.0)
@@ -250,8 +250,8 @@ def test_detect_cli_aruco_fiducials_reacquired_after_loss(tmp_path):
     over two others while the rest stay tracked; each is detected again after."""
     from types import SimpleNamespace
 
-    from mirror_factors.apps.simulation import mirror_normal
     from mirror_factors.core.geometry import plane_from_normal_distance
+    from mirror_factors.core.simulation import mirror_normal
 
     px_per_unit, side = 1000, 40  # texture pixels per metre, marker side (texture pixels)
     tex = np.full((180, 200), 255, np.uint8)
