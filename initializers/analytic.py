@@ -30,8 +30,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from initializers.clustering import mahalanobis_distances, spectral_clusters
-from initializers.reflected_pnp import MIN_RANSAC_POINTS, reflected_candidates
-from initializers.rotations import average_rotations, so3_exp, so3_log
+from initializers.labels import Motions, symmetry_motions
+from initializers.reflected_pnp import (
+    MIN_RANSAC_POINTS,
+    least_median_scale,
+    reflected_candidates,
+)
+from initializers.rotations import (
+    average_rotations,
+    so3_exp,
+    so3_log,
+)
 from initializers.triplets import (
     TripletSolutions,
     pair_axes,
@@ -61,25 +70,50 @@ class AnalyticSolution:
     diagnostics: dict[str, Any] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     alternatives: list[gtsam.Pose3] = field(default_factory=list)  # other clusters' poses
+    # image name -> k: its labels turned by obs.symmetries[k - 1] (initializers.labels);
+    # the pose and mirrors hold for the observations relabelled so
+    labels: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
 class _Images:
-    """Usable images in padded arrays. U images, up to 4 candidates, up to P points each."""
+    """Usable images in padded arrays. U images, up to W candidates (4, or the P3P solutions
+    times the labellings of a symmetric target), up to P points each.
+
+    A candidate of labelling ``l`` pairs the image's pixels with the points ``R_l p + t_l``
+    (``motions``; 0 is the identity, the labels as given): its cost is evaluated on the
+    stored points ``p`` with cam_from_base ``(R R_l, R t_l + t)``."""
 
     index: NDArray[np.intp]  # (U,) position in the input
-    A: FloatArray  # (U, 4, 3, 3)
-    b: FloatArray  # (U, 4, 3)
+    A: FloatArray  # (U, W, 3, 3)
+    b: FloatArray  # (U, W, 3)
     n_cand: NDArray[np.intp]  # (U,)
     points: FloatArray  # (U, P, 3) known base points, padded
     xy: FloatArray  # (U, P, 2) normalised measurements, padded
     mask: NDArray[np.bool_]  # (U, P)
     probe: NDArray[np.intp]  # (U, 3) indices of 3 well-spread points into the padded axis
+    label: NDArray[np.intp]  # (U, W) the labelling of each candidate
+    motions: Motions  # (G,) the identity and the target's symmetries
 
-    def probe_points(self, rows: NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
+    def probe_points(self, rows: NDArray[np.intp], cand: NDArray[np.intp] | None = None
+                     ) -> tuple[FloatArray, FloatArray]:
+        """The probe points (..., 3, 3) and their pixels of images ``rows``; with the
+        candidates ``cand`` (same shape), the points as those candidates label them."""
         sel = self.probe[rows]
-        return (np.take_along_axis(self.points[rows], sel[..., None], axis=-2),
-                np.take_along_axis(self.xy[rows], sel[..., None], axis=-2))
+        pts = np.take_along_axis(self.points[rows], sel[..., None], axis=-2)
+        if cand is not None and len(self.motions) > 1:
+            lab = self.label[rows, cand]
+            pts = pts @ np.swapaxes(self.motions.R[lab], -1, -2) + self.motions.t[lab][..., None, :]
+        return pts, np.take_along_axis(self.xy[rows], sel[..., None], axis=-2)
+
+    def candidate_poses(self, R: FloatArray, t: FloatArray, rows: NDArray[np.intp] | slice
+                        ) -> tuple[FloatArray, FloatArray]:
+        """cam_from_base (R, t) as each candidate of images ``rows`` sees the stored points:
+        (R, t) itself without symmetries, else (u, W, 3, 3) and (u, W, 3)."""
+        if len(self.motions) == 1:
+            return R, t
+        lab = self.label[rows]
+        return R @ self.motions.R[lab], self.motions.t[lab] @ R.T + t
 
 
 def _non_collinear(points: FloatArray, probe: NDArray[np.intp], tol: float = 1e-9) -> bool:
@@ -101,8 +135,50 @@ def _probe(points: FloatArray) -> NDArray[np.intp]:
     return np.array([i0, i1, i2])
 
 
-def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
-             ) -> tuple[_Images, list[str]]:
+GATE_SIGMAS = 4.0  # the per-image RANSAC gate, in pixel sigmas
+MIN_GATE_PX = 2.0  # ... at least this with a stated sigma
+FLOOR_GATE_PX = 0.01  # the least estimated gate (noise-free data), far below any detector's
+
+
+@dataclass(frozen=True)
+class _Gate:
+    """The per-image RANSAC gate (normalised units) and how it was set: ``scale`` the
+    pooled residual scale (normalised, per axis) where it was estimated, else None."""
+
+    threshold: float
+    scale: float | None = None
+    focal: float = 1.0
+
+    def describe(self) -> str:
+        px = self.threshold * self.focal
+        if self.scale is None:
+            return f"within {px:.3g} px ({GATE_SIGMAS:g} x the stated sigma, at least " \
+                   f"{MIN_GATE_PX:g} px)"
+        return (f"within {px:.3g} px ({GATE_SIGMAS:g} x {self.scale * self.focal:.3g} px, the "
+                "median residual scale of the images' best poses)")
+
+
+def _estimated_gate(work: list[tuple[int, FloatArray, FloatArray]], focal: float
+                    ) -> tuple[_Gate | None, dict[int, float]]:
+    """The gate from the data ("auto" sigma): each image of enough points gets the residual
+    scale of its best pose by least median of squares (no threshold; up to half of its
+    points may be outliers), the median of those scales over the images (so that outlying
+    images do not move it either) is the pixel sigma, and the gate 4x it. Returns the gate
+    (None when no image has enough points) and each image's scale (normalised units)."""
+    rng = np.random.default_rng(0)
+    scales = {j: least_median_scale(p, xy, rng) for j, p, xy in work
+              if len(p) >= MIN_RANSAC_POINTS}
+    found = [s for s in scales.values() if np.isfinite(s)]
+    if not found:
+        return None, scales
+    sigma = float(np.median(found))
+    return _Gate(max(GATE_SIGMAS * sigma, FLOOR_GATE_PX / focal), sigma, focal), scales
+
+
+def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
+             ) -> tuple[_Images, list[str], _Gate | None]:
+    """The usable images, each one's reason where not usable, and the gate used (``gate``
+    None: estimated from the data, :func:`_estimated_gate`)."""
     known = {k: v for k, v in obs.points_in_base.items() if v is not None}
     known_pts = np.array(list(known.values())).reshape(-1, 3)
     if len(known) < 3 or not _non_collinear(known_pts, _probe(known_pts)):
@@ -113,11 +189,14 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
     spread: dict[tuple[str, ...], bool] = {}
     # filled in place, one row per usable image (lists of small arrays cost ~1 kB an image)
     N = len(obs.images)
+    G = len(motions)
+    W = 4 * G  # P3P's up to 4 solutions times the labellings
     P = max([sum(pid in known for pid in img.point_ids) for img in obs.images] + [3])
     rows = np.zeros(N, dtype=np.intp)
-    A = np.tile(np.eye(3), (N, 4, 1, 1))
-    b = np.zeros((N, 4, 3))
+    A = np.tile(np.eye(3), (N, W, 1, 1))
+    b = np.zeros((N, W, 3))
     nc = np.zeros(N, dtype=np.intp)
+    label = np.zeros((N, W), dtype=np.intp)
     points = np.zeros((N, P, 3))
     xy_all = np.zeros((N, P, 2))
     mask = np.zeros((N, P), dtype=bool)
@@ -126,6 +205,7 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
     all_px = [img.pixels for img in obs.images]
     offsets = np.cumsum([0] + [len(p) for p in all_px])
     normalized = obs.camera.normalized_from_pixels(np.concatenate(all_px)) if offsets[-1] else None
+    work: list[tuple[int, FloatArray, FloatArray]] = []
     for j, img in enumerate(obs.images):
         sel = [i for i, pid in enumerate(img.point_ids) if pid in known]
         if len(sel) < 3:
@@ -142,16 +222,31 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
         if not np.all(np.isfinite(xy)):
             reasons[j] = "undistortion failed for some of its pixels"
             continue
-        cand = reflected_candidates(p, xy, threshold=ransac_threshold)
+        work.append((j, p, xy))
+    focal = 0.5 * sum(obs.camera.focal_lengths)
+    scales: dict[int, float] = {}
+    if gate is None:
+        gate, scales = _estimated_gate(work, focal)
+    for j, p, xy in work:
+        cand = reflected_candidates(p, xy, threshold=None if gate is None else gate.threshold)
         if len(cand) == 0:
-            reasons[j] = ("no pose on which half of its points agree (RANSAC)"
-                          if len(sel) >= MIN_RANSAC_POINTS else "no P3P/PnP solution")
+            if len(p) < MIN_RANSAC_POINTS or gate is None:
+                reasons[j] = "no P3P/PnP solution"
+            else:
+                reasons[j] = f"no pose on which half of its points agree {gate.describe()}"
+                if j in scales:
+                    reasons[j] += (f"; its own best pose leaves them {scales[j] * focal:.3g} px "
+                                   "from it (residual scale)")
             continue
         if cand.inliers is not None:
             p, xy = p[cand.inliers], xy[cand.inliers]
         k = min(len(cand), 4)
-        rows[U], nc[U] = j, k
-        A[U, :k], b[U, :k] = cand.A[:k], cand.b[:k]
+        rows[U], nc[U] = j, k * G
+        for g in range(G):  # each labelling: the same poses, relabelled (initializers.labels)
+            Ag = cand.A[:k] @ motions.R[g].T
+            A[U, g * k: (g + 1) * k] = Ag
+            b[U, g * k: (g + 1) * k] = cand.b[:k] - Ag @ motions.t[g]
+            label[U, g * k: (g + 1) * k] = g
         points[U, : len(p)], xy_all[U, : len(p)], mask[U, : len(p)] = p, xy, True
         probe[U] = _probe(p)
         U += 1
@@ -166,8 +261,9 @@ def _prepare(obs: ObservationSet, ransac_threshold: float | None = None
         raise DegenerateGeometryError(f"need at least 3 usable images, have {U}"
                                       + (f": {'; '.join(parts)}" if parts else ""))
     P = int(mask[:U].sum(axis=1).max())
-    return _Images(rows[:U], A[:U], b[:U], nc[:U], points[:U, :P], xy_all[:U, :P],
-                   mask[:U, :P], probe[:U]), reasons
+    W = 4 if G == 1 else int(nc[:U].max())
+    return _Images(rows[:U], A[:U, :W], b[:U, :W], nc[:U], points[:U, :P], xy_all[:U, :P],
+                   mask[:U, :P], probe[:U], label[:U, :W], motions), reasons, gate
 
 
 def _random_triplets(U: int, K: int, rng: np.random.Generator) -> NDArray[np.intp]:
@@ -205,16 +301,19 @@ class _Solved:
     cost: FloatArray
 
 
-_BLOCK_TRIPLETS = 128  # triplets solved together (x64 combinations: small temporaries)
+_BLOCK_COMBINATIONS = 128 * 64  # triplet combinations solved together: small temporaries
 
 
 def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
                         combos: NDArray[np.intp] | None) -> _Solved:
-    """Solve triplets (K, 3); with ``combos`` None try all 64 P3P combinations and keep the
-    one of least reprojection error, otherwise use candidate ``combos`` (K, 3)."""
-    if combos is None and len(triplets) > _BLOCK_TRIPLETS:
+    """Solve triplets (K, 3); with ``combos`` None try all W^3 candidate combinations (64
+    of P3P's; more with the labellings of a symmetric target) and keep the one of least
+    reprojection error, otherwise use candidate ``combos`` (K, 3)."""
+    W = images.A.shape[1]
+    per_block = max(1, _BLOCK_COMBINATIONS // W**3)
+    if combos is None and len(triplets) > per_block:
         parts = [_solve_combinations(images, triplets[k], None)
-                 for k in blocks(len(triplets), _BLOCK_TRIPLETS)]
+                 for k in blocks(len(triplets), per_block)]
         fields = ("R", "t", "n", "d", "conditioning")
         return _Solved(TripletSolutions(*(np.concatenate([getattr(p.solutions, f)
                                                           for p in parts]) for f in fields)),
@@ -222,10 +321,10 @@ def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
                        np.concatenate([p.cost for p in parts]))
     K = len(triplets)
     if combos is None:
-        grid = np.array(np.meshgrid(range(4), range(4), range(4), indexing="ij"))
-        grid = grid.reshape(3, -1).T  # (64, 3)
-        tri = np.repeat(triplets[:, None, :], 64, axis=1)  # (K, 64, 3)
-        cand = np.broadcast_to(grid, (K, 64, 3))
+        grid = np.array(np.meshgrid(range(W), range(W), range(W), indexing="ij"))
+        grid = grid.reshape(3, -1).T  # (W^3, 3)
+        tri = np.repeat(triplets[:, None, :], len(grid), axis=1)  # (K, W^3, 3)
+        cand = np.broadcast_to(grid, (K, len(grid), 3))
     else:
         tri, cand = triplets[:, None, :], combos[:, None, :]
     shape = tri.shape[:2]
@@ -239,7 +338,7 @@ def _solve_combinations(images: _Images, triplets: NDArray[np.intp],
         axes = {(j, k): m[np.arange(K)[:, None], grid[None, :, j], grid[None, :, k]]
                 .reshape(-1, 3)[solved] for (j, k), m in pairs.items()}
     sol = solve_triplets(images.A[tri_f, cand_f], images.b[tri_f, cand_f], axes)
-    pts, xy = images.probe_points(tri_f)
+    pts, xy = images.probe_points(tri_f, cand_f)
     cost = _reprojection_cost(sol.R[:, None], sol.t[:, None], sol.n, sol.d,
                               pts, xy, np.ones(pts.shape[:-1], dtype=bool)).sum(-1)
     full = np.full(shape[0] * shape[1], np.inf)
@@ -289,15 +388,16 @@ def _resolve_images(images: _Images, R: FloatArray, t: FloatArray) -> _Resolved:
     """
     parts = []
     for u in blocks(len(images.index), _CHUNK_IMAGES):
-        Mh = images.A[u] @ R.T  # (U, 4, 3, 3)
+        Mh = images.A[u] @ R.T  # (U, W, 3, 3)
         _, vecs = np.linalg.eigh(0.5 * (Mh + np.swapaxes(Mh, -1, -2)))
         n = vecs[..., :, 0]
         d = 0.5 * np.einsum("uki,uki->uk", n, images.b[u] + t)
         sign = np.where(d < 0, -1.0, 1.0)
         n, d = n * sign[..., None], d * sign
-        cost = _reprojection_cost(R, t, n, d, images.points[u, None], images.xy[u, None],
+        Rc, tc = images.candidate_poses(R, t, u)
+        cost = _reprojection_cost(Rc, tc, n, d, images.points[u, None], images.xy[u, None],
                                   images.mask[u, None])
-        cost = np.where(np.arange(4) < images.n_cand[u, None], cost, np.inf)
+        cost = np.where(np.arange(cost.shape[1]) < images.n_cand[u, None], cost, np.inf)
         best = np.argmin(cost, axis=1)
         rows = np.arange(len(best))
         npts = images.mask[u].sum(axis=1)
@@ -352,14 +452,12 @@ class _Fused:
 
 
 def _cluster_and_fuse(solved: _Solved, images: _Images, triplets: NDArray[np.intp],
-                      sigma_n: float, rng: np.random.Generator) -> _Fused:
+                      sigma_n: float, rng: np.random.Generator) -> _Fused | None:
+    """The largest cluster's fused estimate; None when no triplet gives a solution."""
     ok = np.isfinite(solved.cost)
     if not ok.any():
-        raise DegenerateGeometryError(
-            "no triplet of images gives a solution: the mirror normals do not span two "
-            "rotation axes (rotate the mirror about two different axes), or the intrinsics "
-            "do not fit the images")
-    pts, xy = images.probe_points(triplets[ok])
+        return None
+    pts, xy = images.probe_points(triplets[ok], solved.candidates[ok])
     sol = refine_triplets(solved.solutions.take(ok), pts, xy)
     cov = np.linalg.pinv(sol.info / sigma_n**2, hermitian=True)
     groups = spectral_clusters(mahalanobis_distances(sol.R, sol.t, cov), rng)
@@ -369,6 +467,159 @@ def _cluster_and_fuse(solved: _Solved, images: _Images, triplets: NDArray[np.int
     if len(sol.R) <= MAX_SINGLE_HYPOTHESES:  # few triplets: each solution is a hypothesis too
         alternatives += list(zip(sol.R, sol.t, strict=True))
     return _Fused(R_f, t_f, cov_f, int(ok.sum()), len(groups[0]), alternatives)
+
+
+LABEL_TRIPLETS = 30  # triplets whose every labelling is a hypothesis (symmetric targets)
+LABEL_SCORE_IMAGES = 60  # images each hypothesis is scored on
+
+
+def _settle_labels(images: _Images, rng: np.random.Generator) -> _Images:
+    """Symmetric targets: each image's labelling chosen by the geometry, by consensus.
+
+    One triplet cannot tell its images' labellings apart (three mirror poses fix the
+    rotation exactly whatever they are, and the translation leaves 3 of 9 equations to
+    check), but the other images can: every candidate combination of up to
+    ``LABEL_TRIPLETS`` random triplets is solved in closed form, each such cam_from_base
+    settles every image of a sample (its candidate of least reprojection error over all of
+    its points, as P3P's ambiguity is settled) and is scored by the images it cannot place
+    physically (fewest first), then by the median of those errors, so that a minority of
+    wrong images does not choose. The best one's labels are every
+    image's; the base frame is then turned to the labelling most images had as given, and
+    each image keeps the candidates of its labelling only. Unchanged without symmetries."""
+    motions = images.motions
+    U = len(images.index)
+    if len(motions) == 1:
+        return images
+    W = images.A.shape[1]
+    trip = _random_triplets(U, LABEL_TRIPLETS, rng)
+    grid = np.array(np.meshgrid(range(W), range(W), range(W), indexing="ij")).reshape(3, -1).T
+    tri = np.repeat(trip, len(grid), axis=0)
+    cand = np.tile(grid, (len(trip), 1))
+    exists = (cand < images.n_cand[tri]).all(axis=1)
+    tri, cand = tri[exists], cand[exists]
+    sol = solve_triplets(images.A[tri, cand], images.b[tri, cand])
+    ok = np.flatnonzero(sol.conditioning > _MIN_CONDITIONING)
+    if not len(ok):  # no triplet solves: every labelling as given (the refusal follows)
+        ok = np.arange(len(tri))
+    sample = (np.arange(U) if U <= LABEL_SCORE_IMAGES
+              else np.sort(rng.choice(U, LABEL_SCORE_IMAGES, replace=False)))
+    part = _take(images, sample)
+    rms = np.array([_resolve_images(part, sol.R[h], sol.t[h]).rms for h in ok])
+    # fewest images it cannot place in front of camera and mirror, then least median error
+    unplaced = (~np.isfinite(rms)).sum(axis=1)
+    h = ok[np.lexsort((np.median(rms, axis=1), unplaced))[0]]
+    R, t = sol.R[h], sol.t[h]
+    chosen = images.label[np.arange(U), _resolve_images(images, R, t).candidate]
+    counts = np.bincount(chosen, minlength=len(motions))
+    # ties go to the first image's labelling as given
+    g = int(chosen[0]) if counts[chosen[0]] == counts.max() else int(np.argmax(counts))
+    if g:  # cam_from_base (R R_g, R t_g + t): the images of labelling g see it as given
+        R, t = R @ motions.R[g], R @ motions.t[g] + t
+        chosen = images.label[np.arange(U), _resolve_images(images, R, t).candidate]
+    keep = (images.label == chosen[:, None]) & (np.arange(W) < images.n_cand[:, None])
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :4]  # each image's kept ones first
+    rows = np.arange(U)[:, None]
+    return replace(images, A=images.A[rows, order], b=images.b[rows, order],
+                   n_cand=keep.sum(axis=1), label=images.label[rows, order])
+
+
+def _take(images: _Images, rows: NDArray[np.intp]) -> _Images:
+    """The images at ``rows``."""
+    return _Images(images.index[rows], images.A[rows], images.b[rows], images.n_cand[rows],
+                   images.points[rows], images.xy[rows], images.mask[rows],
+                   images.probe[rows], images.label[rows], images.motions)
+
+
+AXES_DEGENERATE_DEG = 2.0  # the axes between the normals span less: one rotation axis
+
+
+def normal_spread(A: FloatArray) -> tuple[float, float, FloatArray]:
+    """The spread of the mirror normals seen from the images' own poses alone: ``A`` (k, 3,
+    3) one candidate per image. Two images' ``A_j A_k^T = M_j M_k`` is a rotation by twice
+    the angle between their normals about ``n_j x n_k``; returns the largest such angle
+    (deg), the angle spanned by those axes (deg; near 0 when the normals lie in one plane,
+    i.e. the mirror turned about one axis only) and each image's median angle to the
+    others (k,) (deg)."""
+    j, k = np.triu_indices(len(A), 1)
+    Q = A[j] @ np.swapaxes(A[k], -1, -2)
+    cos = np.clip(0.5 * (np.trace(Q, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    half = 0.5 * np.arccos(cos)  # the angle between the two normals
+    axes = np.stack([Q[:, 2, 1] - Q[:, 1, 2], Q[:, 0, 2] - Q[:, 2, 0],
+                     Q[:, 1, 0] - Q[:, 0, 1]], axis=-1)
+    axes /= np.maximum(np.linalg.norm(axes, axis=-1, keepdims=True), 1e-300)
+    w = np.sin(half) ** 2
+    lam = np.linalg.eigvalsh(np.einsum("p,pi,pj->ij", w, axes, axes))
+    span = 2.0 * np.degrees(np.arctan(np.sqrt(max(lam[1], 0.0) / max(lam[2], 1e-300))))
+    pair = np.zeros((len(A), len(A)))
+    pair[j, k] = pair[k, j] = np.degrees(half)
+    others = np.array([np.median(np.delete(pair[i], i)) for i in range(len(A))])
+    return float(np.degrees(half.max())) if len(half) else 0.0, span, others
+
+
+FAR_NORMALS_DEG = 60.0  # mirror poses this far from the others' are not one mirror's motion
+
+
+def _looks_symmetric(points: FloatArray, limit: int = 2000) -> bool:
+    """Whether the points (n, 3) map onto themselves under a 180 deg turn about one of
+    their principal axes (a board whose colours the observation file cannot tell)."""
+    if not 4 <= len(points) <= limit:
+        return False
+    c = points.mean(axis=0)
+    X = points - c
+    scale = float(np.sqrt(np.mean(np.sum(X**2, axis=1))))
+    for e in np.linalg.svd(X, full_matrices=False)[2]:
+        Y = X @ (2.0 * np.outer(e, e) - np.eye(3))
+        d = np.sqrt(((Y[:, None, :] - X[None, :, :]) ** 2).sum(-1)).min(axis=1)
+        if d.max() < 1e-6 * scale:
+            return True
+    return False
+
+
+def _no_solution(obs: ObservationSet, images: _Images, reasons: list[str], tried: int,
+                 mirrors: FloatArray | None = None) -> str:
+    """The refusal when no triplet solves, saying what was found: the normals' spread (from
+    the reflections ``mirrors`` (U, 3, 3) of a first estimate, else from the images' own
+    poses), the images set aside and why, the labels of a symmetric target."""
+    one = np.flatnonzero(images.n_cand == len(images.motions))  # one pose per labelling
+    parts = [f"no triplet of images gives a solution ({tried} tried, {len(images.index)} "
+             "usable images)"]
+    A = mirrors if mirrors is not None else images.A[one, 0] if len(one) >= 3 else None
+    if A is None:
+        parts.append("the spread of the mirror normals is not known (images of 3 points "
+                     "have up to 4 poses each)")
+    else:
+        most, span, others = normal_spread(A)
+        parts.append(f"the mirror normals differ by up to {most:.1f} deg and the axes "
+                     f"between them span {span:.1f} deg")
+        if span < AXES_DEGENERATE_DEG:
+            parts.append("they do not span two rotation axes: turn the mirror about two "
+                         "different axes")
+        else:
+            parts.append("more than one axis, so the images disagree on one camera-to-base "
+                         "transform (intrinsics that do not fit, or points labelled "
+                         "differently in different images)")
+        rows = one if mirrors is None else np.arange(len(images.index))
+        far = [f"'{obs.images[images.index[u]].name}' ({a:.0f} deg)"
+               for u, a in zip(rows, others, strict=True) if a > FAR_NORMALS_DEG]
+        if far and len(far) < len(rows):
+            parts.append(f"images whose poses put their mirror over {FAR_NORMALS_DEG:.0f} deg "
+                         "from the others' (median), as a mislabelled image does: "
+                         + ", ".join(far[:5]))
+    set_aside = [f"'{obs.images[j].name}' ({r})" for j, r in enumerate(reasons) if r]
+    if set_aside:
+        parts.append(f"{len(set_aside)} image(s) set aside: " + "; ".join(set_aside[:3])
+                     + (f" and {len(set_aside) - 3} more" if len(set_aside) > 3 else ""))
+    known = np.array([p for p in obs.points_in_base.values() if p is not None])
+    if len(images.motions) == 1 and _looks_symmetric(known):
+        parts.append("the points look the same after a 180 deg turn and the file lists no "
+                     "symmetries, so images may be labelled turned against each other (list "
+                     "the turns as 'symmetries', as detect does, and calibrate chooses)")
+    if len(images.motions) > 1:
+        turned = [obs.images[j].name for j, k in zip(images.index,
+                  images.label[:, 0], strict=True) if k]
+        parts.append("the labellings settled by the geometry turn "
+                     + (", ".join(turned[:5]) if turned else "no image"))
+    return "; ".join(parts)
 
 
 def _normalised(obs: ObservationSet) -> tuple[ObservationSet, FloatArray, float]:
@@ -403,7 +654,8 @@ def analytic_solution(obs: ObservationSet, seed: int = 0, max_triplets: int = 30
     alternatives = [gtsam.Pose3(a.rotation(), scale * a.translation()
                                 - a.rotation().matrix() @ centre) for a in sol.alternatives]
     return AnalyticSolution(gtsam.Pose3(gtsam.Rot3(R), t), sol.mirrors,
-                            J @ sol.covariance @ J, sol.diagnostics, sol.warnings, alternatives)
+                            J @ sol.covariance @ J, sol.diagnostics, sol.warnings, alternatives,
+                            dict(sol.labels))
 
 
 def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets: int,
@@ -413,16 +665,22 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
     rng = np.random.default_rng(seed)
     warnings: list[str] = []
     fx, fy = obs.camera.focal_lengths
-    # RANSAC threshold for images of many points: 4 sigma, at least 2 px (normalised units)
-    ransac = max(4.0 * (obs.pixel_sigma or 0.5), 2.0) / (0.5 * (fx + fy))
-    images, reasons = _prepare(obs, ransac)
-    U = len(images.index)
     focal = 0.5 * (fx + fy)
+    # RANSAC gate for images of many points: 4 sigma, at least 2 px where the sigma is
+    # stated; from the data's residual scale where it is "auto"
+    gate = (None if obs.pixel_sigma is None else
+            _Gate(max(GATE_SIGMAS * obs.pixel_sigma, MIN_GATE_PX) / focal, None, focal))
+    motions = symmetry_motions(obs)
+    images, reasons, gate = _prepare(obs, gate, motions)
+    images = _settle_labels(images, rng)
+    U = len(images.index)
     sigma_n = (obs.pixel_sigma or 1.0) / focal  # "auto": any scale (the fusion is scale-free)
 
     boot = _random_triplets(U, bootstrap_triplets, rng)
     sol = _solve_combinations(images, boot, None)
     first = _cluster_and_fuse(sol, images, boot, sigma_n, rng)
+    if first is None:
+        raise DegenerateGeometryError(_no_solution(obs, images, reasons, len(boot)))
     res = _resolve_images(images, first.R, first.t)
 
     tried, cluster = first.solved, 0
@@ -432,11 +690,14 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
     if len(trip):
         second = _cluster_and_fuse(_solve_combinations(images, trip, res.candidate[trip]),
                                    images, trip, sigma_n, rng)
+        if second is None:
+            M = np.eye(3) - 2.0 * res.n[:, :, None] * res.n[:, None, :]
+            raise DegenerateGeometryError(_no_solution(obs, images, reasons,
+                                                       tried + len(trip), M))
         R, t, cov, cluster = second.R, second.t, second.covariance, second.cluster
         alternatives = second.alternatives + first.alternatives
         tried += second.solved
     res = _resolve_images(images, R, t)
-
     normals = res.n
     spread = np.linalg.svd(normals, compute_uv=False)[-1] / math.sqrt(U)
     spread_deg = float(np.degrees(np.arcsin(min(1.0, spread))))
@@ -455,6 +716,7 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
         mirrors[j] = plane_from_normal_distance(res.n[u], scale * float(res.d[u]))
         residual_px[j] = float(res.rms[u] * focal)
     pose = gtsam.Pose3(gtsam.Rot3(R), t)
+    labels = images.label[np.arange(U), res.candidate]
     diagnostics = {
         "usable_images": U,
         "triplets_tried": int(tried),
@@ -462,6 +724,13 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
         "mirror_spread_deg": spread_deg,
         "per_image_residual_px": residual_px,
         "rejected": {obs.images[j].name: r for j, r in enumerate(reasons) if r},
+        # images whose labels the geometry turned by symmetries[k - 1] (symmetric targets)
+        "labels": {obs.images[j].name: int(k) for j, k in zip(images.index, labels,
+                                                                strict=True) if k},
+        "ransac_gate_px": None if gate is None else gate.threshold * focal,
+        "residual_scale_px": None if gate is None or gate.scale is None
+        else gate.scale * focal,
     }
     return AnalyticSolution(pose, mirrors, cov, diagnostics, warnings,
-                            [gtsam.Pose3(gtsam.Rot3(Ra), ta) for Ra, ta in alternatives])
+                            [gtsam.Pose3(gtsam.Rot3(Ra), ta) for Ra, ta in alternatives],
+                            diagnostics["labels"])

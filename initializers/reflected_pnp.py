@@ -91,3 +91,36 @@ def reflected_candidates(points_in_base: FloatArray, normalized: FloatArray,
     out = _to_ab([rvec], [tvec])
     out.inliers = inliers
     return out
+
+
+RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |r| / sigma, r 2-D Gaussian
+
+
+def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
+                       rng: np.random.Generator, samples: int = 40) -> float:
+    """The residual scale of one image's best pose, with no threshold (least median of
+    squares): P3P on ``samples`` random triples of its k >= 4 points, each solution scored
+    by the median of its k reprojection errors; the least median over Rayleigh's is the
+    per-axis sigma (normalised units) that up to half of the points being outliers does
+    not move. NaN where no triple gives a pose."""
+    obj = np.ascontiguousarray(points_in_base, dtype=np.float64).reshape(-1, 3)
+    img = np.ascontiguousarray(normalized, dtype=np.float64).reshape(-1, 2) * [1.0, -1.0]
+    k = len(obj)
+    best = np.inf
+    K = np.eye(3)
+    for _ in range(samples):
+        idx = rng.choice(k, 3, replace=False)
+        try:
+            _, rvecs, tvecs = cv2.solveP3P(obj[idx], img[idx], K, None, flags=cv2.SOLVEPNP_P3P)
+        except cv2.error:
+            continue
+        for r, t in zip(rvecs, tvecs, strict=True):
+            R, _ = cv2.Rodrigues(np.asarray(r, dtype=float))
+            v = obj @ R.T + np.asarray(t, dtype=float).ravel()
+            if np.count_nonzero(v[:, 2] > 0) * 2 < k:
+                continue
+            with np.errstate(divide="ignore", invalid="ignore"):
+                err = np.linalg.norm(v[:, :2] / v[:, 2:3] - img, axis=1)
+            err[~(v[:, 2] > 0)] = np.inf
+            best = min(best, float(np.median(err)))
+    return best / RAYLEIGH_MEDIAN if np.isfinite(best) else float("nan")

@@ -51,6 +51,9 @@ class ObservationSet:
     images: list[ImageObservations]
     refine_intrinsics: tuple[str, ...] = ()
     units: str | None = None  # the unit of the points: m, cm, mm or in (None: not stated)
+    # relabellings (id -> id) under which the target looks the same: each image's labels are
+    # known up to one of them, chosen by the initializer (see parse_symmetries)
+    symmetries: tuple[dict[str, str], ...] = ()
 
     @property
     def known_ids(self) -> list[str]:
@@ -115,7 +118,7 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     if not isinstance(data, dict):
         raise InputError(f"{source}: the top level must be a JSON object")
     _known_keys(data, ("camera", "points", "pixel_sigma", "images", "refine_intrinsics",
-                       "units"), source)
+                       "units", "symmetries"), source)
     for key in ("camera", "points", "images"):
         if key not in data:
             raise InputError(f"{source}: missing field '{key}'")
@@ -170,8 +173,48 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     if units is not None and not (isinstance(units, str) and units in UNITS):
         raise InputError(f"{source}: units must be one of {', '.join(UNITS)}, got "
                          f"{json.dumps(units)[:20]}")
+    symmetries = parse_symmetries(data.get("symmetries", []), points, f"{source}: symmetries")
     return ObservationSet(camera, points, None if sigma is None else float(sigma), images,
-                          tuple(refine), units)
+                          tuple(refine), units, symmetries)
+
+
+MAX_SYMMETRIES = 7  # a target with more (a group of order above 8) is not supported
+
+
+def parse_symmetries(data: Any, points: dict[str, NDArray[np.float64] | None], where: str
+                     ) -> tuple[dict[str, str], ...]:
+    """``symmetries``: relabellings of the known points under which the target looks the same,
+    e.g. ``[{"P1": "P35", "P35": "P1", ...}]`` for a board whose colours do not break its 180
+    deg symmetry. Each maps a point id to the id the point takes after the turn (ids left out
+    stay); with the identity they must form a group (every composition listed). Each image's
+    labels are then known only up to one of them: the initializer chooses per image, by the
+    geometry, and checks that each is a rigid motion of the points."""
+    if not isinstance(data, list) or len(data) > MAX_SYMMETRIES:
+        raise InputError(f"{where}: expected a list of at most {MAX_SYMMETRIES} objects of "
+                         "point id -> point id")
+    out: list[dict[str, str]] = []
+    for k, sym in enumerate(data):
+        if not (isinstance(sym, dict) and all(isinstance(v, str) for v in sym.values())):
+            raise InputError(f"{where}[{k}]: expected an object of point id -> point id")
+        bad = next((p for p in [*sym, *sym.values()] if points.get(p) is None), None)
+        if bad is not None:
+            raise InputError(f"{where}[{k}]: '{bad}' is not a point known in the base frame")
+        moved = {a: b for a, b in sym.items() if a != b}
+        if set(moved.values()) != set(moved) or not moved:
+            raise InputError(f"{where}[{k}]: " + ("the identity" if not moved else
+                             "not a permutation (the ids it maps to differ from those it maps)"))
+        if moved in out:
+            raise InputError(f"{where}[{k}]: listed twice")
+        out.append(moved)
+    for a in out:  # closed under composition (the inverses then follow)
+        for b in out:
+            ab = {p: a.get(b.get(p, p), b.get(p, p)) for p in {*a, *b}}
+            ab = {p: q for p, q in ab.items() if p != q}
+            if ab and ab not in out:
+                raise InputError(f"{where}: the composition of symmetries[{out.index(a)}] and "
+                                 f"[{out.index(b)}] is not listed (with the identity they must "
+                                 "form a group)")
+    return tuple(out)
 
 
 def load_observations(path: str | Path) -> ObservationSet:

@@ -30,6 +30,7 @@ from gtsam.symbol_shorthand import K, L, M, X
 from numpy.typing import NDArray
 
 from initializers import analytic_solution
+from initializers.labels import relabelled
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.calibration.problem import (
@@ -279,6 +280,7 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     repeat_sigma = stated if stated is not None else AUTO_REPEAT_SIGMA
     repeats = repeated_images(obs, repeat_sigma)
     init = _analytic_without_repeats(obs, repeats, seed, 0.5 * repeat_sigma)
+    obs = relabelled(obs, init.labels)  # a symmetric target's labels as the geometry chose
     t_init = time.perf_counter() - start
     problem = Problem.of(obs, used=[m is not None for m in init.mirrors])
     problem.excluded = set(repeats)

@@ -54,6 +54,7 @@ class Detection:
     warnings: list[str] = field(default_factory=list)
     method: str = ""
     camera: Camera | None = None
+    symmetries: list[dict[str, str]] = field(default_factory=list)  # see ObservationSet
 
 
 def _estimate_camera(detection: Detection, size: tuple[int, int] | None) -> None:
@@ -128,15 +129,16 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
             pending.append((name, pool.submit(board_view, name, path, gray, target, guess)))
             collect(2 * workers)
         collect(0)
-    kept = settle_orderings(views, target, guess, warnings) if views else []
+    kept = settle_orderings(views, target, warnings) if views else []
     points = {pid: p.tolist() for pid, p in zip(target.ids, target.points(), strict=True)}
     found = [FrameDetection(v.name, v.path, dict(zip(target.ids, v.corners[order],
                                                      strict=True)))
              for v, order in kept]
     how = ("colour of the first square" if target.colour_breaks_symmetry
-           else "agreement across images")
+           else "the geometry in calibrate (the file's symmetries)")
     detection = Detection(points, found, warnings,
-                          f"orderings by reflected PnP handedness, 180 deg symmetry by {how}")
+                          f"orderings by reflected PnP handedness, 180 deg symmetry by {how}",
+                          symmetries=target.symmetries())
     if camera is None:
         _estimate_camera(detection, size[0] if size else None)
     return detection
@@ -231,5 +233,7 @@ def observation_dict(detection: Detection, camera: Camera | None, pixel_sigma: f
               for k, f in enumerate(detection.frames)]
     if units is not None:
         extra["units"] = units
+    if detection.symmetries:
+        extra["symmetries"] = detection.symmetries
     return {"camera": camera.to_dict(), **extra, "points": detection.points,
             "pixel_sigma": pixel_sigma, "images": images}

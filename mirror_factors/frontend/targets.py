@@ -8,9 +8,10 @@ A mirror flips handedness, which breaks the usual detectors in two ways, handled
   solution with a small reprojection error only for orderings of the right handedness, which
   leaves the board's rotational symmetry (180 deg, or 90 deg for a square grid). The 180 deg
   one is settled by the colour of the first interior square when the board's colours break
-  it (``cols + rows`` odd, not square), else across images (one ordering for the first
-  image, the others chosen to agree with it), and the base frame is then defined up to that
-  rotation (a warning says so);
+  it (``cols + rows`` odd, not square); else each image's turn is a discrete ambiguity,
+  written as the observation file's ``symmetries`` and settled by ``calibrate``'s
+  initializer with the geometry of all the images, and the base frame is defined up to
+  that rotation (a warning says so);
 * mirrored ArUco markers do not decode, so ChArUco boards are detected in the horizontally
   flipped image and the corners mapped back; their ids give the correspondences.
 """
@@ -102,6 +103,19 @@ class ChessboardTarget:
 
     def rotate180(self, order: NDArray[np.intp]) -> NDArray[np.intp]:
         return order.reshape(self.rows, self.cols)[::-1, ::-1].ravel()
+
+    def symmetries(self) -> list[dict[str, str]]:
+        """The relabellings (id -> id, see ``ObservationSet.symmetries``) under which the board
+        looks the same: none when the colour of the first square breaks its symmetry, else
+        the 180 deg turn, and the 90 deg ones of a square grid."""
+        if self.colour_breaks_symmetry:
+            return []
+        grid = np.arange(self.cols * self.rows).reshape(self.rows, self.cols)
+        turns = [grid[::-1, ::-1]]
+        if self.cols == self.rows:
+            turns += [np.rot90(grid, 1), np.rot90(grid, 3)]
+        ids = self.ids
+        return [{ids[i]: ids[k] for k, i in enumerate(turn.ravel())} for turn in turns]
 
 
 SEARCH_SIZE = 1000  # px: the size large frames are searched at
@@ -207,10 +221,14 @@ def board_view(name: str, path: str, gray: NDArray[np.uint8], target: Chessboard
     return BoardView(name, path, corners, [o for _, o in keep], [s for s, _ in keep], colours)
 
 
-def settle_orderings(views: list[BoardView], target: ChessboardTarget, camera: Camera,
+def settle_orderings(views: list[BoardView], target: ChessboardTarget,
                      warnings: list[str]) -> list[tuple[BoardView, NDArray[np.intp]]]:
     """The views kept, each with one ordering: by colour when the board allows it (a view
-    with no ordering of the right colour is left out, with a warning), else across images."""
+    with no ordering of the right colour is left out, with a warning). A board whose colours
+    do not break its symmetry keeps each view's first ordering: which of its turns an image
+    shows is a discrete ambiguity of that image, written as the observation file's
+    ``symmetries`` (:meth:`ChessboardTarget.symmetries`) for ``calibrate``'s initializer to
+    settle with the geometry of all the images (``initializers.labels``)."""
     if target.colour_breaks_symmetry:
         kept = []
         for v in views:
@@ -222,63 +240,12 @@ def settle_orderings(views: list[BoardView], target: ChessboardTarget, camera: C
                 warnings.append(f"image '{v.name}': no ordering puts a {target.first_square} "
                                 "square at P1; skipped")
         return kept
-    turn = "a 90" if target.cols == target.rows else "a 180"
-    warnings.append(f"the board is symmetric under {turn} deg rotation (its colours do not "
-                    "break it): the base frame is defined up to that rotation, fixed by the "
-                    "first image")
-    return list(zip(views, _settle_across_images(views, target, camera), strict=True))
-
-
-def _settle_across_images(views: list[BoardView], target: ChessboardTarget,
-                          camera: Camera) -> list[NDArray[np.intp]]:
-    """Fix the first view's ordering; pick the others that agree with it.
-
-    The first three views are solved together (analytical solution) for each combination of
-    the second and third views' orderings, keeping the one of least residual; every further
-    view takes the ordering whose mirror, fitted in closed form to that cam_from_base, has the
-    least reprojection error.
-    """
-    from initializers import analytic_solution
-    from mirror_factors.calibration.observations import ImageObservations, ObservationSet
-    from mirror_factors.core.geometry import transform_points
-    from mirror_factors.core.mirror_fit import mirror_from_rays, ray_residuals
-
-    pts = target.points()
-    ids = target.ids
-    base = {pid: p for pid, p in zip(ids, pts, strict=True)}
-
-    def obs_for(sel: list[tuple[BoardView, NDArray[np.intp]]]) -> ObservationSet:
-        return ObservationSet(camera, base, 1.0, [
-            ImageObservations(v.name, ids, v.corners[o]) for v, o in sel])
-
-    chosen = [views[0].orderings[0]]
-    if len(views) < 3:
-        return chosen + [v.orderings[0] for v in views[1:]]
-    best, best_pose = None, None
-    for o1 in views[1].orderings:
-        for o2 in views[2].orderings:
-            try:
-                sol = analytic_solution(obs_for([(views[0], chosen[0]), (views[1], o1),
-                                                 (views[2], o2)]))
-            except InputError:
-                continue
-            r = np.nanmean([x for x in sol.diagnostics["per_image_residual_px"]
-                            if x is not None])
-            if best is None or r < best[0]:
-                best, best_pose = (r, o1, o2), sol.cam_from_base
-    if best is None:
-        return chosen + [v.orderings[0] for v in views[1:]]
-    chosen += [best[1], best[2]]
-    p_cam = transform_points(best_pose, pts)
-    for v in views[3:]:
-        scores = []
-        for o in v.orderings:
-            xy = camera.normalized_from_pixels(v.corners[o])
-            fit = mirror_from_rays(p_cam, xy)
-            scores.append(np.inf if fit is None else
-                          float(np.mean(ray_residuals(p_cam, xy, *fit) ** 2)))
-        chosen.append(v.orderings[int(np.argmin(scores))])
-    return chosen
+    turn = "90 and 180" if target.cols == target.rows else "180"
+    warnings.append(f"the board is symmetric under {turn} deg turns (its colours do not "
+                    "break them): each image's labels are known up to those turns, and "
+                    "calibrate chooses them by the geometry; the base frame is defined up to "
+                    "such a turn, fixed by the labelling most images have as written")
+    return [(v, v.orderings[0]) for v in views]
 
 
 @dataclass(frozen=True)

@@ -91,7 +91,7 @@ def test_chessboard_correspondences_through_a_mirror(cols, rows):
         assert v is not None
         views.append(v)
     warnings = []
-    kept = settle_orderings(views, target, CAM, warnings)
+    kept = settle_orderings(views, target, warnings)
     assert [v for v, _ in kept] == views
     orders = [o for _, o in kept]
     truth_px = [np.array([sc.observations[j][pid] for pid in target.ids]) for j in range(4)]
@@ -101,15 +101,15 @@ def test_chessboard_correspondences_through_a_mirror(cols, rows):
     rms = [np.sqrt(np.mean(d**2)) for d in diffs]
     if target.colour_breaks_symmetry:
         assert max(errors) < 1.0 and max(rms) < 0.3 and not warnings
-    else:  # consistent across images, up to one global symmetry of the grid
-        grid = np.arange(cols * rows).reshape(rows, cols)
-        symmetries = [g.ravel() for g in (grid, grid[::-1, ::-1])]
-        if cols == rows:
-            symmetries += [np.rot90(grid, 1).ravel(), np.rot90(grid, 3).ravel()]
-        best = min(max(np.abs(v.corners[o][g] - t).max()
-                       for v, o, t in zip(views, orders, truth_px, strict=True))
-                   for g in symmetries)
-        assert best < 1.0
+    else:  # each image right up to one of the board's turns, which the file lists
+        ids = target.ids
+        turns = [dict(zip(ids, ids, strict=True)), *target.symmetries()]
+        assert len(turns) == (4 if cols == rows else 2)
+        for v, o, t in zip(views, orders, truth_px, strict=True):
+            # the turn relabels detected corner k (written as P(k+1)) as turn[P(k+1)]
+            best = min(np.abs(v.corners[o] - t[[ids.index(turn[p]) for p in ids]]).max()
+                       for turn in turns)
+            assert best < 1.0
         assert any("symmetric" in w for w in warnings)
 
 
