@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from initializers.labels import relabelled
 from mirror_factors.apps.plotting import pyplot, save
 from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.core.geometry import plane_from_normal_distance
@@ -74,8 +75,21 @@ class ImageReprojection:
     path: str | None
 
 
+def _labels(result: dict[str, Any], obs: ObservationSet) -> dict[str, int]:
+    """The result's ``initializer.labels`` (image -> index into the file's symmetries)."""
+    init = result.get("initializer")
+    labels = init.get("labels", {}) if isinstance(init, dict) else {}
+    if not (isinstance(labels, dict) and all(
+            type(k) is int and 0 <= k <= len(obs.symmetries) for k in labels.values())):
+        raise InputError("result: initializer.labels must map image names to 1.."
+                         f"{len(obs.symmetries)} (the observation file's symmetries)")
+    return labels
+
+
 def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageReprojection]:
-    """Per image, the observed and predicted pixels of a result file's solution."""
+    """Per image, the observed and predicted pixels of a result file's solution (a symmetric
+    target's images relabelled as the result's initializer settled them)."""
+    obs = relabelled(obs, _labels(result, obs))
     project = BatchProjector(obs.camera.calibration())
     T = _pose_matrix(result["cam_from_base"])
     raw = result.get("outliers") or []

@@ -158,3 +158,53 @@ def test_spectral_clusters_with_solutions_infinitely_far():
     groups = spectral_clusters(L, rng)
     assert [sorted(g.tolist()) for g in groups] == [
         list(range(20)), [20, 21, 22, 23, 24, 26, 27], [25]]
+
+
+def _board_auto(seed, sigma=1.5, k1=0.05):
+    """A 9x6 board (3 cm) in 6 mirror poses seen by a 640x480 webcam, "auto" sigma, the
+    pixels with ``sigma`` px noise and an unmodelled radial distortion ``k1`` (real corners
+    through a real lens: 1-2 px from the model)."""
+    from mirror_factors.core.cameras import Camera
+
+    j, i = np.mgrid[0:6, 0:9]
+    board = np.column_stack([0.03 * i.ravel(), 0.03 * j.ravel(), np.zeros(54)])
+    cam = Camera("PINHOLE", 640, 480, (525.0, 525.0, 320.0, 240.0))
+    sc = simulate(np.random.default_rng(seed), n_images=6, pixel_sigma=sigma,
+                  points_in_base=board, camera=cam, rotation_deg=25)
+    data = sc.observation_dict()
+    data["pixel_sigma"] = "auto"
+    c = np.array([320.0, 240.0])
+    for img in data["images"]:
+        for pid, uv in img["observations"].items():
+            x = (np.array(uv) - c) / 525.0
+            img["observations"][pid] = (c + 525.0 * x * (1 + k1 * x @ x)).tolist()
+    return data, sc
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_auto_sigma_ransac_gate_is_estimated_from_the_data(seed):
+    """At 1.5 px and some unmodelled distortion the guessed gate (max(4 x 0.5, 2) px) set
+    images aside; the gate from the residual scale of the images' best poses keeps them."""
+    from mirror_factors import calibrate
+
+    data, _ = _board_auto(seed)
+    init = analytic_solution(parse_observations(data))
+    assert init.diagnostics["rejected"] == {}
+    scale = init.diagnostics["residual_scale_px"]
+    assert 1.2 < scale < 2.2 and init.diagnostics["ransac_gate_px"] == pytest.approx(4 * scale)
+    assert all(calibrate(parse_observations(data)).used)
+
+
+def test_an_image_of_random_pixels_is_set_aside_saying_why():
+    """RANSAC at the estimated gate still refuses an image no pose explains, and says at
+    which gate and how far its own best pose leaves its points."""
+    data, _ = _board_auto(0, sigma=0.5, k1=0.0)
+    rng = np.random.default_rng(3)
+    for pid in data["images"][4]["observations"]:
+        data["images"][4]["observations"][pid] = [float(rng.uniform(0, 640)),
+                                                  float(rng.uniform(0, 480))]
+    init = analytic_solution(parse_observations(data))
+    why = init.diagnostics["rejected"]["sim_0004"]
+    assert list(init.diagnostics["rejected"]) == ["sim_0004"]
+    assert "within" in why and "residual scale" in why
+    assert init.diagnostics["ransac_gate_px"] < 4.0  # from the good images: 4 x ~0.55 px
