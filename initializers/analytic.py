@@ -2,7 +2,12 @@
 
 Algorithm 1 of Hesch et al., made to scale:
 
-1. every image with >= 3 known points gives up to 4 candidates ``{A, b}`` (eq. 9-12);
+1. every image with >= 3 known points gives up to 4 candidates ``{A, b}`` (eq. 9-12),
+   images of 6 or more points by RANSAC gated at 4 pixel sigmas: the stated sigma (at
+   least 2 px), or for "auto" the median over the images of their best poses' residual
+   scales (least median of squares); a symmetric target's images get the candidates of
+   every labelling (``initializers.labels``), settled by consensus before step 2
+   (:func:`_settle_labels`);
 2. *bootstrap*: a bounded random set of triplets, each solved for all of its up to 64 P3P
    combinations (eq. 13-16), keeping the combination of least reprojection error; the
    solutions are clustered (eq. 17) and the largest cluster averaged;
@@ -36,13 +41,10 @@ from initializers.reflected_pnp import (
     least_median_scale,
     reflected_candidates,
 )
-from initializers.rotations import (
-    average_rotations,
-    so3_exp,
-    so3_log,
-)
+from initializers.rotations import average_rotations, so3_exp, so3_log
 from initializers.triplets import (
     TripletSolutions,
+    _rotation_axis,
     pair_axes,
     refine_triplets,
     reflect_project,
@@ -136,6 +138,7 @@ def _probe(points: FloatArray) -> NDArray[np.intp]:
 
 
 GATE_SIGMAS = 4.0  # the per-image RANSAC gate, in pixel sigmas
+SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the data's is replaced (pipeline's)
 MIN_GATE_PX = 2.0  # ... at least this with a stated sigma
 FLOOR_GATE_PX = 0.01  # the least estimated gate (noise-free data), far below any detector's
 
@@ -148,6 +151,7 @@ class _Gate:
     threshold: float
     scale: float | None = None
     focal: float = 1.0
+    stated: float | None = None  # the stated sigma's gate, where the data's replaced it
 
     def describe(self) -> str:
         px = self.threshold * self.focal
@@ -157,22 +161,35 @@ class _Gate:
         return (f"within {px:.3g} px ({GATE_SIGMAS:g} x {self.scale * self.focal:.3g} px, the "
                 "median residual scale of the images' best poses)")
 
+    def warning(self) -> str | None:
+        """Where the data's gate replaced a stated sigma's that set images aside."""
+        if self.stated is None:
+            return None
+        return (f"the stated pixel sigma's RANSAC gate ({self.stated * self.focal:.3g} px) "
+                f"set images aside whose points sit {self.scale * self.focal:.3g} px (the "
+                f"median residual scale of the images' best poses) from them: the "
+                f"initializer gated at {self.threshold * self.focal:.3g} px")
+
+
+GATE_SAMPLE_IMAGES = 50  # images whose residual scales set the estimated gate
+
 
 def _estimated_gate(work: list[tuple[int, FloatArray, FloatArray]], focal: float
-                    ) -> tuple[_Gate | None, dict[int, float]]:
-    """The gate from the data ("auto" sigma): each image of enough points gets the residual
-    scale of its best pose by least median of squares (no threshold; up to half of its
-    points may be outliers), the median of those scales over the images (so that outlying
-    images do not move it either) is the pixel sigma, and the gate 4x it. Returns the gate
-    (None when no image has enough points) and each image's scale (normalised units)."""
+                    ) -> _Gate | None:
+    """The gate from the data ("auto" sigma): each image of enough points (up to
+    ``GATE_SAMPLE_IMAGES`` of them, evenly spread) gets the residual scale of its best pose
+    by least median of squares (no threshold; up to half of its points may be outliers),
+    the median of those scales over the images (so that outlying images do not move it
+    either) is the pixel sigma, and the gate 4x it. None when no image has enough points."""
     rng = np.random.default_rng(0)
-    scales = {j: least_median_scale(p, xy, rng) for j, p, xy in work
-              if len(p) >= MIN_RANSAC_POINTS}
-    found = [s for s in scales.values() if np.isfinite(s)]
+    many = [(p, xy) for _, p, xy in work if len(p) >= MIN_RANSAC_POINTS]
+    step = max(1, math.ceil(len(many) / GATE_SAMPLE_IMAGES))
+    scales = [least_median_scale(p, xy, rng) for p, xy in many[::step]]
+    found = [s for s in scales if np.isfinite(s)]
     if not found:
-        return None, scales
+        return None
     sigma = float(np.median(found))
-    return _Gate(max(GATE_SIGMAS * sigma, FLOOR_GATE_PX / focal), sigma, focal), scales
+    return _Gate(max(GATE_SIGMAS * sigma, FLOOR_GATE_PX / focal), sigma, focal)
 
 
 def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
@@ -224,19 +241,28 @@ def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
             continue
         work.append((j, p, xy))
     focal = 0.5 * sum(obs.camera.focal_lengths)
-    scales: dict[int, float] = {}
     if gate is None:
-        gate, scales = _estimated_gate(work, focal)
-    for j, p, xy in work:
-        cand = reflected_candidates(p, xy, threshold=None if gate is None else gate.threshold)
+        gate = _estimated_gate(work, focal)
+    cands = [reflected_candidates(p, xy, threshold=None if gate is None else gate.threshold)
+             for _, p, xy in work]
+    failed = [k for k, c in enumerate(cands) if not len(c) and len(work[k][1]) >= MIN_RANSAC_POINTS]
+    if failed and gate is not None and gate.scale is None:
+        # a stated sigma that sets images aside: where the data's residual scale is well
+        # above it (the pipeline then replaces it too), the gate is the data's
+        data = _estimated_gate(work, focal)
+        if data is not None and data.threshold > SIGMA_UNDERSTATED * gate.threshold:
+            gate = replace(data, stated=gate.threshold)
+            for k in failed:
+                cands[k] = reflected_candidates(work[k][1], work[k][2], gate.threshold)
+    details: dict[int, str] = {}
+    for (j, p, xy), cand in zip(work, cands, strict=True):
         if len(cand) == 0:
             if len(p) < MIN_RANSAC_POINTS or gate is None:
                 reasons[j] = "no P3P/PnP solution"
             else:
                 reasons[j] = f"no pose on which half of its points agree {gate.describe()}"
-                if j in scales:
-                    reasons[j] += (f"; its own best pose leaves them {scales[j] * focal:.3g} px "
-                                   "from it (residual scale)")
+                own = least_median_scale(p, xy, np.random.default_rng(j)) * focal
+                details[j] = f"{own:.3g} px"
             continue
         if cand.inliers is not None:
             p, xy = p[cand.inliers], xy[cand.inliers]
@@ -250,11 +276,15 @@ def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
         points[U, : len(p)], xy_all[U, : len(p)], mask[U, : len(p)] = p, xy, True
         probe[U] = _probe(p)
         U += 1
+    for j, detail in details.items():  # the image's own scale, after the grouping key
+        reasons[j] += f"; its own best pose leaves them {detail} from it (residual scale)"
     if U < 3:
         by_reason: dict[str, list[str]] = {}
         for j, r in enumerate(reasons):
             if r:
-                by_reason.setdefault(r, []).append(obs.images[j].name)
+                name = obs.images[j].name
+                by_reason.setdefault(r.split("; ")[0], []).append(
+                    f"{name}: {details[j]}" if j in details else name)
         parts = [f"{len(names)} image(s) {r} ({', '.join(names[:3])}"
                  + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
                  for r, names in by_reason.items()]
@@ -544,9 +574,7 @@ def normal_spread(A: FloatArray) -> tuple[float, float, FloatArray]:
     Q = A[j] @ np.swapaxes(A[k], -1, -2)
     cos = np.clip(0.5 * (np.trace(Q, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
     half = 0.5 * np.arccos(cos)  # the angle between the two normals
-    axes = np.stack([Q[:, 2, 1] - Q[:, 1, 2], Q[:, 0, 2] - Q[:, 2, 0],
-                     Q[:, 1, 0] - Q[:, 0, 1]], axis=-1)
-    axes /= np.maximum(np.linalg.norm(axes, axis=-1, keepdims=True), 1e-300)
+    axes = _rotation_axis(Q)
     w = np.sin(half) ** 2
     lam = np.linalg.eigvalsh(np.einsum("p,pi,pj->ij", w, axes, axes))
     span = 2.0 * np.degrees(np.arctan(np.sqrt(max(lam[1], 0.0) / max(lam[2], 1e-300))))
@@ -559,7 +587,7 @@ def normal_spread(A: FloatArray) -> tuple[float, float, FloatArray]:
 FAR_NORMALS_DEG = 60.0  # mirror poses this far from the others' are not one mirror's motion
 
 
-def _looks_symmetric(points: FloatArray, limit: int = 2000) -> bool:
+def _looks_symmetric(points: FloatArray, limit: int = 500) -> bool:
     """Whether the points (n, 3) map onto themselves under a 180 deg turn about one of
     their principal axes (a board whose colours the observation file cannot tell)."""
     if not 4 <= len(points) <= limit:
@@ -672,6 +700,8 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
             _Gate(max(GATE_SIGMAS * obs.pixel_sigma, MIN_GATE_PX) / focal, None, focal))
     motions = symmetry_motions(obs)
     images, reasons, gate = _prepare(obs, gate, motions)
+    if gate is not None and gate.warning():
+        warnings.append(gate.warning())
     images = _settle_labels(images, rng)
     U = len(images.index)
     sigma_n = (obs.pixel_sigma or 1.0) / focal  # "auto": any scale (the fusion is scale-free)

@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from initializers.rotations import so3_exp
+
 FloatArray = NDArray[np.float64]
 FLIP_Y = np.diag([1.0, -1.0, 1.0])
 
@@ -97,7 +99,7 @@ RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |r| / sigma, r 
 
 
 def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
-                       rng: np.random.Generator, samples: int = 40) -> float:
+                       rng: np.random.Generator, samples: int = 30) -> float:
     """The residual scale of one image's best pose, with no threshold (least median of
     squares): P3P on ``samples`` random triples of its k >= 4 points, each solution scored
     by the median of its k reprojection errors; the least median over Rayleigh's is the
@@ -105,22 +107,20 @@ def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
     not move. NaN where no triple gives a pose."""
     obj = np.ascontiguousarray(points_in_base, dtype=np.float64).reshape(-1, 3)
     img = np.ascontiguousarray(normalized, dtype=np.float64).reshape(-1, 2) * [1.0, -1.0]
-    k = len(obj)
-    best = np.inf
-    K = np.eye(3)
-    for _ in range(samples):
-        idx = rng.choice(k, 3, replace=False)
+    rvecs, tvecs = [], []
+    for idx in np.argsort(rng.random((samples, len(obj))), axis=1)[:, :3]:
         try:
-            _, rvecs, tvecs = cv2.solveP3P(obj[idx], img[idx], K, None, flags=cv2.SOLVEPNP_P3P)
+            _, r, t = cv2.solveP3P(obj[idx], img[idx], np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
         except cv2.error:
             continue
-        for r, t in zip(rvecs, tvecs, strict=True):
-            R, _ = cv2.Rodrigues(np.asarray(r, dtype=float))
-            v = obj @ R.T + np.asarray(t, dtype=float).ravel()
-            if np.count_nonzero(v[:, 2] > 0) * 2 < k:
-                continue
-            with np.errstate(divide="ignore", invalid="ignore"):
-                err = np.linalg.norm(v[:, :2] / v[:, 2:3] - img, axis=1)
-            err[~(v[:, 2] > 0)] = np.inf
-            best = min(best, float(np.median(err)))
+        rvecs += [np.ravel(v) for v in r]
+        tvecs += [np.ravel(v) for v in t]
+    if not rvecs:
+        return float("nan")
+    R = so3_exp(np.array(rvecs, dtype=float))  # (H, 3, 3)
+    v = obj @ np.swapaxes(R, -1, -2) + np.array(tvecs, dtype=float)[:, None, :]  # (H, k, 3)
+    front = v[..., 2] > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.linalg.norm(v[..., :2] / v[..., 2:3] - img, axis=-1)
+    best = float(np.min(np.median(np.where(front, err, np.inf), axis=1)))
     return best / RAYLEIGH_MEDIAN if np.isfinite(best) else float("nan")

@@ -181,17 +181,21 @@ def _board_auto(seed, sigma=1.5, k1=0.05):
     return data, sc
 
 
-@pytest.mark.parametrize("seed", [1, 2])
-def test_auto_sigma_ransac_gate_is_estimated_from_the_data(seed):
-    """At 1.5 px and some unmodelled distortion the guessed gate (max(4 x 0.5, 2) px) set
-    images aside; the gate from the residual scale of the images' best poses keeps them."""
+@pytest.mark.parametrize("seed, stated", [(1, "auto"), (2, "auto"), (2, 0.3)])
+def test_ransac_gate_is_estimated_from_the_data(seed, stated):
+    """At 1.5 px and some unmodelled distortion the guessed gate for "auto" (max(4 x 0.5, 2)
+    px), or a stated sigma far too small, set images aside; the gate from the residual
+    scale of the images' best poses keeps them (a stated sigma's replacement is said)."""
     from mirror_factors import calibrate
 
     data, _ = _board_auto(seed)
+    data["pixel_sigma"] = stated
     init = analytic_solution(parse_observations(data))
     assert init.diagnostics["rejected"] == {}
     scale = init.diagnostics["residual_scale_px"]
     assert 1.2 < scale < 2.2 and init.diagnostics["ransac_gate_px"] == pytest.approx(4 * scale)
+    assert (stated == "auto") != any("stated pixel sigma's RANSAC gate" in w
+                                     for w in init.warnings)
     assert all(calibrate(parse_observations(data)).used)
 
 
