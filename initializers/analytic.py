@@ -179,8 +179,9 @@ def _estimated_gate(work: list[tuple[int, FloatArray, FloatArray]], focal: float
     """The gate from the data ("auto" sigma): each image of enough points (up to
     ``GATE_SAMPLE_IMAGES`` of them, evenly spread) gets the residual scale of its best pose
     by least median of squares (no threshold; up to half of its points may be outliers),
-    the median of those scales over the images (so that outlying images do not move it
-    either) is the pixel sigma, and the gate 4x it. None when no image has enough points."""
+    the (lower) median of those scales over the images (so that up to half of the images
+    being outlying do not move it either) is the pixel sigma, and the gate 4x it. None when
+    no image has enough points."""
     rng = np.random.default_rng(0)
     many = [(p, xy) for _, p, xy in work if len(p) >= MIN_RANSAC_POINTS]
     step = max(1, math.ceil(len(many) / GATE_SAMPLE_IMAGES))
@@ -188,7 +189,7 @@ def _estimated_gate(work: list[tuple[int, FloatArray, FloatArray]], focal: float
     found = [s for s in scales if np.isfinite(s)]
     if not found:
         return None
-    sigma = float(np.median(found))
+    sigma = float(np.sort(found)[(len(found) - 1) // 2])  # the lower median
     return _Gate(max(GATE_SIGMAS * sigma, FLOOR_GATE_PX / focal), sigma, focal)
 
 
@@ -284,7 +285,7 @@ def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
             if r:
                 name = obs.images[j].name
                 by_reason.setdefault(r.split("; ")[0], []).append(
-                    f"{name}: {details[j]}" if j in details else name)
+                    f"{name}: {details[j]} from its own best pose" if j in details else name)
         parts = [f"{len(names)} image(s) {r} ({', '.join(names[:3])}"
                  + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
                  for r, names in by_reason.items()]

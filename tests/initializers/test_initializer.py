@@ -212,3 +212,18 @@ def test_an_image_of_random_pixels_is_set_aside_saying_why():
     assert list(init.diagnostics["rejected"]) == ["sim_0004"]
     assert "within" in why and "residual scale" in why
     assert init.diagnostics["ransac_gate_px"] < 4.0  # from the good images: 4 x ~0.55 px
+
+
+def test_too_few_usable_images_names_each_one_set_aside_with_its_residuals():
+    data, _ = _board_auto(0, sigma=0.5, k1=0.0)
+    data["images"] = data["images"][:4]
+    rng = np.random.default_rng(4)
+    for img in data["images"][2:]:
+        for pid in img["observations"]:
+            img["observations"][pid] = [float(rng.uniform(0, 640)), float(rng.uniform(0, 480))]
+    with pytest.raises(DegenerateGeometryError) as err:
+        analytic_solution(parse_observations(data))
+    text = str(err.value)
+    assert "have 2" in text and "2 image(s) no pose on which half of its points agree" in text
+    assert "median residual scale of the images' best poses" in text
+    assert "sim_0002: " in text and " px" in text  # each one's own residual scale
