@@ -535,7 +535,8 @@ def _settle_labels(images: _Images, rng: np.random.Generator) -> _Images:
     sample = (np.arange(U) if U <= LABEL_SCORE_IMAGES
               else np.sort(rng.choice(U, LABEL_SCORE_IMAGES, replace=False)))
     part = _take(images, sample)
-    rms = np.array([_resolve_images(part, sol.R[h], sol.t[h]).rms for h in ok])
+    rms = np.concatenate([_placement_rms(part, sol.R[h], sol.t[h])
+                          for h in (ok[k] for k in blocks(len(ok), 32))])
     # fewest images it cannot place in front of camera and mirror, then least median error
     unplaced = (~np.isfinite(rms)).sum(axis=1)
     h = ok[np.lexsort((np.median(rms, axis=1), unplaced))[0]]
@@ -552,6 +553,24 @@ def _settle_labels(images: _Images, rng: np.random.Generator) -> _Images:
     rows = np.arange(U)[:, None]
     return replace(images, A=images.A[rows, order], b=images.b[rows, order],
                    n_cand=keep.sum(axis=1), label=images.label[rows, order])
+
+
+def _placement_rms(images: _Images, R: FloatArray, t: FloatArray) -> FloatArray:
+    """:func:`_resolve_images`' RMS error (H, U) for H cam_from_base hypotheses at once:
+    ``R`` (H, 3, 3), ``t`` (H, 3)."""
+    Mh = images.A[None] @ np.swapaxes(R, -1, -2)[:, None, None]  # (H, U, W, 3, 3)
+    _, vecs = np.linalg.eigh(0.5 * (Mh + np.swapaxes(Mh, -1, -2)))
+    n = vecs[..., :, 0]
+    d = 0.5 * np.einsum("huwi,huwi->huw", n, images.b[None] + t[:, None, None])
+    sign = np.where(d < 0, -1.0, 1.0)
+    n, d = n * sign[..., None], d * sign
+    lab = images.label[None]  # (1, U, W)
+    Rc = R[:, None, None] @ images.motions.R[lab]
+    tc = np.einsum("hij,huwj->huwi", R, images.motions.t[lab]) + t[:, None, None]
+    cost = _reprojection_cost(Rc, tc, n, d, images.points[None, :, None],
+                              images.xy[None, :, None], images.mask[None, :, None])
+    cost = np.where(np.arange(cost.shape[-1]) < images.n_cand[:, None], cost, np.inf)
+    return np.sqrt(cost.min(axis=-1) / np.maximum(images.mask.sum(axis=1), 1))
 
 
 def _take(images: _Images, rows: NDArray[np.intp]) -> _Images:

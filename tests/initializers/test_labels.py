@@ -48,7 +48,7 @@ def inverse_index(symmetries: list[dict[str, str]], turn: dict[str, str]) -> int
 @pytest.mark.parametrize("cols, rows, seed", [(7, 5, 0), (7, 5, 3), (6, 6, 1)])
 def test_images_labelled_turned_are_settled_by_the_geometry(cols, rows, seed):
     """Two of five images written with the board turned (its colours cannot tell): the
-    initializer finds which, calibrate uses them relabelled, and the result is right."""
+    initializer finds which, and relabelled they match the truth."""
     target = ChessboardTarget(cols, rows, 0.03)
     data, sc = board_data(target, 5, seed)
     syms = target.symmetries()
@@ -62,11 +62,6 @@ def test_images_labelled_turned_are_settled_by_the_geometry(cols, rows, seed):
     fixed = relabelled(obs, init.labels)
     for img, truth in zip(fixed.images, sc.observations, strict=True):
         np.testing.assert_allclose(img.pixels, [truth[p] for p in img.point_ids], atol=3.0)
-    res = calibrate(obs)
-    assert all(res.used) and not res.outliers
-    e = pose_error(res.cam_from_base, sc.cam_from_base)
-    assert e @ np.linalg.solve(res.covariance, e) < CHI2_6_999
-    assert res.diagnostics["initializer"]["labels"] == init.labels
 
 
 def test_three_images_one_turned_is_not_a_geometry_failure():
@@ -131,17 +126,23 @@ def test_detect_writes_a_symmetric_boards_turns_for_calibrate(tmp_path):
         assert len(parse_observations(data).symmetries) == n_turns
 
 
-def test_the_report_reprojects_turned_images_as_calibrate_relabelled_them():
+def test_calibrate_and_report_use_the_labels_the_geometry_chose():
+    """calibrate on an image written turned: every image used, no outliers, the pose within
+    its covariance; the result records the labels, and the report reprojects by them."""
     import json
 
     from mirror_factors.apps.report import reprojections
     from mirror_factors.calibration.results import result_dict
 
     target = ChessboardTarget(7, 5, 0.03)
-    data, _ = board_data(target, 4, seed=0)
+    data, sc = board_data(target, 4, seed=0)
     turn_image(data, 2, target.symmetries()[0])
     obs = parse_observations(data)
-    result = json.loads(json.dumps(result_dict(calibrate(obs), obs)))
+    res = calibrate(obs)
+    assert all(res.used) and not res.outliers and res.quality.verdict == "good"
+    e = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert e @ np.linalg.solve(res.covariance, e) < CHI2_6_999
+    result = json.loads(json.dumps(result_dict(res, obs)))
     assert result["initializer"]["labels"] == {"sim_0002": 1}
     worst = max(np.nanmax(np.abs(r.observed - r.predicted)) for r in reprojections(result, obs))
     assert worst < 3.0  # px; the turned image reprojected unrelabelled is off by the board
