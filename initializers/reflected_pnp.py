@@ -16,6 +16,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from initializers.rotations import so3_exp
+
 FloatArray = NDArray[np.float64]
 FLIP_Y = np.diag([1.0, -1.0, 1.0])
 
@@ -91,3 +93,34 @@ def reflected_candidates(points_in_base: FloatArray, normalized: FloatArray,
     out = _to_ab([rvec], [tvec])
     out.inliers = inliers
     return out
+
+
+RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |r| / sigma, r 2-D Gaussian
+
+
+def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
+                       rng: np.random.Generator, samples: int = 30) -> float:
+    """The residual scale of one image's best pose, with no threshold (least median of
+    squares): P3P on ``samples`` random triples of its k >= 4 points, each solution scored
+    by the median of its k reprojection errors; the least median over Rayleigh's is the
+    per-axis sigma (normalised units) that up to half of the points being outliers does
+    not move. NaN where no triple gives a pose."""
+    obj = np.ascontiguousarray(points_in_base, dtype=np.float64).reshape(-1, 3)
+    img = np.ascontiguousarray(normalized, dtype=np.float64).reshape(-1, 2) * [1.0, -1.0]
+    rvecs, tvecs = [], []
+    for idx in np.argsort(rng.random((samples, len(obj))), axis=1)[:, :3]:
+        try:
+            _, r, t = cv2.solveP3P(obj[idx], img[idx], np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
+        except cv2.error:
+            continue
+        rvecs += [np.ravel(v) for v in r]
+        tvecs += [np.ravel(v) for v in t]
+    if not rvecs:
+        return float("nan")
+    R = so3_exp(np.array(rvecs, dtype=float))  # (H, 3, 3)
+    v = obj @ np.swapaxes(R, -1, -2) + np.array(tvecs, dtype=float)[:, None, :]  # (H, k, 3)
+    front = v[..., 2] > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        err = np.linalg.norm(v[..., :2] / v[..., 2:3] - img, axis=-1)
+    best = float(np.min(np.median(np.where(front, err, np.inf), axis=1)))
+    return best / RAYLEIGH_MEDIAN if np.isfinite(best) else float("nan")

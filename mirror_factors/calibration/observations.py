@@ -30,6 +30,7 @@ from mirror_factors.core.observations import (
     UNITS,
     ImageObservations,
     ObservationSet,
+    parse_symmetries,
 )
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import is_number, read_json, vector
@@ -93,7 +94,7 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     if not isinstance(data, dict):
         raise InputError(f"{source}: the top level must be a JSON object")
     _known_keys(data, ("camera", "points", "pixel_sigma", "images", "refine_intrinsics",
-                       "units"), source)
+                       "units", "symmetries"), source)
     for key in ("camera", "points", "images"):
         if key not in data:
             raise InputError(f"{source}: missing field '{key}'")
@@ -147,8 +148,9 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     if units is not None and not (isinstance(units, str) and units in UNITS):
         raise InputError(f"{source}: units must be one of {', '.join(UNITS)}, got "
                          f"{json.dumps(units)[:20]}")
+    symmetries = parse_symmetries(data.get("symmetries", []), points, f"{source}: symmetries")
     return ObservationSet(camera, points, None if sigma is None else float(sigma), images,
-                          tuple(refine), units)
+                          tuple(refine), units, symmetries)
 
 
 def load_observations(path: str | Path) -> ObservationSet:

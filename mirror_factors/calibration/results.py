@@ -171,7 +171,9 @@ def initializer_entry(result: CalibrationResult) -> dict[str, Any]:
     d = result.initializer.diagnostics
     return {"usable_images": d.usable_images, "triplets_tried": d.triplets_tried,
             "cluster_size": d.cluster_size, "mirror_spread_deg": d.mirror_spread_deg,
-            "rejected": dict(d.rejected), "hypotheses": result.initializer.hypotheses,
+            "rejected": dict(d.rejected), "labels": dict(d.labels),
+            "ransac_gate_px": d.ransac_gate_px, "residual_scale_px": d.residual_scale_px,
+            "hypotheses": result.initializer.hypotheses,
             "hypothesis_chosen": result.initializer.hypothesis_chosen}
 
 

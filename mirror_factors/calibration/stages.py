@@ -26,6 +26,7 @@ from gtsam.symbol_shorthand import K, L, M, X
 from numpy.typing import NDArray
 
 from initializers import AnalyticSolution, analytic_solution
+from initializers.labels import relabelled
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.problem import Problem, build_batched, restrict
 from mirror_factors.calibration.quality import SigmaRecord, observation_count
@@ -87,6 +88,7 @@ def start(obs: ObservationSet, seed: int) -> Start:
     repeat_sigma = obs.pixel_sigma if obs.pixel_sigma is not None else AUTO_REPEAT_SIGMA
     repeats = repeated_images(obs, repeat_sigma)
     init = _analytic_without_repeats(obs, repeats, seed, 0.5 * repeat_sigma)
+    obs = relabelled(obs, init.labels)  # a symmetric target's labels as the geometry chose
     seconds = time.perf_counter() - begin
     not_used = {}
     for j, img in enumerate(obs.images):

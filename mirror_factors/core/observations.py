@@ -47,6 +47,9 @@ class ObservationSet:
     images: list[ImageObservations]
     refine_intrinsics: tuple[str, ...] = ()
     units: str | None = None  # the unit of the points: m, cm, mm or in (None: not stated)
+    # relabellings (id -> id) under which the target looks the same: each image's labels are
+    # known up to one of them, chosen by the initializer (see parse_symmetries)
+    symmetries: tuple[dict[str, str], ...] = ()
 
     @property
     def known_ids(self) -> list[str]:
@@ -61,12 +64,15 @@ class ObservationSet:
                     images: Iterable[tuple[str, Sequence[str], ArrayLike]
                                      | ImageObservations],
                     pixel_sigma: float | None = 1.0, refine_intrinsics: Sequence[str] = (),
-                    units: str | None = None) -> ObservationSet:
+                    units: str | None = None,
+                    symmetries: Sequence[Mapping[str, str]] = ()) -> ObservationSet:
         """A validated set from arrays; an :class:`InputError` names what is wrong and where.
 
         ``points_in_base``: id -> base-frame (3,) or None (unknown, to reconstruct);
         ``images``: (name, point ids (k,), raw pixels (k, 2)) triples or
-        :class:`ImageObservations`; ``pixel_sigma``: per-axis px, None for "auto".
+        :class:`ImageObservations`; ``pixel_sigma``: per-axis px, None for "auto";
+        ``symmetries``: relabellings under which the target looks the same
+        (:func:`parse_symmetries`).
         """
         if not isinstance(camera, Camera):
             raise InputError(f"camera: expected a Camera, got {type(camera).__name__}")
@@ -92,7 +98,8 @@ class ObservationSet:
                              f"{', '.join(INTRINSIC_GROUPS)})")
         if units is not None and units not in UNITS:
             raise InputError(f"units must be one of {', '.join(UNITS)}, got {units!r}")
-        return cls(camera, points, pixel_sigma, parsed, tuple(refine_intrinsics), units)
+        return cls(camera, points, pixel_sigma, parsed, tuple(refine_intrinsics), units,
+                   parse_symmetries([dict(s) for s in symmetries], points, "symmetries"))
 
     def to_dict(self) -> dict[str, Any]:
         """The observation file's content (JSON types)."""
@@ -104,6 +111,8 @@ class ObservationSet:
         out["points"] = {pid: None if p is None else np.asarray(p, dtype=float).tolist()
                          for pid, p in self.points_in_base.items()}
         out["pixel_sigma"] = "auto" if self.pixel_sigma is None else self.pixel_sigma
+        if self.symmetries:
+            out["symmetries"] = [dict(s) for s in self.symmetries]
         out["images"] = [{"name": img.name, **({} if img.path is None else {"path": img.path}),
                           "observations": dict(zip(img.point_ids, img.pixels.tolist(),
                                                    strict=True))}
@@ -146,3 +155,42 @@ def _image(img: tuple[str, Sequence[str], ArrayLike] | ImageObservations,
     if len(set(ids)) != len(ids):
         raise InputError(f"image '{name}': a point id appears twice")
     return ImageObservations(name, ids, px, path)
+
+
+MAX_SYMMETRIES = 7  # a target with more (a group of order above 8) is not supported
+
+
+def parse_symmetries(data: Any, points: dict[str, NDArray[np.float64] | None], where: str
+                     ) -> tuple[dict[str, str], ...]:
+    """``symmetries``: relabellings of the known points under which the target looks the same,
+    e.g. ``[{"P1": "P35", "P35": "P1", ...}]`` for a board whose colours do not break its 180
+    deg symmetry. Each maps a point id to the id the point takes after the turn (ids left out
+    stay); with the identity they must form a group (every composition listed). Each image's
+    labels are then known only up to one of them: the initializer chooses per image, by the
+    geometry, and checks that each is a rigid motion of the points."""
+    if not isinstance(data, list) or len(data) > MAX_SYMMETRIES:
+        raise InputError(f"{where}: expected a list of at most {MAX_SYMMETRIES} objects of "
+                         "point id -> point id")
+    out: list[dict[str, str]] = []
+    for k, sym in enumerate(data):
+        if not (isinstance(sym, dict) and all(isinstance(v, str) for v in sym.values())):
+            raise InputError(f"{where}[{k}]: expected an object of point id -> point id")
+        bad = next((p for p in [*sym, *sym.values()] if points.get(p) is None), None)
+        if bad is not None:
+            raise InputError(f"{where}[{k}]: '{bad}' is not a point known in the base frame")
+        moved = {a: b for a, b in sym.items() if a != b}
+        if set(moved.values()) != set(moved) or not moved:
+            raise InputError(f"{where}[{k}]: " + ("the identity" if not moved else
+                             "not a permutation (the ids it maps to differ from those it maps)"))
+        if moved in out:
+            raise InputError(f"{where}[{k}]: listed twice")
+        out.append(moved)
+    for a in out:  # closed under composition (the inverses then follow)
+        for b in out:
+            ab = {p: a.get(b.get(p, p), b.get(p, p)) for p in {*a, *b}}
+            ab = {p: q for p, q in ab.items() if p != q}
+            if ab and ab not in out:
+                raise InputError(f"{where}: the composition of symmetries[{out.index(a)}] and "
+                                 f"[{out.index(b)}] is not listed (with the identity they must "
+                                 "form a group)")
+    return tuple(out)

@@ -55,6 +55,7 @@ class Detection:
     warnings: list[str] = field(default_factory=list)
     method: str = ""
     camera: Camera | None = None
+    symmetries: list[dict[str, str]] = field(default_factory=list)  # see ObservationSet
 
 
 def _estimate_camera(detection: Detection, size: tuple[int, int] | None) -> None:
@@ -129,15 +130,16 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
             pending.append((name, pool.submit(board_view, name, path, gray, target, guess)))
             collect(2 * workers)
         collect(0)
-    kept = settle_orderings(views, target, guess, warnings) if views else []
+    kept = settle_orderings(views, target, warnings) if views else []
     points = {pid: p.tolist() for pid, p in zip(target.ids, target.points(), strict=True)}
     found = [FrameDetection(v.name, v.path, dict(zip(target.ids, v.corners[order],
                                                      strict=True)))
              for v, order in kept]
     how = ("colour of the first square" if target.colour_breaks_symmetry
-           else "agreement across images")
+           else "the geometry in calibrate (the file's symmetries)")
     detection = Detection(points, found, warnings,
-                          f"orderings by reflected PnP handedness, 180 deg symmetry by {how}")
+                          f"orderings by reflected PnP handedness, 180 deg symmetry by {how}",
+                          symmetries=target.symmetries())
     if camera is None:
         _estimate_camera(detection, size[0] if size else None)
     return detection
@@ -255,7 +257,7 @@ def observation_set(detection: Detection, camera: Camera | None, pixel_sigma: fl
               for k, f in enumerate(detection.frames)]
     obs = ObservationSet.from_arrays(camera, detection.points, images,
                                      None if pixel_sigma == "auto" else float(pixel_sigma),
-                                     refine, units)
+                                     refine, units, detection.symmetries)
     sigma = obs.pixel_sigma if obs.pixel_sigma is not None else AUTO_REPEAT_SIGMA
     repeats = repeated_images(obs, sigma)
     if repeats:

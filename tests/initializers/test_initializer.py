@@ -158,3 +158,72 @@ def test_spectral_clusters_with_solutions_infinitely_far():
     groups = spectral_clusters(L, rng)
     assert [sorted(g.tolist()) for g in groups] == [
         list(range(20)), [20, 21, 22, 23, 24, 26, 27], [25]]
+
+
+def _board_auto(seed, sigma=1.5, k1=0.05):
+    """A 9x6 board (3 cm) in 6 mirror poses seen by a 640x480 webcam, "auto" sigma, the
+    pixels with ``sigma`` px noise and an unmodelled radial distortion ``k1`` (real corners
+    through a real lens: 1-2 px from the model)."""
+    from mirror_factors.core.cameras import Camera
+
+    j, i = np.mgrid[0:6, 0:9]
+    board = np.column_stack([0.03 * i.ravel(), 0.03 * j.ravel(), np.zeros(54)])
+    cam = Camera("PINHOLE", 640, 480, (525.0, 525.0, 320.0, 240.0))
+    sc = simulate(np.random.default_rng(seed), n_images=6, pixel_sigma=sigma,
+                  points_in_base=board, camera=cam, rotation_deg=25)
+    data = sc.observation_set().to_dict()
+    data["pixel_sigma"] = "auto"
+    c = np.array([320.0, 240.0])
+    for img in data["images"]:
+        for pid, uv in img["observations"].items():
+            x = (np.array(uv) - c) / 525.0
+            img["observations"][pid] = (c + 525.0 * x * (1 + k1 * x @ x)).tolist()
+    return data, sc
+
+
+@pytest.mark.parametrize("seed, stated", [(1, "auto"), (2, "auto"), (2, 0.3)])
+def test_ransac_gate_is_estimated_from_the_data(seed, stated):
+    """At 1.5 px and some unmodelled distortion the guessed gate for "auto" (max(4 x 0.5, 2)
+    px), or a stated sigma far too small, set images aside; the gate from the residual
+    scale of the images' best poses keeps them (a stated sigma's replacement is said)."""
+    from mirror_factors import calibrate
+
+    data, _ = _board_auto(seed)
+    data["pixel_sigma"] = stated
+    init = analytic_solution(parse_observations(data))
+    assert init.diagnostics.rejected == {}
+    scale = init.diagnostics.residual_scale_px
+    assert 1.2 < scale < 2.2 and init.diagnostics.ransac_gate_px == pytest.approx(4 * scale)
+    assert (stated == "auto") != any("stated pixel sigma's RANSAC gate" in w
+                                     for w in init.warnings)
+    assert all(calibrate(parse_observations(data)).data.used)
+
+
+def test_an_image_of_random_pixels_is_set_aside_saying_why():
+    """RANSAC at the estimated gate still refuses an image no pose explains, and says at
+    which gate and how far its own best pose leaves its points."""
+    data, _ = _board_auto(0, sigma=0.5, k1=0.0)
+    rng = np.random.default_rng(3)
+    for pid in data["images"][4]["observations"]:
+        data["images"][4]["observations"][pid] = [float(rng.uniform(0, 640)),
+                                                  float(rng.uniform(0, 480))]
+    init = analytic_solution(parse_observations(data))
+    why = init.diagnostics.rejected["sim_0004"]
+    assert list(init.diagnostics.rejected) == ["sim_0004"]
+    assert "within" in why and "residual scale" in why
+    assert init.diagnostics.ransac_gate_px < 4.0  # from the good images: 4 x ~0.55 px
+
+
+def test_too_few_usable_images_names_each_one_set_aside_with_its_residuals():
+    data, _ = _board_auto(0, sigma=0.5, k1=0.0)
+    data["images"] = data["images"][:4]
+    rng = np.random.default_rng(4)
+    for img in data["images"][2:]:
+        for pid in img["observations"]:
+            img["observations"][pid] = [float(rng.uniform(0, 640)), float(rng.uniform(0, 480))]
+    with pytest.raises(DegenerateGeometryError) as err:
+        analytic_solution(parse_observations(data))
+    text = str(err.value)
+    assert "have 2" in text and "2 image(s) no pose on which half of its points agree" in text
+    assert "median residual scale of the images' best poses" in text
+    assert "sim_0002: " in text and " px" in text  # each one's own residual scale
