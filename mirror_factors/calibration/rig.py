@@ -65,6 +65,14 @@ def calibrate_rig(names: list[str], sets: list[ObservationSet], **kwargs: Any
     if len(set(names)) != len(names):
         raise InputError(f"camera names must differ, got {', '.join(names)}")
     check_shared_points(names, sets)
+    for name, obs in zip(names, sets, strict=True):
+        if obs.symmetries:  # each camera would settle its own turn of the target
+            raise InputError(
+                f"camera {name}: the target looks the same under {len(obs.symmetries)} "
+                "relabelling(s) (the file's symmetries), so each camera would fix its own turn "
+                "of the base frame and the relative transforms could be off by that turn: use "
+                "a target whose colours or markers fix its orientation (a chessboard with COLS "
+                "+ ROWS odd and not square, ChArUco, fiducials)")
     results = []
     for name, obs in zip(names, sets, strict=True):
         try:

@@ -114,3 +114,15 @@ def test_rig_files_named_alike_and_one_file_twice(tmp_path, capsys):
     assert main(["calibrate", files[0], files[0], "-o", str(tmp_path / "twice.json")]) == 2
     assert "given twice" in capsys.readouterr().err
     assert not (tmp_path / "twice.json").exists()
+
+
+def test_rig_refuses_a_target_whose_turns_each_camera_would_settle_alone():
+    """With a symmetric target each camera settles its own turn of the base frame, so the
+    relative transforms could be off by that turn: refused, naming the camera and the way out."""
+    from dataclasses import replace
+
+    scenes = rig_scenes(0, n=2, images=8)
+    sets = [s.observation_set() for s in scenes]
+    sets[1] = replace(sets[1], symmetries=({"P2": "P3", "P3": "P2"},))
+    with pytest.raises(InputError, match="camera c1: the target looks the same.*COLS"):
+        calibrate_rig(["c0", "c1"], sets)
