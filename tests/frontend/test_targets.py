@@ -1,0 +1,72 @@
+"""Chessboard and ChArUco correspondences through a mirror on rendered images."""
+
+import cv2
+import numpy as np
+import pytest
+from scenes import CAM, board_scene, chessboard_texture, facing_scene, render_plane
+
+from mirror_factors.frontend.targets import (
+    CharucoTarget,
+    board_view,
+    find_charuco_mirrored,
+    settle_orderings,
+)
+
+
+@pytest.mark.parametrize("cols, rows", [(7, 6), (6, 6), (7, 5)])
+def test_chessboard_correspondences_through_a_mirror(cols, rows):
+    square, px = 0.03, 40
+    target, sc = board_scene(cols, rows, square, 4, seed=cols * 10 + rows)
+    tex = chessboard_texture(cols, rows, px)
+    # texture pixel of inner corner (0, 0): px (padding) + px (first square)
+    origin = np.array([2 * px, 2 * px]) / (px / square)
+    # the square between inner corners (0,0),(1,0),(0,1),(1,1) has index (1,1) -> black
+    views = []
+    for j in range(4):
+        img = render_plane(tex, px / square, origin, sc, j)
+        v = board_view(f"v{j}", "", img, target, CAM)
+        assert v is not None
+        views.append(v)
+    warnings = []
+    kept = settle_orderings(views, target, CAM, warnings)
+    assert [v for v, _ in kept] == views
+    orders = [o for _, o in kept]
+    truth_px = [np.array([sc.observations[j][pid] for pid in target.ids]) for j in range(4)]
+    # A wrong ordering is off by a square (tens of px); the right one has sub-pixel corners.
+    diffs = [v.corners[o] - t for v, o, t in zip(views, orders, truth_px, strict=True)]
+    errors = [np.abs(d).max() for d in diffs]
+    rms = [np.sqrt(np.mean(d**2)) for d in diffs]
+    if target.colour_breaks_symmetry:
+        assert max(errors) < 1.0 and max(rms) < 0.3 and not warnings
+    else:  # consistent across images, up to one global symmetry of the grid
+        grid = np.arange(cols * rows).reshape(rows, cols)
+        symmetries = [g.ravel() for g in (grid, grid[::-1, ::-1])]
+        if cols == rows:
+            symmetries += [np.rot90(grid, 1).ravel(), np.rot90(grid, 3).ravel()]
+        best = min(max(np.abs(v.corners[o][g] - t).max()
+                       for v, o, t in zip(views, orders, truth_px, strict=True))
+                   for g in symmetries)
+        assert best < 1.0
+        assert any("symmetric" in w for w in warnings)
+
+
+def test_charuco_through_a_mirror():
+    target = CharucoTarget(7, 5, 0.04, 0.03)
+    board = target.board()
+    px = 60
+    tex = board.generateImage((7 * px, 5 * px), marginSize=0)
+    pts = target.points()
+    sc = facing_scene(pts, 2, seed=3, rotation_deg=15.0)
+    img = render_plane(tex, px / target.square, np.zeros(2), sc, 0)
+    found = find_charuco_mirrored(img, target)
+    assert found is not None
+    ids, uv = found
+    assert len(ids) >= 0.8 * len(pts)
+    truth = np.array([sc.observations[0][f"P{i + 1}"] for i in ids])
+    # a wrong id is a square (~25 px here) off; the right ones are sub-pixel
+    assert np.abs(uv - truth).max() < 1.5
+    assert np.sqrt(np.mean((uv - truth) ** 2)) < 0.4
+    # the same image unflipped does not decode: a mirror view
+    detector = cv2.aruco.CharucoDetector(board)
+    _, direct_ids, _, _ = detector.detectBoard(img)
+    assert direct_ids is None or len(direct_ids) < 4
