@@ -10,7 +10,8 @@ blur, shot and read noise, vignetting, JPEG), writes its frames (PNG of the deco
 or an MJPG video) and the camera file, and runs ``mirror-calib detect ... --camera CAM``
 (or without a camera file) then ``mirror-calib calibrate`` on what detect wrote, in-process
 through the CLI's ``main``. Per scenario it prints: refusals (with the message), frames
-detected, corner errors against the rendered truth (mean, 99th percentile and worst, px),
+detected, corner errors against the rendered truth (mean, 99th percentile and worst, px;
+their RMS per axis, the sigma an honest estimate would find, beside the one calibrate used),
 corners flagged as outliers (%), the pose error (deg, mm) against its stated 3-sigma (the
 largest of the six ratios), NEES (6 degrees of freedom: 6 expected, 22.5 the 99.9 %
 quantile), and the verdicts with their reasons. A symmetric (display) board's base frame is
@@ -92,6 +93,8 @@ class Trial:
     partial: int = 0  # views whose mirror edge cut the board (not all corners seen)
     partial_detected: int = 0
     corner_errors: list[float] = field(default_factory=list)
+    corner_xy: list[list[float]] = field(default_factory=list)  # signed (du, dv), px
+    sigma_used: float = float("nan")
     mislabelled: int = 0
     observations: int = 0
     flagged: int = 0
@@ -182,6 +185,8 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
             if np.nanmax(e) > 5.0:
                 res.mislabelled += 1
             res.corner_errors += e[np.isfinite(e)].tolist()
+            d = got - (truth[flip] if use_flip else truth)
+            res.corner_xy += d[np.isfinite(d).all(axis=1)].tolist()
         res.detected = len(obs["images"])
         rc, msg = run_cli(["calibrate", str(folder / "obs.json"), "-o",
                            str(folder / "result.json"), "--force"])
@@ -201,6 +206,7 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
         cov = np.array(out["covariance"])
         res.nees = float(e @ np.linalg.solve(cov, e))
         res.ratio3 = float(np.max(np.abs(e) / (3 * np.sqrt(np.diag(cov)))))
+    res.sigma_used = float(out["pixel_sigma_used"])
     res.verdict = out["quality"]
     res.reasons = list(out["quality_reasons"])
     res.seconds = time.perf_counter() - t0
@@ -209,6 +215,7 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
 
 def summarise(name: str, trials: list[Trial]) -> dict[str, Any]:
     errs = np.concatenate([t.corner_errors for t in trials]) if trials else np.zeros(0)
+    xy = np.array([d for t in trials for d in t.corner_xy]).ravel()
     done = [t for t in trials if t.refused is None]
     obs = sum(t.observations for t in done)
     nees = [t.nees for t in done if np.isfinite(t.nees)]
@@ -223,6 +230,9 @@ def summarise(name: str, trials: list[Trial]) -> dict[str, Any]:
         "corner mean px": float(errs.mean()) if errs.size else float("nan"),
         "corner p99 px": float(np.percentile(errs, 99)) if errs.size else float("nan"),
         "corner max px": float(errs.max()) if errs.size else float("nan"),
+        "corner sigma px": float(np.sqrt(np.mean(np.square(xy)))) if xy.size else float("nan"),
+        "sigma used px": float(np.nanmean([t.sigma_used for t in done])) if done
+        else float("nan"),
         "flagged %": 100.0 * sum(t.flagged for t in done) / obs if obs else float("nan"),
         "rot deg": float(np.nanmean([t.rot_deg for t in done])) if done else float("nan"),
         "trans mm": float(np.nanmean([t.trans_mm for t in done])) if done else float("nan"),
@@ -261,7 +271,8 @@ def main() -> None:
         print(f"{name}: refused {row['refused']}/{row['trials']}, frames {row['frames detected']}"
               f" (partial views detected {row['partial views detected']}, mislabelled "
               f"{row['mislabelled views']}), corners mean {row['corner mean px']:.3f} p99 "
-              f"{row['corner p99 px']:.3f} max {row['corner max px']:.3f} px, flagged "
+              f"{row['corner p99 px']:.3f} max {row['corner max px']:.3f} px (sigma per axis "
+              f"{row['corner sigma px']:.3f}, calibrate's {row['sigma used px']:.3f}), flagged "
               f"{row['flagged %']:.1f} %, error {row['rot deg']:.3f} deg {row['trans mm']:.2f} "
               f"mm, max err/3sigma {row['max err/3sigma']:.2f}, NEES {row['NEES mean']:.1f}, "
               f"verdicts {row['verdicts']}, {row['seconds']:.0f} s", flush=True)
@@ -270,14 +281,15 @@ def main() -> None:
         for r in row["refusals"]:
             print(f"    refused: {r}")
     print()
-    print("| scenario | refused | frames | corner mean / p99 / max px | flagged % | "
-          "error deg / mm | max err/3σ | NEES | verdicts |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| scenario | refused | frames | corner mean / p99 / max px | corner σ / calibrate's σ "
+          "px | flagged % | error deg / mm | max err/3σ | NEES | verdicts |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         v = ", ".join(f"{k} {n}" for k, n in r["verdicts"].items())
         print(f"| {r['scenario']} | {r['refused']}/{r['trials']} | {r['frames detected']} | "
               f"{r['corner mean px']:.3f} / {r['corner p99 px']:.3f} / {r['corner max px']:.3f} "
-              f"| {r['flagged %']:.1f} | {r['rot deg']:.3f} / {r['trans mm']:.2f} | "
+              f"| {r['corner sigma px']:.3f} / {r['sigma used px']:.3f} | {r['flagged %']:.1f} "
+              f"| {r['rot deg']:.3f} / {r['trans mm']:.2f} | "
               f"{r['max err/3sigma']:.2f} | {r['NEES mean']:.1f} | {v} |")
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=1))

@@ -91,6 +91,33 @@ def _frame_size(frames: Iterable[Frame], seen: list[tuple[int, int]],
         yield frame
 
 
+WRONG_SIZE_FRAMES = 3  # frames showing only a grid one corner smaller a side: a wrong size
+
+
+def _wrong_size(target: ChessboardTarget, frames: list[str]) -> str:
+    c, r = target.cols - 1, target.rows - 1
+    shown = ", ".join(frames[:3]) + (f" and {len(frames) - 3} more" if len(frames) > 3 else "")
+    return (f"no {target.cols}x{target.rows} chessboard found, but a {c}x{r} grid in "
+            f"{len(frames)} frame(s) ({shown}): --chessboard COLSxROWS counts inner corners "
+            f"(squares minus one a side): pass --chessboard {c}x{r}")
+
+
+def _portrait_grid(target: ChessboardTarget, frame: FrameDetection) -> str:
+    """Where P1 and the axes are when the grid is given with fewer columns than rows (a
+    10x7 board given as 7x10 is found, and its base frame turned by 90 deg)."""
+    px = frame.observations
+    c, r = target.cols, target.rows
+
+    def at(pid: str) -> str:
+        return f"({px[pid][0]:.0f}, {px[pid][1]:.0f})"
+
+    return (f"the grid is {c}x{r} (fewer corners per row than rows): x runs from P1 to P2 "
+            f"along the {c}-corner side, y from P1 to P{c + 1} along the {r}-corner side; in "
+            f"'{frame.name}' P1 is at pixel {at('P1')}, P2 at {at('P2')}, P{c + 1} at "
+            f"{at(f'P{c + 1}')}. If the board was meant as {r}x{c}, pass --chessboard "
+            f"{r}x{c} (the base frame turns by 90 deg)")
+
+
 def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
                       camera: Camera | None, progress: Progress = None,
                       workers: int | None = None) -> Detection:
@@ -107,32 +134,48 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
     # OpenCV's detector releases the GIL: frames are detected on a thread each, at most
     # 2 per worker decoded ahead, results taken in frame order
     workers = workers or os.cpu_count() or 1
-    pending: deque[tuple[str, Future]] = deque()
+    pending: deque[tuple[str, list[tuple[int, int]], Future]] = deque()
+    other: list[str] = []  # frames that show a grid of one corner less a side, and no board
 
     def collect(limit: int) -> None:
         while len(pending) > limit:
-            name, future = pending.popleft()
+            name, seen, future = pending.popleft()
             view = future.result()
-            if view is None:
+            if view is not None:
+                views.append(view)
+            elif seen:
+                other.append(name)
+                warnings.append(f"{name}: no {target.cols}x{target.rows} chessboard, but a "
+                                f"{seen[0][0]}x{seen[0][1]} grid of inner corners")
+            else:
                 warnings.append(f"{name}: no mirror view of the {target.cols}x{target.rows} "
                                 "chessboard found")
-            else:
-                views.append(view)
             if progress:
                 progress(1)
+            if not views and len(other) >= WRONG_SIZE_FRAMES:
+                raise InputError(_wrong_size(target, other))
 
-    with ThreadPoolExecutor(max_workers=workers) as pool:
+    pool = ThreadPoolExecutor(max_workers=workers)
+    try:
         for name, path, gray in _frame_size(frames, size, camera):
             if guess is None:
                 guess = rough_camera(gray.shape[1], gray.shape[0])
-            pending.append((name, pool.submit(board_view, name, path, gray, target, guess)))
+            seen: list[tuple[int, int]] = []
+            pending.append((name, seen, pool.submit(board_view, name, path, gray, target,
+                                                    guess, seen)))
             collect(2 * workers)
         collect(0)
+    finally:  # an early stop leaves the frames decoded ahead undone
+        pool.shutdown(wait=True, cancel_futures=True)
+    if not views and other:
+        raise InputError(_wrong_size(target, other))
     kept = settle_orderings(views, target, guess, warnings) if views else []
     points = {pid: p.tolist() for pid, p in zip(target.ids, target.points(), strict=True)}
     found = [FrameDetection(v.name, v.path, dict(zip(target.ids, v.corners[order],
                                                      strict=True)))
              for v, order in kept]
+    if found and target.cols < target.rows:
+        warnings.append(_portrait_grid(target, found[0]))
     how = ("colour of the first square" if target.colour_breaks_symmetry
            else "agreement across images")
     detection = Detection(points, found, warnings,

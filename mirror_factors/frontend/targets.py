@@ -106,51 +106,108 @@ class ChessboardTarget:
 
 SEARCH_SIZE = 1000  # px: the size large frames are searched at
 REDUCE_ABOVE = 1280  # px: frames larger than this are searched at SEARCH_SIZE
-_SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-3)
+MAX_HALF_WINDOW = 15  # px: the refinement's largest half-window
+PRESMOOTH_SIGMA = 1.0  # px: Gaussian smoothing of the image the corners are refined in
+_SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
 
 
-def _refine(gray: NDArray[np.uint8], corners: FloatArray, target: ChessboardTarget
-            ) -> FloatArray:
-    """Corners refined at full resolution (``cv2.cornerSubPix``), the half-window a sixth of
-    the smallest corner spacing (2 to 7 px; measured on the bundled frames: 0.08 px mean to
-    the hand-checked corners, against 0.21 px with a third and 0.26 px for OpenCV's
-    accuracy flag)."""
+def refine_corners(gray: NDArray[np.uint8], corners: FloatArray, target: ChessboardTarget
+                   ) -> FloatArray:
+    """Corners (N, 2) refined at full resolution by ``cv2.cornerSubPix`` in the image smoothed
+    by a 1 px Gaussian, the half-window half the smallest corner spacing (2 to 15 px).
+
+    The window is as large as the squares allow (its edge reaches the neighbouring corners
+    only at the grid's most foreshortened spacing): the larger the window, the more edge
+    pixels average out noise, JPEG and blur (a blur of sigma up to a quarter of the window
+    lies inside it). A symmetric smoothing does not move an X-corner's saddle; it takes off
+    the pixel noise the gradients would pick up. Measured against rendered truth
+    (``benchmarks/bench_captures.py``) this is unbiased (mean signed error under 0.01 px)
+    where ``findChessboardCornersSB``'s own corners are biased by 0.01-0.06 px frame by frame
+    and heavy-tailed on small squares (worst 0.5-0.8 px at 14 px squares, against 0.12-0.22
+    px refined); on the bundled real frames the corners fit a homography after undistortion
+    better than with a sixth of the spacing (0.17 against 0.22 px RMS).
+    """
     grid = corners.reshape(target.rows, target.cols, 2)
     spacing = min(np.linalg.norm(np.diff(grid, axis=0), axis=-1).min(),
                   np.linalg.norm(np.diff(grid, axis=1), axis=-1).min())
-    win = int(np.clip(spacing / 6.0, 2, 7))
-    out = cv2.cornerSubPix(gray, corners.astype(np.float32).reshape(-1, 1, 2), (win, win),
+    win = int(np.clip(round(0.5 * spacing), 2, MAX_HALF_WINDOW))
+    smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), PRESMOOTH_SIGMA)
+    out = cv2.cornerSubPix(smooth, corners.astype(np.float32).reshape(-1, 1, 2), (win, win),
                            (-1, -1), _SUBPIX)
     return np.asarray(out, dtype=float).reshape(-1, 2)
 
 
-def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget) -> FloatArray | None:
+def whole_board(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, int]) -> bool:
+    """Whether a detected grid of ``size`` (cols, rows) inner corners is a whole board: the
+    ring of squares just beyond its outer squares (1.5 spacings out from the outer corners)
+    is inside the image and does not go on alternating dark and light on any side, as it
+    would where the board continues (a part of a larger board, or one cut by the mirror's
+    or the image's edge)."""
+    cols, rows = size
+    g = corners.reshape(rows, cols, 2)
+    sides = [g[0] + 1.5 * (g[0] - g[1]), g[-1] + 1.5 * (g[-1] - g[-2]),
+             g[:, 0] + 1.5 * (g[:, 0] - g[:, 1]), g[:, -1] + 1.5 * (g[:, -1] - g[:, -2])]
+    h, w = gray.shape
+    # the board's own contrast: the squares between its first two rows of corners
+    first = (g[0, :-1] + g[0, 1:] + g[1, :-1] + g[1, 1:]) / 4.0
+    vals = gray[np.round(first[:, 1]).astype(int), np.round(first[:, 0]).astype(int)]
+    contrast = np.abs(np.diff(vals.astype(float))).mean()
+    for ring in sides:
+        # square centres of the ring: halfway between consecutive extrapolated corners
+        centres = (ring[:-1] + ring[1:]) / 2.0
+        if not np.all((centres >= 1) & (centres < [w - 1, h - 1])):
+            return False
+        v = gray[np.round(centres[:, 1]).astype(int),
+                 np.round(centres[:, 0]).astype(int)].astype(float)
+        if len(v) > 1 and np.abs(np.diff(v)).mean() > 0.5 * contrast:
+            return False
+    return True
+
+
+def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
+                    seen: list[tuple[int, int]] | None = None) -> FloatArray | None:
     """Inner corners (N, 2) in OpenCV's order, sub-pixel, or None.
 
-    Frames larger than ``REDUCE_ABOVE`` px are searched at ``SEARCH_SIZE`` px
-    (``findChessboardCornersSB``) and the corners refined at full resolution; where that finds
-    nothing, the full-resolution search with the accuracy flag, then the classic detector.
-    On the bundled real images this is 13x faster than the full-resolution accuracy search
-    and as close to the hand-checked corners (``benchmarks/bench_detect.py``).
+    ``findChessboardCornersSB`` (frames larger than ``REDUCE_ABOVE`` px are searched at
+    ``SEARCH_SIZE`` px), then its exhaustive search, then both at full resolution (the
+    exhaustive search and the classic detector); every frame's corners are then refined at
+    full resolution (:func:`refine_corners`: the accuracy flag's slower search is not
+    needed).
+
+    Where the board is not found, a whole board of one corner less a side (the squares
+    counted instead of the inner corners; :func:`whole_board`) is looked for at the search's
+    resolution; found, its size goes to ``seen`` and the slower searches are skipped: such a
+    frame costs two quick searches (2-4x a frame that succeeds, against 25x when every
+    fallback ran), and ``detect`` stops after three of them.
     """
     size = (target.cols, target.rows)
     scale = SEARCH_SIZE / max(gray.shape)
+    search = gray
     if max(gray.shape) > REDUCE_ABOVE:
-        small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        ok, corners = cv2.findChessboardCornersSB(small, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
-        if ok:
-            # pixel centres: (u + 0.5) / scale - 0.5 in the full frame
-            full = (np.asarray(corners, dtype=float).reshape(-1, 2) + 0.5) / scale - 0.5
-            return _refine(gray, full, target)
-    ok, corners = cv2.findChessboardCornersSB(
-        gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+        search = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    ok, corners = cv2.findChessboardCornersSB(search, size)
+    if not ok:
+        smaller = (target.cols - 1, target.rows - 1)
+        if min(smaller) >= 3:
+            found, small = cv2.findChessboardCornersSB(search, smaller)
+            if found and whole_board(search, np.asarray(small, dtype=float).reshape(-1, 2),
+                                     smaller):
+                if seen is not None:
+                    seen.append(smaller)
+                return None
+        ok, corners = cv2.findChessboardCornersSB(search, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
+    if ok:
+        if search is not gray:  # pixel centres: (u + 0.5) / scale - 0.5 in the full frame
+            corners = (np.asarray(corners, dtype=float).reshape(-1, 2) + 0.5) / scale - 0.5
+        return refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2), target)
+    if search is not gray:
+        ok, corners = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
     if not ok:
         ok, corners = cv2.findChessboardCorners(
             gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
         if not ok:
             return None
-        corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), _SUBPIX)
-    return np.asarray(corners, dtype=float).reshape(-1, 2)
+    return refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2), target)
 
 
 def first_square_colour(gray: NDArray[np.uint8], ordered: FloatArray,
@@ -183,11 +240,12 @@ class BoardView:
 
 
 def board_view(name: str, path: str, gray: NDArray[np.uint8], target: ChessboardTarget,
-               camera: Camera) -> BoardView | None:
+               camera: Camera, seen: list[tuple[int, int]] | None = None) -> BoardView | None:
     """Detect; keep the orderings whose reflected PnP fits (within 3x the best + 1 px) with
     the (virtual) camera in front of the board, on its -z side (P1 -> P2 to the right and
-    P1 -> P(cols+1) downwards as seen from the front)."""
-    corners = find_chessboard(gray, target)
+    P1 -> P(cols+1) downwards as seen from the front). ``seen``: see
+    :func:`find_chessboard`."""
+    corners = find_chessboard(gray, target, seen)
     if corners is None:
         return None
     pts = target.points()

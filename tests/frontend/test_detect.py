@@ -4,10 +4,16 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 from scenes import CAM, board_scene, chessboard_texture, facing_scene, render_plane
 
 from mirror_factors.apps.cli import main
+from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import reflect_points, transform_points
+from mirror_factors.errors import InputError
+from mirror_factors.frontend.detect import detect_chessboard
+from mirror_factors.frontend.rendering import Board, Scene, render_capture
+from mirror_factors.frontend.targets import ChessboardTarget
 
 
 def test_detect_cli_chessboard(tmp_path):
@@ -178,3 +184,50 @@ def test_detect_skips_frames_too_small_to_show_a_target(tmp_path, capsys):
                  str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "1x1 px is too small" in err and not out.exists()
+
+
+def _capture(tmp_path, n_views=5):
+    """A 640x480 capture of a 7x5-corner (8x6-square) board, its frames written as PNG."""
+    cam = Camera("PINHOLE", 640, 480, (540.0, 540.0, 319.5, 239.5))
+    cap = render_capture(cam, Board(7, 5, 0.03), n_views, seed=4,
+                         scene=Scene(board_fraction=0.45))
+    for k, v in enumerate(cap.views):
+        cv2.imwrite(str(tmp_path / f"f{k}.png"), v.image)
+    (tmp_path / "cam.json").write_text(json.dumps({"camera": cam.to_dict()}))
+    return cap
+
+
+def test_squares_counted_instead_of_corners_fails_fast_and_says_so(tmp_path, capsys):
+    """8x6 (the squares) for a 7x5-corner board searched every frame at length and ended
+    with "no usable detection"; now the 7x5 grid is seen, and detect stops after 3 frames."""
+    cap = _capture(tmp_path, 6)
+    frames = [(f"f{k}", "", v.image) for k, v in enumerate(cap.views)]
+    done = []
+    with pytest.raises(InputError, match=r"no 8x6 chessboard found, but a 7x5 grid in 3 "
+                                         r"frame.*counts inner corners.*--chessboard 7x5"):
+        detect_chessboard(iter(frames), ChessboardTarget(8, 6, 0.03), None, done.append,
+                          workers=1)
+    assert len(done) == 3
+    out = tmp_path / "obs.json"
+    assert main(["detect", str(tmp_path), "--camera", str(tmp_path / "cam.json"),
+                 "--chessboard", "8x6", "--square", "0.03", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pass --chessboard 7x5" in err and not out.exists()
+
+
+def test_a_swapped_size_says_where_p1_and_the_axes_are(tmp_path, capsys):
+    """5x7 for a 7x5 board is found with the base frame turned by 90 deg; it was silent."""
+    _capture(tmp_path, 3)
+    out = tmp_path / "obs.json"
+    assert main(["detect", str(tmp_path), "--camera", str(tmp_path / "cam.json"),
+                 "--chessboard", "5x7", "--square", "0.03", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "x runs from P1 to P2 along the 5-corner side" in err
+    assert "pass --chessboard 7x5 (the base frame turns by 90 deg)" in err
+    first = json.loads(out.read_text())["images"][0]
+    p1 = np.round(first["observations"]["P1"]).astype(int)
+    assert f"in '{first['name']}' P1 is at pixel ({p1[0]}, {p1[1]})" in err
+    # the board as printed (7 corners a row): no such warning
+    assert main(["detect", str(tmp_path), "--camera", str(tmp_path / "cam.json"),
+                 "--chessboard", "7x5", "--square", "0.03", "-o", str(out), "--force"]) == 0
+    assert "P1 is at pixel" not in capsys.readouterr().err

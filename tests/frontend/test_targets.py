@@ -5,10 +5,13 @@ import numpy as np
 import pytest
 from scenes import CAM, board_scene, chessboard_texture, facing_scene, render_plane
 
+from mirror_factors.core.cameras import Camera
+from mirror_factors.frontend.rendering import Board, render_capture
 from mirror_factors.frontend.targets import (
     CharucoTarget,
     board_view,
     find_charuco_mirrored,
+    find_chessboard,
     settle_orderings,
 )
 
@@ -70,3 +73,18 @@ def test_charuco_through_a_mirror():
     detector = cv2.aruco.CharucoDetector(board)
     _, direct_ids, _, _ = detector.detectBoard(img)
     assert direct_ids is None or len(direct_ids) < 4
+
+
+def test_corners_refined_unbiased_at_a_small_frame_size():
+    """A 640x480 webcam's frames (14 px squares, blur, noise, JPEG) kept the detector's own
+    corners unrefined: worst 0.56 px, biased 0.06 px per frame; refined: under 0.25 px and
+    0.02 px."""
+    cam = Camera("OPENCV", 640, 480, (560.0, 560.0, 322.0, 238.0, -0.08, 0.06, 0.0004,
+                                      -0.0002))
+    cap = render_capture(cam, Board(10, 7, 0.025), 3, seed=2)
+    for view in cap.views:
+        corners = find_chessboard(view.image, cap.board.target)
+        nearest = np.linalg.norm(corners[:, None] - view.corners_px[None], axis=2).argmin(1)
+        err = corners - view.corners_px[nearest]
+        assert np.linalg.norm(err, axis=1).max() < 0.25
+        assert np.abs(err.mean(axis=0)).max() < 0.02
