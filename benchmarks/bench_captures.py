@@ -14,8 +14,10 @@ detected, corner errors against the rendered truth (mean, 99th percentile and wo
 their RMS per axis, the sigma an honest estimate would find, beside the one calibrate used),
 corners flagged as outliers (%), the pose error (deg, mm) against its stated 3-sigma (the
 largest of the six ratios), NEES (6 degrees of freedom: 6 expected, 22.5 the 99.9 %
-quantile), and the verdicts with their reasons. A symmetric (display) board's base frame is
-defined up to its 180 deg turn: the truth is turned to the labelling detect chose.
+quantile), and the verdicts with their reasons. Views labelled onto the wrong corners (any
+corner over 5 px from its truth) are counted apart, not as corner errors. A symmetric
+(display) board's base frame is defined up to its 180 deg turn: the truth is turned to the
+labelling detect chose in the first image.
 """
 
 from __future__ import annotations
@@ -182,8 +184,9 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
             e = err_turned if use_flip else err
             if not view.seen.all():
                 res.partial_detected += 1
-            if np.nanmax(e) > 5.0:
+            if np.nanmax(e) > 5.0:  # labelled onto the wrong corners: not a corner error
                 res.mislabelled += 1
+                continue
             res.corner_errors += e[np.isfinite(e)].tolist()
             d = got - (truth[flip] if use_flip else truth)
             res.corner_xy += d[np.isfinite(d).all(axis=1)].tolist()
@@ -238,6 +241,8 @@ def summarise(name: str, trials: list[Trial]) -> dict[str, Any]:
         "trans mm": float(np.nanmean([t.trans_mm for t in done])) if done else float("nan"),
         "max err/3sigma": float(np.nanmax([t.ratio3 for t in done])) if done else float("nan"),
         "NEES mean": float(np.mean(nees)) if nees else float("nan"),
+        "good with mislabelled views": sum(t.verdict == "good" and t.mislabelled > 0
+                                           for t in done),
         "good beyond 99.9 %": sum(t.verdict == "good" and t.nees > CHI2_6_999 for t in done),
         "verdicts": dict(Counter(t.verdict for t in done)),
         "reasons": sorted({r for t in done for r in t.reasons}),
@@ -270,7 +275,9 @@ def main() -> None:
         rows.append(row)
         print(f"{name}: refused {row['refused']}/{row['trials']}, frames {row['frames detected']}"
               f" (partial views detected {row['partial views detected']}, mislabelled "
-              f"{row['mislabelled views']}), corners mean {row['corner mean px']:.3f} p99 "
+              f"{row['mislabelled views']}, good with them "
+              f"{row['good with mislabelled views']}), "
+              f"corners mean {row['corner mean px']:.3f} p99 "
               f"{row['corner p99 px']:.3f} max {row['corner max px']:.3f} px (sigma per axis "
               f"{row['corner sigma px']:.3f}, calibrate's {row['sigma used px']:.3f}), flagged "
               f"{row['flagged %']:.1f} %, error {row['rot deg']:.3f} deg {row['trans mm']:.2f} "
