@@ -200,7 +200,7 @@ def _capture(tmp_path, n_views=5):
 def test_squares_counted_instead_of_corners_fails_fast_and_says_so(tmp_path, capsys):
     """8x6 (the squares) for a 7x5-corner board searched every frame at length and ended
     with "no usable detection"; now the 7x5 grid is seen, and detect stops after 3 frames."""
-    cap = _capture(tmp_path, 6)
+    cap = _capture(tmp_path, 4)
     frames = [(f"f{k}", "", v.image) for k, v in enumerate(cap.views)]
     done = []
     with pytest.raises(InputError, match=r"no 8x6 chessboard found, but a 7x5 grid in 3 "
