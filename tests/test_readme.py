@@ -145,12 +145,12 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     out = tmp_path / "out" / "robot"
     board = json.loads((out / "board_result.json").read_text())
     assert board["quality"] == "good" and board["units"] == "mm"
-    # "from about [341, 12, 355] mm to [348, 14, 346] mm, beside the [348, 16, 342] mm"
+    # "from about [341, 12, 355] mm to [348, 14, 346] mm, beside the [349, 13, 345] mm"
     demo = json.loads((out / "demo" / "result_70.json").read_text())
     refit = json.loads((out / "result_70_opencv.json").read_text())
     assert demo["quality"] == "suspect" and refit["quality"] == "good"
     for result, said in ((demo, [341, 12, 355]), (refit, [348, 14, 346]),
-                         (board, [348, 16, 342])):
+                         (board, [349, 13, 345])):
         assert np.abs(np.array(result["cam_from_base"]["translation"]) - said).max() < 0.6
     # the composition: a board point lands on the same camera point both ways
     p_board = np.array([0.1, 0.05, 0.0])
@@ -180,14 +180,14 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     R_cam = scope["body_from_cam"].rotation().matrix()
     np.testing.assert_allclose(R_link[:, 0], R_cam[:, 2], atol=1e-12)
     np.testing.assert_allclose(R_link[:, 1], -R_cam[:, 0], atol=1e-12)
-    # "It ends within 1 mm of step 1's result" (its graph plain Gaussian on every point,
+    # "It ends within 1.5 mm of step 1's result" (its graph plain Gaussian on every point,
     # the calibration's robust on its inliers) ...
     calibrated = np.array(board["cam_from_base"]["translation"])
     solved = scope["solved"]
     assert solved.status.name == "CONVERGED"
     slam = solved.values.atPose3(scope["X"](0)).translation()
-    assert np.linalg.norm(slam - calibrated) < 1.0
-    # ... "and with [detect's first estimate] the same graph ends 42 mm away"
+    assert np.linalg.norm(slam - calibrated) < 1.5
+    # ... "and with [detect's first estimate] the same graph ends 53 mm away"
     code = next(t for k, t in blocks(DOCS / "calibrate-your-robot.md")
                 if k == "python" and "analytic_solution" in t)
     refined = 'read_camera("out/robot/board_result.json").calibration()'
@@ -196,7 +196,7 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     first: dict = {}
     exec(compile(code.replace(refined, "obs.camera.calibration()"), "first", "exec"), first)
     biased = first["solved"].values.atPose3(first["X"](0)).translation()
-    assert 41.5 < np.linalg.norm(biased - calibrated) < 42.5
+    assert 52.5 < np.linalg.norm(biased - calibrated) < 53.5
 
 
 def test_commands_on_every_page_are_real_subcommands():

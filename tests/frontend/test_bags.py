@@ -6,7 +6,7 @@ import json
 import cv2
 import numpy as np
 import pytest
-from test_detection import CAM, board_scene, chessboard_texture, render_plane
+from scenes import CAM, board_scene, chessboard_texture, render_plane
 
 from mirror_factors.apps.cli import main
 from mirror_factors.core.cameras import Camera
