@@ -17,7 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from mirror_factors.calibration.observations import ImageObservations, ObservationSet
+from mirror_factors.core.observations import ImageObservations, ObservationSet
 from mirror_factors.errors import InputError
 
 FloatArray = NDArray[np.float64]

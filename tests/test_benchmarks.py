@@ -22,7 +22,12 @@ def test_benchmark_answers_help(script, monkeypatch, capsys):
 
 
 def test_only_one_script_names_docs_and_only_behind_a_flag(monkeypatch, capsys):
-    naming = [p.name for p in BENCHMARKS if "docs/" in p.read_text()]
+    # bench_detect reads the bundled set's tracked no-camera result as its reference camera
+    readers = {"bench_detect.py"}
+    for name in readers:
+        text = (BENCHMARKS[0].parent / name).read_text()
+        assert not any(w in text for w in ("write", "rmtree", "unlink", "shutil")), name
+    naming = [p.name for p in BENCHMARKS if "docs/" in p.read_text() and p.name not in readers]
     assert naming == ["takahashi_from_images.py"]
     monkeypatch.setattr(sys, "argv", ["takahashi_from_images.py", "--help"])
     with pytest.raises(SystemExit):
