@@ -1,8 +1,9 @@
 """The robust stage of the pipeline: mirror refits, the chi-square outlier test, the
 re-admission of inliers and the images that cannot be trusted.
 
-Private to :mod:`mirror_factors.calibration.pipeline`; thresholds at 99.9 %
-(:mod:`~mirror_factors.calibration.statistics`). Each function returns a new
+Private to :mod:`mirror_factors.calibration.pipeline`; the outlier test, the re-admission
+and the mirror refits share one gate on the residual norm
+(:func:`~mirror_factors.calibration.statistics.mixture_gate`, 99.9 %). Each function returns a new
 :class:`~mirror_factors.calibration.problem.Problem` (and new values) rather than changing
 the ones it is given.
 """
@@ -21,6 +22,8 @@ from mirror_factors.calibration.problem import Problem, image_residuals
 from mirror_factors.calibration.statistics import (
     CHI2_1DOF_999,
     CHI2_2DOF_999,
+    OutlierGate,
+    mixture_gate,
     sigma_from_norms,
 )
 from mirror_factors.core.geometry import (
@@ -95,20 +98,19 @@ def drop_weak_images(problem: Problem, values: gtsam.Values,
     return problem, notes
 
 
-def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel | None
-                  ) -> tuple[Problem, gtsam.Values, int]:
+def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel | None,
+                  gate: float) -> tuple[Problem, gtsam.Values, int]:
     """Mirrors of suspicious images re-chosen robustly given the current cam_from_base.
 
     An image's analytical mirror comes from its own P3P, which an outlier among its few
     points corrupts, and a robust solve started there can stay in that basin. For every image
-    with a residual failing the chi-square test, :func:`robust_mirror` also tries the mirror
+    with a residual norm above ``gate`` (px), :func:`robust_mirror` also tries the mirror
     of every pair of its points. Images the initializer could not use (2 known points) get a
     mirror here too. Returns the problem (those images used), the values with the new
     mirrors (a copy) and the number of mirrors changed or added.
     """
     obs = problem.obs
     values = gtsam.Values(values)
-    threshold = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
     residuals = image_residuals(problem, values)
     changed = 0
     pose = values.atPose3(X(0))
@@ -123,7 +125,7 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
             return float(np.sum(np.where(finite, kernel.loss(scale * np.where(finite, r, 0.0)),
                                          1e30)))
     for j, img in enumerate(obs.images):
-        if problem.used[j] and not np.any(~(residuals[j] <= threshold) & problem.active[j]):
+        if problem.used[j] and not np.any(~(residuals[j] <= gate) & problem.active[j]):
             continue  # every active observation fits
         rows = [i for i, pid in enumerate(img.point_ids) if obs.points_in_base[pid] is not None]
         if len(rows) < 2:
@@ -150,17 +152,16 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
     return problem, values, changed
 
 
-def reject_outliers(problem: Problem, values: gtsam.Values
+def reject_outliers(problem: Problem, values: gtsam.Values, gate: float
                     ) -> tuple[Problem, list[tuple[str, str]]]:
-    """The problem without the observations whose whitened squared residual fails the
-    chi-square test, and those (image name, point id)."""
-    threshold = CHI2_2DOF_999 * problem.pixel_sigma**2
+    """The problem without the observations whose residual norm is above ``gate`` (px), and
+    those (image name, point id)."""
     outliers = []
     active = []
     for j, r in enumerate(image_residuals(problem, values)):
         img = problem.obs.images[j]
         with np.errstate(invalid="ignore"):
-            bad = np.isinf(r) | (np.isfinite(r) & (r**2 > threshold))
+            bad = np.isinf(r) | (np.isfinite(r) & (r > gate))
         bad &= problem.active[j]
         active.append(problem.active[j] & ~bad)
         outliers += [(img.name, img.point_ids[i]) for i in np.flatnonzero(bad)]
@@ -193,18 +194,17 @@ def _gaussian_mirror(problem: Problem, values: gtsam.Values, j: int, rows: NDArr
     return np.where(valid, np.linalg.norm(uv - z, axis=1), np.inf)
 
 
-def reinstate(problem: Problem, values: gtsam.Values, outliers: list[tuple[str, str]]
-              ) -> tuple[Problem, list[tuple[str, str]]]:
+def reinstate(problem: Problem, values: gtsam.Values, outliers: list[tuple[str, str]],
+              gate: float) -> tuple[Problem, list[tuple[str, str]]]:
     """Give back the flagged known-point observations of images that pass the test whole.
 
     A robust kernel prefers to explain an image's noise by one large residual (the mirror
     fits the other points closely), so at the robust estimate an inlier can fail the
-    chi-square test. An image whose flagged observations all pass it after a plain
+    outlier test. An image whose residual norms are all within ``gate`` (px) after a plain
     least-squares refit of its mirror on all its known points, cam_from_base fixed, had
     none: they are active again. Returns the problem and the outliers that remain.
     """
     obs = problem.obs
-    threshold = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
     flagged: dict[str, set[str]] = {}
     for name, pid in outliers:
         flagged.setdefault(name, set()).add(pid)
@@ -219,7 +219,7 @@ def reinstate(problem: Problem, values: gtsam.Values, outliers: list[tuple[str, 
                          and (problem.active[j][i] or pid in ids)], dtype=np.intp)
         if len(rows) < 3 or not all(obs.points_in_base[pid] is not None for pid in ids):
             continue
-        if np.all(_gaussian_mirror(problem, values, j, rows) <= threshold):
+        if np.all(_gaussian_mirror(problem, values, j, rows) <= gate):
             active[j] = active[j].copy()
             for i, pid in enumerate(img.point_ids):
                 if pid in ids:
@@ -228,11 +228,30 @@ def reinstate(problem: Problem, values: gtsam.Values, outliers: list[tuple[str, 
     return replace(problem, active=tuple(active)), [o for o in outliers if o not in back]
 
 
+def _active_norms(problem: Problem, values: gtsam.Values) -> FloatArray:
+    """The finite residual norms (px) of the active observations of the used images."""
+    residuals = image_residuals(problem, values)
+    return np.concatenate([r[a & np.isfinite(r)] for j, (r, a) in
+                           enumerate(zip(residuals, problem.active, strict=True))
+                           if problem.used[j]])
+
+
 def robust_sigma(problem: Problem, values: gtsam.Values) -> float | None:
     """Per-axis pixel sigma from the median residual norm of the active observations
     (:func:`~mirror_factors.calibration.statistics.sigma_from_norms`)."""
-    residuals = image_residuals(problem, values)
-    norms = np.concatenate([r[a & np.isfinite(r)] for j, (r, a) in
-                            enumerate(zip(residuals, problem.active, strict=True))
-                            if problem.used[j]])
-    return sigma_from_norms(norms, values.dim())
+    return sigma_from_norms(_active_norms(problem, values), values.dim())
+
+
+def outlier_gate(problem: Problem, values: gtsam.Values, stated_kept: bool) -> OutlierGate:
+    """The gate of the outlier test from the active residual norms
+    (:func:`~mirror_factors.calibration.statistics.mixture_gate`, started at the sigma in
+    use, gross errors uniform over the camera's image). Where the sigma in use is a stated
+    one that the residuals agree with (``stated_kept``), never below the 99.9 % chi-square
+    gate at it: a stated sigma is the user's word on the noise."""
+    cam = problem.camera
+    gate = mixture_gate(_active_norms(problem, values), values.dim(), problem.pixel_sigma,
+                        float(cam.width * cam.height))
+    floor = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
+    if stated_kept and gate.gate < floor:
+        gate = replace(gate, gate=floor)
+    return gate

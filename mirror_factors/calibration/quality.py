@@ -9,7 +9,8 @@ the README):
 * the stated pixel sigma was well below what the residuals show and had to be replaced;
 * an estimated ("auto") sigma above 2 px: no point detector is that poor, so the model does
   not fit (labels, intrinsics, a moving base);
-* more than 10 % of the observations are outliers, or more than 20 % of the images were
+* more than 10 % of the observations are outliers (gross errors: beyond the gate fitted to
+  the residuals' own heavy-tailed distribution), or more than 20 % of the images were
   left out;
 * fewer than 4 usable images (the problem is too nonlinear for the covariance to hold);
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
@@ -41,7 +42,7 @@ from gtsam.symbol_shorthand import K, M, X
 from numpy.typing import NDArray
 
 from mirror_factors.calibration.problem import Problem, build_batched
-from mirror_factors.calibration.statistics import chi2_upper, median
+from mirror_factors.calibration.statistics import OutlierGate, chi2_upper, median
 from mirror_factors.core.geometry import normal_distance_from_plane
 from mirror_factors.core.information import view_information
 from mirror_factors.core.intrinsics import IntrinsicsModel
@@ -72,7 +73,7 @@ REASON_CODES = {
     "residuals_exceed_sigma": "the chi-square of the residuals fails at the sigma in use",
     "sigma_understated": "the stated pixel sigma was far below the residuals' and replaced",
     "sigma_too_large": "an estimated pixel sigma beyond any point detector's error",
-    "many_outliers": "more than 10 % of the observations are outliers",
+    "many_outliers": "more than 10 % of the observations are gross errors",
     "outside_image": "inlier observations outside the camera's image",
     "many_images_left_out": "more than 20 % of the images were left out",
     "few_images": "fewer than 4 usable mirror poses",
@@ -101,7 +102,8 @@ class SigmaRecord:
     (None: "auto"), ``robust`` the residuals' median estimate after the robust stage
     (None: not made), ``replaced`` whether the stated one gave way to it, ``used`` the sigma
     of the outlier test and the covariance, ``a_posteriori`` the chi-square of the final fit
-    over its ``dof`` degrees of freedom (NaN without them)."""
+    over its ``dof`` degrees of freedom (NaN without them), ``gate`` the outlier test's
+    threshold and the residual distribution fitted for it (None: no outlier test)."""
 
     stated: float | None
     robust: float | None
@@ -110,6 +112,7 @@ class SigmaRecord:
     a_posteriori: float
     dof: int
     fit_sigma: float  # the sigma the final fit's factors were weighted with
+    gate: OutlierGate | None = None
 
 
 def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None,
@@ -178,8 +181,9 @@ def _data_use_reasons(problem: Problem, outliers: list[tuple[str, str]],
     total = observation_count(problem, repeats)
     if total and len(outliers) > MAX_OUTLIER_FRACTION * total:
         out.append(Reason("many_outliers", (
-            f"{len(outliers)} of {total} observations are outliers (over "
-            f"{100 * MAX_OUTLIER_FRACTION:.0f} %)")))
+            f"{len(outliers)} of {total} observations are gross errors (over "
+            f"{100 * MAX_OUTLIER_FRACTION:.0f} %; beyond what the inliers' own heavy-tailed "
+            "distribution explains)")))
     outside, inliers = outside_the_image(problem, margin=3.0 * problem.pixel_sigma + 1.0)
     if outside >= OUTSIDE_MIN and outside > OUTSIDE_FRACTION * inliers:
         cam = obs.camera

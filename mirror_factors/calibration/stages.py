@@ -4,11 +4,12 @@ the previous stage's frozen record to its own.
 ``start`` (:class:`Start`: the analytical solution, its hypotheses, repeats set aside) ->
 ``choose_start`` (with few images, the hypothesis of least robust cost) -> ``place_points``
 (unknown points triangulated) -> ``robust_fit`` (:class:`RobustFit`: robust LM, the pixel
-sigma settled, suspicious mirrors refitted) -> ``inliers`` (:class:`Inliers`: the outlier
-test, re-admissions, weak images dropped) -> ``final_fit`` (:class:`Fit`: plain LM on the
-inliers) -> ``uncertainty`` (:class:`Uncertainty`: the a posteriori sigma and the marginal
-covariances at the sigma used). Each record keeps the notes (warnings) of its stage. The
-values and the problem a stage is given are never changed: it returns new ones.
+sigma settled, the outlier gate fitted, suspicious mirrors refitted) -> ``inliers``
+(:class:`Inliers`: the outlier test, re-admissions, weak images dropped) -> ``final_fit``
+(:class:`Fit`: plain LM on the inliers) -> ``uncertainty`` (:class:`Uncertainty`: the a
+posteriori sigma and the marginal covariances at the sigma used). Each record keeps the
+notes (warnings) of its stage. The values and the problem a stage is given are never
+changed: it returns new ones.
 
 Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i,
 ``K(0)`` the free intrinsics (:mod:`mirror_factors.calibration.problem`).
@@ -30,6 +31,7 @@ from mirror_factors.calibration import _robust
 from mirror_factors.calibration.problem import Problem, build_batched, restrict
 from mirror_factors.calibration.quality import SigmaRecord, observation_count
 from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
+from mirror_factors.calibration.statistics import OutlierGate
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.geometry import tangent_to_camera_frame
 from mirror_factors.core.intrinsics import IntrinsicsModel
@@ -226,20 +228,24 @@ def updated_camera(problem: Problem, values: gtsam.Values) -> Problem:
 @dataclass(frozen=True)
 class RobustFit:
     """After the robust stage: ``problem`` at the settled pixel sigma, ``values``, LM
-    ``iterations``, the residuals' ``robust_sigma`` (None: too few) and whether it
-    ``replaced`` a stated sigma far below it."""
+    ``iterations``, the residuals' ``robust_sigma`` (None: too few), whether it
+    ``replaced`` a stated sigma far below it, and the outlier ``gate`` fitted to the
+    residuals (:class:`~mirror_factors.calibration.statistics.OutlierGate`; None without a
+    robust stage)."""
 
     problem: Problem
     values: gtsam.Values
     iterations: int = 0
     robust_sigma: float | None = None
     replaced: bool = False
+    gate: OutlierGate | None = None
 
 
 def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None) -> RobustFit:
     """Robust LM; the pixel sigma settled from the residuals where it is "auto" or where
-    the stated one is far too small; then the mirrors of suspicious images refitted. With
-    no kernel (``robust="none"``), the start unchanged."""
+    the stated one is far too small; the outlier gate fitted to the residuals; then the
+    mirrors of images with a residual beyond it refitted (the gate fitted again if any
+    changed). With no kernel (``robust="none"``), the start unchanged."""
     problem, values = s.problem, s.values
     if kernel is None:
         return RobustFit(problem, values)
@@ -258,15 +264,18 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
         if abs(robust / problem.pixel_sigma - 1.0) < 0.1:
             break
         problem, replaced = replace(problem, pixel_sigma=robust), stated is not None
+    stated_kept = stated is not None and not replaced
+    gate = _robust.outlier_gate(problem, values, stated_kept)
     used_before = sum(problem.used)
-    problem, values, changed = _robust.refit_mirrors(problem, values, kernel)
+    problem, values, changed = _robust.refit_mirrors(problem, values, kernel, gate.gate)
     if changed:
         if sum(problem.used) != used_before:  # images given a mirror: their factors
             graph = build_batched(problem, kernel)
         step = solve(graph, values, 1e-4)
         values, iterations = step.values, iterations + step.iterations
         problem = updated_camera(problem, values)
-    return RobustFit(problem, values, iterations, robust, replaced)
+        gate = _robust.outlier_gate(problem, values, stated_kept)
+    return RobustFit(problem, values, iterations, robust, replaced, gate)
 
 
 @dataclass(frozen=True)
@@ -284,7 +293,7 @@ class Inliers:
 
 def inliers(fit: RobustFit, repeats: Mapping[int, int], tested: bool,
             progress: Progress = None) -> Inliers:
-    """The chi-square outlier test at the settled sigma, the flagged observations of
+    """The outlier test at the robust fit's gate, the flagged observations of
     images that fit whole given back, the images that cannot be trusted dropped; a
     :class:`DegenerateGeometryError` when fewer than 3 images are left. ``tested`` False
     (no robust stage): every observation kept."""
@@ -292,14 +301,15 @@ def inliers(fit: RobustFit, repeats: Mapping[int, int], tested: bool,
         return Inliers(fit.problem, fit.values, (), fit)
     if progress is not None:
         progress("outlier test")
-    problem, flagged = _robust.reject_outliers(fit.problem, fit.values)
-    problem, outliers = _robust.reinstate(problem, fit.values, flagged)
+    gate = fit.gate.gate
+    problem, flagged = _robust.reject_outliers(fit.problem, fit.values, gate)
+    problem, outliers = _robust.reinstate(problem, fit.values, flagged, gate)
     problem, notes = _robust.drop_weak_images(problem, fit.values, outliers)
     if sum(problem.used) < 3:  # the fewest mirror poses that fix cam_from_base
         raise DegenerateGeometryError(
             f"only {sum(problem.used)} image(s) left after the outlier test "
             f"({len(outliers)} of {observation_count(problem, repeats)} observations "
-            f"rejected at {problem.pixel_sigma:.3g} px): the model does not fit these data "
+            f"rejected beyond {gate:.3g} px): the model does not fit these data "
             "(wrong intrinsics, units or pixel coordinates?)")
     return Inliers(problem, restrict(fit.values, problem), tuple(outliers), fit, tuple(notes))
 
@@ -365,7 +375,7 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
             notes.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, below "
                          f"the stated {stated:g} px: the covariance is conservative")
     sigmas = SigmaRecord(stated, robust.robust_sigma, robust.replaced, problem.pixel_sigma,
-                         sigma_hat, dof, fit.sigma)
+                         sigma_hat, dof, fit.sigma, robust.gate)
     model = problem.intrinsics
     try:
         wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
