@@ -23,6 +23,7 @@ from mirror_factors.calibration.statistics import (
     CHI2_1DOF_999,
     CHI2_2DOF_999,
     OutlierGate,
+    chi2_gate,
     mixture_gate,
     sigma_from_norms,
 )
@@ -36,6 +37,7 @@ from mirror_factors.core.mirror_fit import mirror_from_rays, robust_mirror
 from mirror_factors.core.projection import BatchProjector, reflected_projection
 
 FloatArray = NDArray[np.float64]
+MAX_MEAN_LEVERAGE = 0.25  # beyond (images of fewer than ~6 points), the chi-square gate
 
 
 def robust_kernel(name: str) -> VectorKernel | None:
@@ -242,14 +244,69 @@ def robust_sigma(problem: Problem, values: gtsam.Values) -> float | None:
     return sigma_from_norms(_active_norms(problem, values), values.dim())
 
 
+def _mirror_leverages(problem: Problem, values: gtsam.Values, j: int) -> FloatArray:
+    """Per observation of image j, its leverage on its own mirror (the mean of the 2x2
+    diagonal block of the hat matrix of the mirror's 3 parameters over the active known
+    points; 0 elsewhere): a residual's variance is ``sigma^2 (1 - h)``."""
+    img = problem.obs.images[j]
+    h = np.zeros(len(img.point_ids))
+    rows = problem.known_rows(j)
+    if len(rows) < 2:
+        return h
+    plane = values.atOrientedPlane3(M(j))
+    pts = np.array([problem.obs.points_in_base[img.point_ids[i]] for i in rows])
+    _, valid, H = reflected_projection(values.atPose3(X(0)).matrix(),
+                                       plane.planeCoefficients(), pts,
+                                       BatchProjector(problem.calibration),
+                                       plane.normal().basis())
+    A = H["plane"][valid]  # (k, 2, 3)
+    if len(A) < 2:
+        return h
+    info = np.einsum("kia,kib->ab", A, A)
+    try:
+        inv = np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return h
+    lev = 0.5 * np.einsum("kia,ab,kib->k", A, inv, A)
+    h[np.asarray(rows)[valid]] = np.clip(lev, 0.0, 0.95)
+    return h
+
+
+def standardized_norms(problem: Problem, values: gtsam.Values) -> tuple[FloatArray, float]:
+    """The finite residual norms (px) of the active observations of the used images, each
+    divided by ``sqrt(1 - h)`` of its leverage ``h`` on its mirror (residuals of very
+    different variances would look heavy-tailed together), and the mean leverage."""
+    residuals = image_residuals(problem, values)
+    out, lev = [], []
+    for j, (r, a) in enumerate(zip(residuals, problem.active, strict=True)):
+        if problem.used[j]:
+            keep = a & np.isfinite(r)
+            h = _mirror_leverages(problem, values, j)[keep]
+            out.append(r[keep] / np.sqrt(1.0 - h))
+            lev.append(h)
+    if not out:
+        return np.zeros(0), 0.0
+    return np.concatenate(out), float(np.mean(np.concatenate(lev)))
+
+
 def outlier_gate(problem: Problem, values: gtsam.Values, stated_kept: bool) -> OutlierGate:
-    """The gate of the outlier test from the active residual norms
-    (:func:`~mirror_factors.calibration.statistics.mixture_gate`, started at the sigma in
-    use, gross errors uniform over the camera's image). Where the sigma in use is a stated
-    one that the residuals agree with (``stated_kept``), never below the 99.9 % chi-square
-    gate at it: a stated sigma is the user's word on the noise."""
+    """The gate of the outlier test from the active residual norms standardized by their
+    leverage (:func:`standardized_norms`; the degrees of freedom of the shared variables
+    corrected as :func:`~mirror_factors.calibration.statistics.sigma_from_norms` does), by
+    :func:`~mirror_factors.calibration.statistics.mixture_gate` started at the sigma in
+    use, gross errors uniform over the camera's image. Where the mirrors take more than
+    :data:`MAX_MEAN_LEVERAGE` of the residual space (a few points per image: a robust fit
+    passes a mirror through the good points of an image with a gross error, and the
+    residuals' shape says little about the errors' tail), the 99.9 % chi-square gate at
+    the sigma in use. Where that sigma is a stated one the residuals agree with
+    (``stated_kept``), never below that chi-square gate: the user's word on the noise."""
     cam = problem.camera
-    gate = mixture_gate(_active_norms(problem, values), values.dim(), problem.pixel_sigma,
+    norms, leverage = standardized_norms(problem, values)
+    if leverage > MAX_MEAN_LEVERAGE:
+        return chi2_gate(problem.pixel_sigma)
+    shared = values.dim() - 3 * sum(1 for j in range(len(problem.used))
+                                    if problem.used[j] and values.exists(M(j)))
+    gate = mixture_gate(norms, max(shared, 0), problem.pixel_sigma,
                         float(cam.width * cam.height))
     floor = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
     if stated_kept and gate.gate < floor:
