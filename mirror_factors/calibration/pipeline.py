@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
@@ -75,6 +75,10 @@ class Uncertainty:
     """(P, P) over the camera's COLMAP parameters, 0 where held; None unless refined."""
     refined_parameters: list[str]
     """The names of the camera parameters that were estimated."""
+    held_parameters: list[str] = field(default_factory=list)
+    """Distortion terms asked for but held at their input values: free, the camera's
+    projection over the whole image was not determined, and holding them did not make the
+    fit significantly worse (:func:`~mirror_factors.calibration.stages.determine_intrinsics`)."""
 
 
 @dataclass(frozen=True)
@@ -193,12 +197,14 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     robust_fit = stages.robust_fit(placed, kernel, progress)
     inliers = stages.inliers(robust_fit, placed.repeats, kernel is not None, progress)
     fit = stages.final_fit(inliers, progress)
+    fit, hold = stages.determine_intrinsics(fit, progress)
     unc = stages.uncertainty(fit, inliers)
     fit = replace(fit, graph=None)  # free the evaluator before the self-check builds another
     quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
                      list(inliers.outliers), placed.repeats, unc.camera)
     return _result(placed, unc.problem, fit.result.values, unc.sigmas, began, fit.iterations,
-                   list(inliers.outliers), [*extended, *placed.notes, *inliers.notes],
+                   list(inliers.outliers), [*extended, *placed.notes, *inliers.notes,
+                                            *(() if hold is None else hold.notes)],
                    unc.notes, unc, quality)
 
 
@@ -260,7 +266,8 @@ def _result(placed: stages.Start, problem: Problem, values: gtsam.Values,
         None if unc is None else unc.covariance,
         {pid: np.full((3, 3), np.nan) for pid in problem.unknown_index} if unc is None
         else unc.points, None if unc is None else unc.camera,
-        list(problem.intrinsics.names) if refined else [])
+        list(problem.intrinsics.names) if refined else [],
+        list(problem.intrinsics.held) if refined else [])
     data = DataUse([img.name for img in obs.images], list(problem.used), outliers, rms, mean,
                    warnings, obs.units)
     total = time.perf_counter() - began

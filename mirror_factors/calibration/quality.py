@@ -18,7 +18,10 @@ the README):
 * the data reject the given focal length (a Wald test of one Gauss-Newton step with it
   free, at the 1e-4 tail), when the intrinsics were not refined; or, refined in a model
   without distortion terms, the focal length moved as far from the given one (a focal
-  length alone absorbs a missing distortion term).
+  length alone absorbs a missing distortion term);
+* refined intrinsics whose projection over the whole image (a grid over it, not only where
+  the board was) is uncertain beyond 1 % of the image diagonal (3-sigma): the camera
+  written is not determined.
 
 :func:`assess` applies every rule; each reason is a :class:`Reason` with a ``code`` a
 program can react to and the ``text`` a person reads.
@@ -43,9 +46,10 @@ from numpy.typing import NDArray
 
 from mirror_factors.calibration.problem import Problem, build_batched
 from mirror_factors.calibration.statistics import OutlierGate, chi2_upper, median
+from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import normal_distance_from_plane
 from mirror_factors.core.information import view_information
-from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 
 FloatArray = NDArray[np.float64]
 MAX_AUTO_SIGMA_PX = 2.0
@@ -55,6 +59,7 @@ MIN_IMAGES = 4  # measured NEES: 8.4 at 3 images (6 % beyond 99.9 %), 6.7 at 4, 
 WEAK_RATIO = 3.0
 OUTSIDE_FRACTION = 0.01  # of the inlier observations, and at least OUTSIDE_MIN of them
 OUTSIDE_MIN = 3
+SPREAD_FRACTION = 0.01  # of the image diagonal: the refined camera's whole-image 3-sigma
 
 
 @dataclass(frozen=True)
@@ -77,6 +82,8 @@ REASON_CODES = {
     "outside_image": "inlier observations outside the camera's image",
     "many_images_left_out": "more than 20 % of the images were left out",
     "few_images": "fewer than 4 usable mirror poses",
+    "intrinsics_undetermined": "the refined camera's projection over the whole image is not "
+                               "determined (3-sigma above 1 % of the image diagonal)",
     "intrinsics_misfit": "the data reject the given focal length (or, refined without a "
                          "distortion term, moved far from it)",
 }
@@ -131,6 +138,9 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
         focal = undistorted_focal_reason(problem, camera_covariance)
     if focal is not None:
         reasons.append(focal)
+    undetermined = undetermined_camera_reason(problem, camera_covariance)
+    if undetermined is not None:
+        reasons.append(undetermined)
     weak: list[str] = []
     if covariance is not None:
         obs = problem.obs
@@ -215,6 +225,35 @@ def outside_the_image(problem: Problem, margin: float) -> tuple[int, int]:
         np.asarray(problem.used, dtype=bool), [len(img.point_ids) for img in images])
     inside = problem.obs.camera.in_image(px[keep], margin)
     return int(np.count_nonzero(~inside)), len(inside)
+
+
+def spread_threshold(camera: Camera) -> float:
+    """The largest whole-image 3-sigma (px) of a refined camera's projection that counts as
+    determined: 1 % of the image diagonal (a focal length known to 1 % moves the image's
+    corners by about half that; honest focal-only refinements measure 0.4-0.7 %)."""
+    return SPREAD_FRACTION * math.hypot(camera.width, camera.height)
+
+
+def undetermined_camera_reason(problem: Problem, camera_covariance: FloatArray | None
+                               ) -> Reason | None:
+    """Refined intrinsics whose projection over the whole image (a grid over it, unprojected
+    by the given camera) has a 3-sigma above :func:`spread_threshold`: the camera written
+    is not determined where the board was not seen. None otherwise."""
+    model = problem.intrinsics
+    if model is None or camera_covariance is None:
+        return None
+    theta = np.asarray(problem.camera.params, dtype=float)[model.free]
+    spread, deviation = projection_spread(
+        model, theta, camera_covariance[np.ix_(model.free, model.free)], problem.obs.camera)
+    limit = spread_threshold(problem.obs.camera)
+    if spread <= limit:
+        return None
+    return Reason("intrinsics_undetermined", (
+        f"the refined camera ({', '.join(model.names)}) is not determined over the whole "
+        f"image: its projection is uncertain to {spread:.3g} px (3-sigma, above "
+        f"{limit:.3g} px, 1 % of the image diagonal) and moves the given camera's rays by up "
+        f"to {deviation:.3g} px; use more mirror poses covering the image's edges, refine "
+        "fewer terms, or fix the intrinsics"))
 
 
 def undistorted_focal_reason(problem: Problem, camera_covariance: FloatArray | None

@@ -134,6 +134,7 @@ def result_dict(result: CalibrationResult) -> dict[str, Any]:
         cc = unc.camera
         out["camera"] = est.camera.to_dict()
         out["camera"]["refined"] = list(unc.refined_parameters)
+        out["camera"]["held"] = list(unc.held_parameters)
         out["camera_covariance"] = None if cc is None else cc.tolist()
         out["camera_sigma3"] = None if cc is None else (
             3 * np.sqrt(np.maximum(np.diag(cc), 0.0))).tolist()

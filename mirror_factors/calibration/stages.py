@@ -29,12 +29,16 @@ from numpy.typing import NDArray
 from initializers import AnalyticSolution, analytic_solution
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.problem import Problem, build_batched, restrict
-from mirror_factors.calibration.quality import SigmaRecord, observation_count
+from mirror_factors.calibration.quality import (
+    SigmaRecord,
+    observation_count,
+    spread_threshold,
+)
 from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
-from mirror_factors.calibration.statistics import OutlierGate
+from mirror_factors.calibration.statistics import OUTLIER_TAIL, OutlierGate, chi2_upper
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.geometry import tangent_to_camera_frame
-from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 from mirror_factors.core.kernels import VectorKernel
 from mirror_factors.core.observations import ObservationSet
 from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
@@ -336,6 +340,130 @@ def final_fit(inl: Inliers, progress: Progress = None) -> Fit:
         progress("covariance and self-check")
     return Fit(updated_camera(inl.problem, step.values), step, graph, inl.problem.pixel_sigma,
                inl.fit.iterations + step.iterations)
+
+
+@dataclass(frozen=True)
+class IntrinsicsHold:
+    """How well the refined camera is determined over the whole image
+    (:func:`~mirror_factors.core.intrinsics.projection_spread`) and the distortion terms
+    held at their input values to determine it: ``held`` (COLMAP names, in the order held),
+    ``spread_free`` the largest 3-sigma (px) of the projection with every asked term free,
+    ``spread`` and ``deviation`` (px, from the input camera) of the camera written,
+    ``threshold`` (px), ``chi2`` the likelihood-ratio statistic of the holds against the
+    free fit (at the sigma used; 0 with none held) and ``kept`` the term the data would not
+    let go (None: none refused), and the ``notes``."""
+
+    held: tuple[str, ...]
+    spread_free: float
+    spread: float
+    deviation: float
+    threshold: float
+    chi2: float
+    kept: str | None
+    notes: tuple[str, ...] = ()
+
+
+def _covariance_sigma(fit: Fit) -> float:
+    """The sigma the covariance is given at: the a posteriori one for "auto" (NaN without
+    degrees of freedom), else the sigma in use."""
+    problem, values = fit.problem, fit.result.values
+    if problem.obs.pixel_sigma is not None:
+        return problem.pixel_sigma
+    dof = problem.measurement_count() - values.dim()
+    return fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof)) if dof > 0 else np.nan
+
+
+def _intrinsics_spread(fit: Fit, sigma: float) -> tuple[float, float]:
+    """(whole-image 3-sigma, deviation from the input camera), px, of the fit's camera."""
+    model, values = fit.problem.intrinsics, fit.result.values
+    try:
+        cov = fit.graph.marginal_covariances(values, [K(0)])[K(0)] * (sigma / fit.sigma) ** 2
+    except RuntimeError:
+        return float("inf"), float("inf")
+    return projection_spread(model, values.atVector(K(0)), cov, fit.problem.obs.camera)
+
+
+def _held_fit(fit: Fit, model: IntrinsicsModel) -> Fit | None:
+    """The final fit again with the free intrinsics of ``model`` (more terms held at their
+    input values), the better of two starts: ``fit``'s values, and those with every free
+    distortion term back at its input value too (an overfitted set of terms need not lead
+    to the held optimum); None where neither converges to a valid camera."""
+    old = fit.problem.intrinsics
+    current = old.params(fit.result.values.atVector(K(0)))
+    given = np.asarray(model.camera.params, dtype=float)
+    extra = np.asarray(model.camera.colmap.extra_params_idxs(), dtype=np.intp)
+    reset = current.copy()
+    reset[extra] = given[extra]
+    best = None
+    for params in (current, reset):
+        theta = params[model.free]
+        values = gtsam.Values(fit.result.values)
+        values.erase(K(0))
+        values.insert(K(0), theta)
+        try:
+            problem = replace(fit.problem, intrinsics=model).with_camera(model.camera_at(theta))
+            graph = build_batched(problem, None)
+            step = solve(graph, values, 1e-8, required=False)
+            if not step.succeeded:
+                continue
+            problem = updated_camera(problem, step.values)
+        except (InputError, DegenerateGeometryError):
+            continue
+        if best is None or step.error < best.result.error:
+            best = Fit(problem, step, graph, fit.sigma, fit.iterations + step.iterations)
+    return best
+
+
+def determine_intrinsics(fit: Fit, progress: Progress = None
+                         ) -> tuple[Fit, IntrinsicsHold | None]:
+    """Refine only what the views determine. While the refined camera's projection over the
+    whole image is uncertain beyond :func:`~mirror_factors.calibration.quality.
+    spread_threshold` (3-sigma), hold its highest-order free distortion term at the input
+    value, as long as the holds together do not make the fit significantly worse (the
+    likelihood ratio at the covariance's sigma within the 1e-3 tail of chi-square with as
+    many dof as terms held: else the data want that term and it stays free). Returns the
+    fit of the camera to write and the record (None: intrinsics held)."""
+    model = fit.problem.intrinsics
+    if model is None:
+        return fit, None
+    sigma = _covariance_sigma(fit)
+    threshold = spread_threshold(fit.problem.obs.camera)
+    if not np.isfinite(sigma):
+        return fit, IntrinsicsHold((), np.inf, np.inf, np.inf, threshold, 0.0, None)
+    spread_free, deviation = _intrinsics_spread(fit, sigma)
+    spread, best, held, chi2, kept = spread_free, fit, (), 0.0, None
+    weight = (fit.sigma / sigma) ** 2
+    while spread > threshold:
+        current = best.problem.intrinsics
+        names = current.distortion_names()
+        if not names or current.dim <= 1:
+            break
+        if progress is not None:
+            progress(f"intrinsics: holding {names[0]} at its input value")
+        trial = _held_fit(best, current.holding([names[0]]))
+        if trial is None:
+            break
+        statistic = 2.0 * weight * max(trial.result.error - fit.result.error, 0.0)
+        if statistic > chi2_upper(len(held) + 1, OUTLIER_TAIL):
+            kept = names[0]
+            break
+        best, held, chi2 = trial, (*held, names[0]), statistic
+        spread, deviation = _intrinsics_spread(best, sigma)
+    notes = []
+    if held:
+        free = (f"uncertain to {spread_free:.3g} px 3-sigma" if np.isfinite(spread_free)
+                else "not determined (singular information)")
+        notes.append(
+            f"intrinsics held at their input values: {', '.join(held)} (refined, the "
+            f"camera's projection over the whole image was {free}, above the "
+            f"{threshold:.3g} px allowed, and holding them does not worsen the fit: "
+            f"likelihood ratio {chi2:.3g} within the 1e-3 tail "
+            f"{chi2_upper(len(held), OUTLIER_TAIL):.3g}); now {spread:.3g} px")
+    if kept is not None:
+        notes.append(f"intrinsics: {kept} stays free: the data reject its input value "
+                     "(holding it worsens the fit beyond the 1e-3 tail)")
+    return best, IntrinsicsHold(held, spread_free, spread, deviation, threshold, chi2, kept,
+                                tuple(notes))
 
 
 @dataclass(frozen=True)

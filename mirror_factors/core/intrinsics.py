@@ -25,9 +25,11 @@ PARAMETER_GROUPS = ("focal", "principal", "distortion")
 
 class IntrinsicsModel:
     """``camera`` with the parameters of ``groups`` (``focal``, ``principal``,
-    ``distortion``) free."""
+    ``distortion``) free, but those named in ``held`` (COLMAP names: held at the camera's
+    values)."""
 
-    def __init__(self, camera: Camera, groups: Sequence[str]) -> None:
+    def __init__(self, camera: Camera, groups: Sequence[str], held: Sequence[str] = ()
+                 ) -> None:
         unknown = [g for g in groups if g not in PARAMETER_GROUPS]
         if unknown or not groups:
             raise InputError(f"intrinsics to refine are some of {', '.join(PARAMETER_GROUPS)}"
@@ -45,8 +47,23 @@ class IntrinsicsModel:
                 + (f"refine {', '.join(others)} only, or " if others else "")
                 + "use a model that has them (a pinhole camera extended with zero distortion: "
                 "lens model OPENCV, calibrate --lens-model OPENCV)")
-        self.free = np.array(sorted(i for g in self.groups for i in index[g]), dtype=np.intp)
-        self.names = [str(cam.params_info).split(", ")[i] for i in self.free]
+        all_names = str(cam.params_info).split(", ")
+        self.held = tuple(n for n in all_names if n in held)
+        self.free = np.array(sorted(i for g in self.groups for i in index[g]
+                                    if all_names[i] not in self.held), dtype=np.intp)
+        self.names = [all_names[i] for i in self.free]
+
+    def holding(self, names: Sequence[str], camera: Camera | None = None) -> IntrinsicsModel:
+        """This model with ``names`` held too, at their values in ``camera`` (default: this
+        model's)."""
+        return IntrinsicsModel(camera or self.camera, self.groups, (*self.held, *names))
+
+    def distortion_names(self) -> list[str]:
+        """The free distortion terms, highest order first (the reverse of COLMAP's order:
+        the order in which they are held)."""
+        extra = set(self.camera.colmap.extra_params_idxs())
+        return [n for i, n in zip(self.free[::-1], self.names[::-1], strict=True)
+                if int(i) in extra]
 
     @property
     def dim(self) -> int:
@@ -105,6 +122,36 @@ class IntrinsicsProjector:
             D[:, :, k] = (up - down) / (2 * h)
         self.d_theta = D.reshape(xy.shape + (self.model.dim,))
         return uv.reshape(xy.shape), Dp.reshape(xy.shape + (2,))
+
+
+def grid_pixels(camera: Camera, n: tuple[int, int] = (9, 7)) -> FloatArray:
+    """A grid of ``n`` (columns, rows) pixels (N, 2) spanning the whole image, corners
+    included."""
+    u = np.linspace(0.0, camera.width - 1.0, n[0])
+    v = np.linspace(0.0, camera.height - 1.0, n[1])
+    return np.array([(a, b) for b in v for a in u], dtype=float)
+
+
+def projection_spread(model: IntrinsicsModel, theta: FloatArray, covariance: FloatArray,
+                      given: Camera) -> tuple[float, float]:
+    """How well a refined camera is determined over the whole image: the pixels of a grid
+    over it (:func:`grid_pixels`) unprojected by the ``given`` camera, projected by
+    ``model`` at ``theta``; returns the largest 3-sigma (its covariance's largest axis, px)
+    of those projections from ``covariance`` (k, k) of ``theta``, and their largest
+    distance from the grid (px: how far the refined camera moves the given one's rays)."""
+    grid = grid_pixels(given)
+    rays = given.normalized_from_pixels(grid)
+    ok = np.all(np.isfinite(rays), axis=1)
+    if not ok.any():
+        return float("inf"), float("inf")
+    project = model.projector(theta)
+    uv, _ = project(rays[ok])
+    D = project.d_theta
+    C = np.einsum("nik,kl,njl->nij", D, covariance, D)
+    largest = np.linalg.eigvalsh(0.5 * (C + np.swapaxes(C, 1, 2)))[:, -1]
+    spread = 3.0 * float(np.sqrt(max(float(largest.max()), 0.0)))
+    deviation = float(np.max(np.linalg.norm(uv - grid[ok], axis=1)))
+    return spread, deviation if np.isfinite(deviation) else float("inf")
 
 
 def extended_camera(camera: Camera, model: str) -> Camera:

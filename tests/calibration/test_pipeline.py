@@ -60,7 +60,10 @@ def test_refine_intrinsics_from_a_wrong_focal_length():
     err = pose_error(res.cam_from_base, sc.cam_from_base)
     assert err @ np.linalg.solve(res.covariance, err) < 22.5  # chi-square 6 dof, 99.9 %
     assert np.trace(res.covariance) > np.trace(fixed.covariance)
-    assert res.uncertainty.refined_parameters == ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]
+    # the distortion given is the true one: holding it does not worsen the fit, and free it
+    # left the camera undetermined over the whole image (3-sigma 44 px at the corners)
+    assert res.uncertainty.refined_parameters == ["fx", "fy", "cx", "cy"]
+    assert res.uncertainty.held_parameters == ["k1", "k2", "p1", "p2"]
     unknown = dict(data, points={**data["points"], "U": None})
     with pytest.raises(InputError, match="unknown in the base frame"):
         calibrate(parse_observations(unknown), refine_intrinsics=["focal"])
@@ -156,7 +159,12 @@ def test_pinhole_distortion_is_refused_or_modelled_and_a_pinhole_refit_is_suspec
     opencv = calibrate(obs, refine_intrinsics=("focal", "principal", "distortion"),
                        lens_model="OPENCV")
     assert opencv.estimate.camera.model == "OPENCV"
-    assert opencv.uncertainty.refined_parameters[-4:] == ["k1", "k2", "p1", "p2"]
+    # from 5 poses the higher terms are held at zero (the data do not want them) and k1 is
+    # refined; the camera is still undetermined at the image's corners: not called good
+    unc = opencv.uncertainty
+    assert "k1" in unc.refined_parameters and set(unc.held_parameters) <= {"k2", "p1", "p2"}
+    assert set(unc.refined_parameters[4:] + unc.held_parameters) == {"k1", "k2", "p1", "p2"}
+    assert "intrinsics_undetermined" in opencv.quality.codes
     assert 340 < opencv.cam_from_base.translation()[2] < 350
     assert any("calibrated as OPENCV" in w for w in opencv.data.warnings)
     path = tmp_path / "obs.json"
