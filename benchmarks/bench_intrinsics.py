@@ -9,13 +9,16 @@ focal, principal point and distortion (``refine_intrinsics``). Printed per setti
 attitude / position error over the bound with the intrinsics free (inverse Fisher
 information, mirrors and intrinsics marginalised), RMS focal error over its bound, the mean
 NEES of the reported 6x6 covariance (6 expected) and of the reported intrinsic covariance
-(8 expected).
+over the parameters refined (8 expected when none is held), the distortion terms held at
+their input values (here the true ones: the views do not determine the camera over the
+whole image) and the verdicts.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 
 import gtsam
@@ -50,11 +53,13 @@ def trial(job: tuple[int, int]) -> tuple[np.ndarray, ...]:
     graph, truth = scenario_graph(sc, GROUPS)
     cov_k = gtsam.Marginals(graph, truth).marginalCovariance(K(0))
     crb = cramer_rao(sc, GROUPS)
-    free = np.arange(8)
+    names = str(cam.params_info).split(", ")
+    free = np.array([names.index(n) for n in res.uncertainty.refined_parameters])
     nees_k = float(d_cam[free] @ np.linalg.solve(res.uncertainty.camera[np.ix_(free, free)],
                                                  d_cam[free]))
     return (err, np.diag(crb), float(err @ np.linalg.solve(res.covariance, err)), d_cam,
-            np.diag(cov_k), nees_k)
+            np.diag(cov_k), nees_k, len(free), tuple(res.uncertainty.held_parameters),
+            res.quality.verdict)
 
 
 def main() -> None:
@@ -77,7 +82,9 @@ def main() -> None:
                   f"{rot / rot_b:.2f}x), position {pos:.3f} cm (bound {pos_b:.3f}, "
                   f"{pos / pos_b:.2f}x), focal {f_rms:.3f} px (bound {f_b:.3f}, "
                   f"{f_rms / f_b:.2f}x), NEES {np.mean([o[2] for o in out]):.2f} "
-                  f"(6), intrinsics NEES {np.mean([o[5] for o in out]):.2f} (8)", flush=True)
+                  f"(6), intrinsics NEES {np.mean([o[5] for o in out]):.2f} "
+                  f"({np.mean([o[6] for o in out]):.3g}); held {dict(Counter(o[7] for o in out))}"
+                  f", verdicts {dict(Counter(o[8] for o in out))}", flush=True)
 
 
 if __name__ == "__main__":
