@@ -199,9 +199,11 @@ def calibrate(obs: ObservationSet, robust: str = "auto", seed: int = 0,
     fit = stages.final_fit(inliers, progress)
     fit, hold = stages.determine_intrinsics(fit, progress)
     unc = stages.uncertainty(fit, inliers)
+    split = stages.split_half(fit)
     fit = replace(fit, graph=None)  # free the evaluator before the self-check builds another
     quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
-                     list(inliers.outliers), placed.repeats, unc.camera)
+                     list(inliers.outliers), placed.repeats, unc.camera,
+                     None if split is None else (split.chi2, split.images))
     return _result(placed, unc.problem, fit.result.values, unc.sigmas, began, fit.iterations,
                    list(inliers.outliers), [*extended, *placed.notes, *inliers.notes,
                                             *(() if hold is None else hold.notes)],

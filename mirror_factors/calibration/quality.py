@@ -19,6 +19,9 @@ the README):
   free, at the 1e-4 tail), when the intrinsics were not refined; or, refined in a model
   without distortion terms, the focal length moved as far from the given one (a focal
   length alone absorbs a missing distortion term);
+* with 8 usable images or more, two halves of them (split by the direction the mirror is
+  tilted), each refitted, give cam_from_base further apart than their summed covariances
+  allow (chi-square, 6 dof, the 1e-4 tail): model error;
 * refined intrinsics whose projection over the whole image (a grid over it, not only where
   the board was) is uncertain beyond 1 % of the image diagonal (3-sigma): the camera
   written is not determined.
@@ -84,6 +87,7 @@ REASON_CODES = {
     "few_images": "fewer than 4 usable mirror poses",
     "intrinsics_undetermined": "the refined camera's projection over the whole image is not "
                                "determined (3-sigma above 1 % of the image diagonal)",
+    "halves_disagree": "two halves of the images disagree beyond their covariances",
     "intrinsics_misfit": "the data reject the given focal length (or, refined without a "
                          "distortion term, moved far from it)",
 }
@@ -124,13 +128,15 @@ class SigmaRecord:
 
 def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None,
            sigmas: SigmaRecord, outliers: list[tuple[str, str]], repeats: Mapping[int, int],
-           camera_covariance: FloatArray | None = None) -> Quality:
+           camera_covariance: FloatArray | None = None,
+           split_chi2: tuple[float, tuple[int, int]] | None = None) -> Quality:
     """The verdict on a finished calibration: every rule of the module docstring.
 
     ``problem`` and ``values`` are the final fit's (the covariance's sigma in
     ``problem.pixel_sigma``), ``covariance`` the (6, 6) of cam_from_base in the camera frame
     (None: no weak directions), ``repeats`` the images set aside as repeats,
-    ``camera_covariance`` the (P, P) of refined intrinsics."""
+    ``camera_covariance`` the (P, P) of refined intrinsics, ``split_chi2`` the split-half
+    check's statistic and the halves' sizes (None: not made)."""
     reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats)]
     if problem.intrinsics is None:
         focal = focal_length_reason(problem, values)
@@ -141,6 +147,13 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
     undetermined = undetermined_camera_reason(problem, camera_covariance)
     if undetermined is not None:
         reasons.append(undetermined)
+    if split_chi2 is not None and split_chi2[0] > chi2_upper(6):
+        a, b = split_chi2[1]
+        reasons.append(Reason("halves_disagree", (
+            f"two halves of the images ({a} and {b}, split by the direction the mirror is "
+            f"tilted) give cam_from_base {split_chi2[0]:.0f} apart in chi-square (6 dof, "
+            f"above its 1e-4 tail {chi2_upper(6):.0f}): a model error the residuals do not "
+            "show (lens model or intrinsics, mislabelled points, a mirror that is not flat)")))
     weak: list[str] = []
     if covariance is not None:
         obs = problem.obs

@@ -37,7 +37,7 @@ from mirror_factors.calibration.quality import (
 from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
 from mirror_factors.calibration.statistics import OUTLIER_TAIL, OutlierGate, chi2_upper
 from mirror_factors.core.batch import BatchedGraph
-from mirror_factors.core.geometry import tangent_to_camera_frame
+from mirror_factors.core.geometry import pose_error, tangent_to_camera_frame
 from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 from mirror_factors.core.kernels import VectorKernel
 from mirror_factors.core.observations import ObservationSet
@@ -464,6 +464,66 @@ def determine_intrinsics(fit: Fit, progress: Progress = None
                      "(holding it worsens the fit beyond the 1e-3 tail)")
     return best, IntrinsicsHold(held, spread_free, spread, deviation, threshold, chi2, kept,
                                 tuple(notes))
+
+
+SPLIT_HALF_IMAGES = 8  # the fewest usable images for the split-half check
+
+
+@dataclass(frozen=True)
+class SplitHalf:
+    """The split-half check: the used images split in two by the direction their mirror is
+    tilted (azimuth about the mean normal: each half a different geometry), each half
+    refitted from the full solution; ``chi2`` is the difference of the halves'
+    cam_from_base against the sum of their covariances (6 dof, at the covariance's sigma),
+    ``images`` the halves' sizes."""
+
+    chi2: float
+    images: tuple[int, int]
+
+
+def split_half(fit: Fit) -> SplitHalf | None:
+    """Calibrate two disjoint halves of the used images, warm-started from ``fit``, and
+    compare them: a difference beyond their covariances means model error (lens model,
+    labelling, a non-flat mirror) that a chi-square at an estimated sigma cannot see. None
+    with fewer than :data:`SPLIT_HALF_IMAGES` used images, unknown points or refined
+    intrinsics, or where a half is not determined."""
+    problem, values = fit.problem, fit.result.values
+    used = [j for j in range(len(problem.used)) if problem.used[j]]
+    if (len(used) < SPLIT_HALF_IMAGES or problem.unknown_index
+            or problem.intrinsics is not None):
+        return None
+    sigma = _covariance_sigma(fit)
+    if not np.isfinite(sigma):
+        return None
+    normals = np.array([values.atOrientedPlane3(M(j)).normal().point3() for j in used])
+    mean = normals.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    u = np.cross(mean, [1.0, 0.0, 0.0] if abs(mean[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    azimuth = np.arctan2(normals @ np.cross(mean, u), normals @ u)
+    order = [used[k] for k in np.argsort(azimuth)]
+    halves = (order[: len(order) // 2], order[len(order) // 2:])
+    poses, covariances = [], []
+    for half in halves:
+        p = replace(problem, used=tuple(j in half for j in range(len(problem.used))))
+        graph = build_batched(p, None)
+        step = solve(graph, restrict(values, p), 1e-8, required=False)
+        if not step.succeeded:
+            return None
+        try:
+            cov = graph.marginal_covariances(step.values, [X(0)])[X(0)]
+        except RuntimeError:
+            return None
+        pose = step.values.atPose3(X(0))
+        J = tangent_to_camera_frame(pose)
+        poses.append(pose)
+        covariances.append((sigma / fit.sigma) ** 2 * J @ cov @ J.T)
+    d = pose_error(poses[0], poses[1])
+    try:
+        chi2 = float(d @ np.linalg.solve(covariances[0] + covariances[1], d))
+    except np.linalg.LinAlgError:
+        return None
+    return SplitHalf(chi2, (len(halves[0]), len(halves[1])))
 
 
 @dataclass(frozen=True)
