@@ -9,7 +9,8 @@ the README):
 * the stated pixel sigma was well below what the residuals show and had to be replaced;
 * an estimated ("auto") sigma above 2 px: no point detector is that poor, so the model does
   not fit (labels, intrinsics, a moving base);
-* more than 10 % of the observations are outliers, or more than 20 % of the images were
+* more than 10 % of the observations are outliers (gross errors: beyond the gate fitted to
+  the residuals' own heavy-tailed distribution), or more than 20 % of the images were
   left out;
 * fewer than 4 usable images (the problem is too nonlinear for the covariance to hold);
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
@@ -19,7 +20,13 @@ the README):
 * the data reject the given focal length (a Wald test of one Gauss-Newton step with it
   free, at the 1e-4 tail), when the intrinsics were not refined; or, refined in a model
   without distortion terms, the focal length moved as far from the given one (a focal
-  length alone absorbs a missing distortion term).
+  length alone absorbs a missing distortion term);
+* with 8 usable images or more, two halves of them (split by the direction the mirror is
+  tilted), each refitted, give cam_from_base further apart than their summed covariances
+  allow (chi-square, 6 dof, the 1e-4 tail): model error;
+* refined intrinsics whose projection over the whole image (a grid over it, not only where
+  the board was) is uncertain beyond 1 % of the image diagonal (3-sigma): the camera
+  written is not determined.
 
 :func:`assess` applies every rule; each reason is a :class:`Reason` with a ``code`` a
 program can react to and the ``text`` a person reads.
@@ -43,10 +50,11 @@ from gtsam.symbol_shorthand import K, M, X
 from numpy.typing import NDArray
 
 from mirror_factors.calibration.problem import Problem, build_batched
-from mirror_factors.calibration.statistics import chi2_upper, median
+from mirror_factors.calibration.statistics import OutlierGate, chi2_upper, median
+from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import normal_distance_from_plane
 from mirror_factors.core.information import view_information
-from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 from mirror_factors.core.observations import UNITS
 
 FloatArray = NDArray[np.float64]
@@ -59,6 +67,7 @@ OUTSIDE_FRACTION = 0.01  # of the inlier observations, and at least OUTSIDE_MIN 
 OUTSIDE_MIN = 3
 MIRROR_METRES = (0.1, 5.0)  # plausible camera-to-mirror distances (median over the images)
 EXTENT_METRES = (0.01, 5.0)  # plausible spans of the known points (largest bounding-box side)
+SPREAD_FRACTION = 0.01  # of the image diagonal: the refined camera's whole-image 3-sigma
 
 
 @dataclass(frozen=True)
@@ -77,12 +86,15 @@ REASON_CODES = {
     "residuals_exceed_sigma": "the chi-square of the residuals fails at the sigma in use",
     "sigma_understated": "the stated pixel sigma was far below the residuals' and replaced",
     "sigma_too_large": "an estimated pixel sigma beyond any point detector's error",
-    "many_outliers": "more than 10 % of the observations are outliers",
+    "many_outliers": "more than 10 % of the observations are gross errors",
     "outside_image": "inlier observations outside the camera's image",
     "many_images_left_out": "more than 20 % of the images were left out",
     "few_images": "fewer than 4 usable mirror poses",
     "implausible_units": "the stated unit puts the mirrors or the points at an implausible "
                          "scale",
+    "intrinsics_undetermined": "the refined camera's projection over the whole image is not "
+                               "determined (3-sigma above 1 % of the image diagonal)",
+    "halves_disagree": "two halves of the images disagree beyond their covariances",
     "intrinsics_misfit": "the data reject the given focal length (or, refined without a "
                          "distortion term, moved far from it)",
 }
@@ -108,7 +120,8 @@ class SigmaRecord:
     (None: "auto"), ``robust`` the residuals' median estimate after the robust stage
     (None: not made), ``replaced`` whether the stated one gave way to it, ``used`` the sigma
     of the outlier test and the covariance, ``a_posteriori`` the chi-square of the final fit
-    over its ``dof`` degrees of freedom (NaN without them)."""
+    over its ``dof`` degrees of freedom (NaN without them), ``gate`` the outlier test's
+    threshold and the residual distribution fitted for it (None: no outlier test)."""
 
     stated: float | None
     robust: float | None
@@ -117,17 +130,20 @@ class SigmaRecord:
     a_posteriori: float
     dof: int
     fit_sigma: float  # the sigma the final fit's factors were weighted with
+    gate: OutlierGate | None = None
 
 
 def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None,
            sigmas: SigmaRecord, outliers: list[tuple[str, str]], repeats: Mapping[int, int],
-           camera_covariance: FloatArray | None = None) -> Quality:
+           camera_covariance: FloatArray | None = None,
+           split_chi2: tuple[float, tuple[int, int]] | None = None) -> Quality:
     """The verdict on a finished calibration: every rule of the module docstring.
 
     ``problem`` and ``values`` are the final fit's (the covariance's sigma in
     ``problem.pixel_sigma``), ``covariance`` the (6, 6) of cam_from_base in the camera frame
     (None: no weak directions), ``repeats`` the images set aside as repeats,
-    ``camera_covariance`` the (P, P) of refined intrinsics."""
+    ``camera_covariance`` the (P, P) of refined intrinsics, ``split_chi2`` the split-half
+    check's statistic and the halves' sizes (None: not made)."""
     reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats)]
     units = units_reason(problem, values)
     if units is not None:
@@ -138,6 +154,16 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
         focal = undistorted_focal_reason(problem, camera_covariance)
     if focal is not None:
         reasons.append(focal)
+    undetermined = undetermined_camera_reason(problem, camera_covariance)
+    if undetermined is not None:
+        reasons.append(undetermined)
+    if split_chi2 is not None and split_chi2[0] > chi2_upper(6):
+        a, b = split_chi2[1]
+        reasons.append(Reason("halves_disagree", (
+            f"two halves of the images ({a} and {b}, split by the direction the mirror is "
+            f"tilted) give cam_from_base {split_chi2[0]:.0f} apart in chi-square (6 dof, "
+            f"above its 1e-4 tail {chi2_upper(6):.0f}): a model error the residuals do not "
+            "show (lens model or intrinsics, mislabelled points, a mirror that is not flat)")))
     weak: list[str] = []
     if covariance is not None:
         obs = problem.obs
@@ -188,8 +214,9 @@ def _data_use_reasons(problem: Problem, outliers: list[tuple[str, str]],
     total = observation_count(problem, repeats)
     if total and len(outliers) > MAX_OUTLIER_FRACTION * total:
         out.append(Reason("many_outliers", (
-            f"{len(outliers)} of {total} observations are outliers (over "
-            f"{100 * MAX_OUTLIER_FRACTION:.0f} %)")))
+            f"{len(outliers)} of {total} observations are gross errors (over "
+            f"{100 * MAX_OUTLIER_FRACTION:.0f} %; beyond what the inliers' own heavy-tailed "
+            "distribution explains)")))
     outside, inliers = outside_the_image(problem, margin=3.0 * problem.pixel_sigma + 1.0)
     if outside >= OUTSIDE_MIN and outside > OUTSIDE_FRACTION * inliers:
         cam = obs.camera
@@ -253,6 +280,35 @@ def units_reason(problem: Problem, values: gtsam.Values) -> Reason | None:
         f"the camera (median) and makes the known points {extent * UNITS[obs.units]:.3g} m "
         f"across, not a mirror calibration's scale{hint}: state the points' unit (detect "
         "--units, or \"units\" in the observation file); the ROS / URDF transforms use it"))
+
+
+def spread_threshold(camera: Camera) -> float:
+    """The largest whole-image 3-sigma (px) of a refined camera's projection that counts as
+    determined: 1 % of the image diagonal (a focal length known to 1 % moves the image's
+    corners by about half that; honest focal-only refinements measure 0.4-0.7 %)."""
+    return SPREAD_FRACTION * math.hypot(camera.width, camera.height)
+
+
+def undetermined_camera_reason(problem: Problem, camera_covariance: FloatArray | None
+                               ) -> Reason | None:
+    """Refined intrinsics whose projection over the whole image (a grid over it, unprojected
+    by the given camera) has a 3-sigma above :func:`spread_threshold`: the camera written
+    is not determined where the board was not seen. None otherwise."""
+    model = problem.intrinsics
+    if model is None or camera_covariance is None:
+        return None
+    theta = np.asarray(problem.camera.params, dtype=float)[model.free]
+    spread, deviation = projection_spread(
+        model, theta, camera_covariance[np.ix_(model.free, model.free)], problem.obs.camera)
+    limit = spread_threshold(problem.obs.camera)
+    if spread <= limit:
+        return None
+    return Reason("intrinsics_undetermined", (
+        f"the refined camera ({', '.join(model.names)}) is not determined over the whole "
+        f"image: its projection is uncertain to {spread:.3g} px (3-sigma, above "
+        f"{limit:.3g} px, 1 % of the image diagonal) and moves the given camera's rays by up "
+        f"to {deviation:.3g} px; use more mirror poses covering the image's edges, refine "
+        "fewer terms, or fix the intrinsics"))
 
 
 def undistorted_focal_reason(problem: Problem, camera_covariance: FloatArray | None

@@ -134,6 +134,7 @@ def result_dict(result: CalibrationResult) -> dict[str, Any]:
         cc = unc.camera
         out["camera"] = est.camera.to_dict()
         out["camera"]["refined"] = list(unc.refined_parameters)
+        out["camera"]["held"] = list(unc.held_parameters)
         out["camera_covariance"] = None if cc is None else cc.tolist()
         out["camera_sigma3"] = None if cc is None else (
             3 * np.sqrt(np.maximum(np.diag(cc), 0.0))).tolist()
@@ -150,6 +151,7 @@ def result_dict(result: CalibrationResult) -> dict[str, Any]:
     out["pixel_sigma_used"] = sig.used
     out["pixel_sigma_robust"] = sig.robust
     out["pixel_sigma_estimated"] = sig.a_posteriori
+    out["outlier_gate"] = None if sig.gate is None else sig.gate.to_dict()
     out["iterations"] = result.timing.iterations
     out["seconds"] = result.timing.seconds
     to_m, note = metres_per_unit(data.units, est.cam_from_base)

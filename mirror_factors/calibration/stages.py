@@ -4,11 +4,12 @@ the previous stage's frozen record to its own.
 ``start`` (:class:`Start`: the analytical solution, its hypotheses, repeats set aside) ->
 ``choose_start`` (with few images, the hypothesis of least robust cost) -> ``place_points``
 (unknown points triangulated) -> ``robust_fit`` (:class:`RobustFit`: robust LM, the pixel
-sigma settled, suspicious mirrors refitted) -> ``inliers`` (:class:`Inliers`: the outlier
-test, re-admissions, weak images dropped) -> ``final_fit`` (:class:`Fit`: plain LM on the
-inliers) -> ``uncertainty`` (:class:`Uncertainty`: the a posteriori sigma and the marginal
-covariances at the sigma used). Each record keeps the notes (warnings) of its stage. The
-values and the problem a stage is given are never changed: it returns new ones.
+sigma settled, the outlier gate fitted, suspicious mirrors refitted) -> ``inliers``
+(:class:`Inliers`: the outlier test, re-admissions, weak images dropped) -> ``final_fit``
+(:class:`Fit`: plain LM on the inliers) -> ``uncertainty`` (:class:`Uncertainty`: the a
+posteriori sigma and the marginal covariances at the sigma used). Each record keeps the
+notes (warnings) of its stage. The values and the problem a stage is given are never
+changed: it returns new ones.
 
 Keys: ``X(0)`` cam_from_base, ``M(j)`` the mirror of input image j, ``L(i)`` unknown point i,
 ``K(0)`` the free intrinsics (:mod:`mirror_factors.calibration.problem`).
@@ -29,11 +30,16 @@ from initializers import AnalyticSolution, analytic_solution
 from initializers.labels import relabelled
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.problem import Problem, build_batched, restrict
-from mirror_factors.calibration.quality import SigmaRecord, observation_count
+from mirror_factors.calibration.quality import (
+    SigmaRecord,
+    observation_count,
+    spread_threshold,
+)
 from mirror_factors.calibration.reconstruction import mirror_rays_in_base, triangulate
+from mirror_factors.calibration.statistics import OUTLIER_TAIL, OutlierGate, chi2_upper
 from mirror_factors.core.batch import BatchedGraph
-from mirror_factors.core.geometry import tangent_to_camera_frame
-from mirror_factors.core.intrinsics import IntrinsicsModel
+from mirror_factors.core.geometry import pose_error, tangent_to_camera_frame
+from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 from mirror_factors.core.kernels import VectorKernel
 from mirror_factors.core.observations import ObservationSet
 from mirror_factors.core.optimize import OptimizerResult, default_params, levenberg_marquardt
@@ -229,20 +235,24 @@ def updated_camera(problem: Problem, values: gtsam.Values) -> Problem:
 @dataclass(frozen=True)
 class RobustFit:
     """After the robust stage: ``problem`` at the settled pixel sigma, ``values``, LM
-    ``iterations``, the residuals' ``robust_sigma`` (None: too few) and whether it
-    ``replaced`` a stated sigma far below it."""
+    ``iterations``, the residuals' ``robust_sigma`` (None: too few), whether it
+    ``replaced`` a stated sigma far below it, and the outlier ``gate`` fitted to the
+    residuals (:class:`~mirror_factors.calibration.statistics.OutlierGate`; None without a
+    robust stage)."""
 
     problem: Problem
     values: gtsam.Values
     iterations: int = 0
     robust_sigma: float | None = None
     replaced: bool = False
+    gate: OutlierGate | None = None
 
 
 def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None) -> RobustFit:
     """Robust LM; the pixel sigma settled from the residuals where it is "auto" or where
-    the stated one is far too small; then the mirrors of suspicious images refitted. With
-    no kernel (``robust="none"``), the start unchanged."""
+    the stated one is far too small; the outlier gate fitted to the residuals; then the
+    mirrors of images with a residual beyond it refitted (the gate fitted again if any
+    changed). With no kernel (``robust="none"``), the start unchanged."""
     problem, values = s.problem, s.values
     if kernel is None:
         return RobustFit(problem, values)
@@ -261,15 +271,18 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
         if abs(robust / problem.pixel_sigma - 1.0) < 0.1:
             break
         problem, replaced = replace(problem, pixel_sigma=robust), stated is not None
+    stated_kept = stated is not None and not replaced
+    gate = _robust.outlier_gate(problem, values, stated_kept)
     used_before = sum(problem.used)
-    problem, values, changed = _robust.refit_mirrors(problem, values, kernel)
+    problem, values, changed = _robust.refit_mirrors(problem, values, kernel, gate.gate)
     if changed:
         if sum(problem.used) != used_before:  # images given a mirror: their factors
             graph = build_batched(problem, kernel)
         step = solve(graph, values, 1e-4)
         values, iterations = step.values, iterations + step.iterations
         problem = updated_camera(problem, values)
-    return RobustFit(problem, values, iterations, robust, replaced)
+        gate = _robust.outlier_gate(problem, values, stated_kept)
+    return RobustFit(problem, values, iterations, robust, replaced, gate)
 
 
 @dataclass(frozen=True)
@@ -287,7 +300,7 @@ class Inliers:
 
 def inliers(fit: RobustFit, repeats: Mapping[int, int], tested: bool,
             progress: Progress = None) -> Inliers:
-    """The chi-square outlier test at the settled sigma, the flagged observations of
+    """The outlier test at the robust fit's gate, the flagged observations of
     images that fit whole given back, the images that cannot be trusted dropped; a
     :class:`DegenerateGeometryError` when fewer than 3 images are left. ``tested`` False
     (no robust stage): every observation kept."""
@@ -295,14 +308,15 @@ def inliers(fit: RobustFit, repeats: Mapping[int, int], tested: bool,
         return Inliers(fit.problem, fit.values, (), fit)
     if progress is not None:
         progress("outlier test")
-    problem, flagged = _robust.reject_outliers(fit.problem, fit.values)
-    problem, outliers = _robust.reinstate(problem, fit.values, flagged)
+    gate = fit.gate.gate
+    problem, flagged = _robust.reject_outliers(fit.problem, fit.values, gate)
+    problem, outliers = _robust.reinstate(problem, fit.values, flagged, gate)
     problem, notes = _robust.drop_weak_images(problem, fit.values, outliers)
     if sum(problem.used) < 3:  # the fewest mirror poses that fix cam_from_base
         raise DegenerateGeometryError(
             f"only {sum(problem.used)} image(s) left after the outlier test "
             f"({len(outliers)} of {observation_count(problem, repeats)} observations "
-            f"rejected at {problem.pixel_sigma:.3g} px): the model does not fit these data "
+            f"rejected beyond {gate:.3g} px): the model does not fit these data "
             "(wrong intrinsics, units or pixel coordinates?)")
     return Inliers(problem, restrict(fit.values, problem), tuple(outliers), fit, tuple(notes))
 
@@ -329,6 +343,190 @@ def final_fit(inl: Inliers, progress: Progress = None) -> Fit:
         progress("covariance and self-check")
     return Fit(updated_camera(inl.problem, step.values), step, graph, inl.problem.pixel_sigma,
                inl.fit.iterations + step.iterations)
+
+
+@dataclass(frozen=True)
+class IntrinsicsHold:
+    """How well the refined camera is determined over the whole image
+    (:func:`~mirror_factors.core.intrinsics.projection_spread`) and the distortion terms
+    held at their input values to determine it: ``held`` (COLMAP names, in the order held),
+    ``spread_free`` the largest 3-sigma (px) of the projection with every asked term free,
+    ``spread`` and ``deviation`` (px, from the input camera) of the camera written,
+    ``threshold`` (px), ``chi2`` the likelihood-ratio statistic of the holds against the
+    free fit (at the sigma used; 0 with none held) and ``kept`` the term the data would not
+    let go (None: none refused), and the ``notes``."""
+
+    held: tuple[str, ...]
+    spread_free: float
+    spread: float
+    deviation: float
+    threshold: float
+    chi2: float
+    kept: str | None
+    notes: tuple[str, ...] = ()
+
+
+def _covariance_sigma(fit: Fit) -> float:
+    """The sigma the covariance is given at: the a posteriori one for "auto" (NaN without
+    degrees of freedom), else the sigma in use."""
+    problem, values = fit.problem, fit.result.values
+    if problem.obs.pixel_sigma is not None:
+        return problem.pixel_sigma
+    dof = problem.measurement_count() - values.dim()
+    return fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof)) if dof > 0 else np.nan
+
+
+def _intrinsics_spread(fit: Fit, sigma: float) -> tuple[float, float]:
+    """(whole-image 3-sigma, deviation from the input camera), px, of the fit's camera."""
+    model, values = fit.problem.intrinsics, fit.result.values
+    try:
+        cov = fit.graph.marginal_covariances(values, [K(0)])[K(0)] * (sigma / fit.sigma) ** 2
+    except RuntimeError:
+        return float("inf"), float("inf")
+    return projection_spread(model, values.atVector(K(0)), cov, fit.problem.obs.camera)
+
+
+def _held_fit(fit: Fit, model: IntrinsicsModel) -> Fit | None:
+    """The final fit again with the free intrinsics of ``model`` (more terms held at their
+    input values), the better of two starts: ``fit``'s values, and those with every free
+    distortion term back at its input value too (an overfitted set of terms need not lead
+    to the held optimum); None where neither converges to a valid camera."""
+    old = fit.problem.intrinsics
+    current = old.params(fit.result.values.atVector(K(0)))
+    given = np.asarray(model.camera.params, dtype=float)
+    extra = np.asarray(model.camera.colmap.extra_params_idxs(), dtype=np.intp)
+    reset = current.copy()
+    reset[extra] = given[extra]
+    best = None
+    for params in (current, reset):
+        theta = params[model.free]
+        values = gtsam.Values(fit.result.values)
+        values.erase(K(0))
+        values.insert(K(0), theta)
+        try:
+            problem = replace(fit.problem, intrinsics=model).with_camera(model.camera_at(theta))
+            graph = build_batched(problem, None)
+            step = solve(graph, values, 1e-8, required=False)
+            if not step.succeeded:
+                continue
+            problem = updated_camera(problem, step.values)
+        except (InputError, DegenerateGeometryError):
+            continue
+        if best is None or step.error < best.result.error:
+            best = Fit(problem, step, graph, fit.sigma, fit.iterations + step.iterations)
+    return best
+
+
+def determine_intrinsics(fit: Fit, progress: Progress = None
+                         ) -> tuple[Fit, IntrinsicsHold | None]:
+    """Refine only what the views determine. While the refined camera's projection over the
+    whole image is uncertain beyond :func:`~mirror_factors.calibration.quality.
+    spread_threshold` (3-sigma), hold its highest-order free distortion term at the input
+    value, as long as the holds together do not make the fit significantly worse (the
+    likelihood ratio at the covariance's sigma within the 1e-3 tail of chi-square with as
+    many dof as terms held: else the data want that term and it stays free). Returns the
+    fit of the camera to write and the record (None: intrinsics held)."""
+    model = fit.problem.intrinsics
+    if model is None:
+        return fit, None
+    sigma = _covariance_sigma(fit)
+    threshold = spread_threshold(fit.problem.obs.camera)
+    if not np.isfinite(sigma):
+        return fit, IntrinsicsHold((), np.inf, np.inf, np.inf, threshold, 0.0, None)
+    spread_free, deviation = _intrinsics_spread(fit, sigma)
+    spread, best, held, chi2, kept = spread_free, fit, (), 0.0, None
+    weight = (fit.sigma / sigma) ** 2
+    while spread > threshold:
+        current = best.problem.intrinsics
+        names = current.distortion_names()
+        if not names or current.dim <= 1:
+            break
+        if progress is not None:
+            progress(f"intrinsics: holding {names[0]} at its input value")
+        trial = _held_fit(best, current.holding([names[0]]))
+        if trial is None:
+            break
+        statistic = 2.0 * weight * max(trial.result.error - fit.result.error, 0.0)
+        if statistic > chi2_upper(len(held) + 1, OUTLIER_TAIL):
+            kept = names[0]
+            break
+        best, held, chi2 = trial, (*held, names[0]), statistic
+        spread, deviation = _intrinsics_spread(best, sigma)
+    notes = []
+    if held:
+        free = (f"uncertain to {spread_free:.3g} px 3-sigma" if np.isfinite(spread_free)
+                else "not determined (singular information)")
+        notes.append(
+            f"intrinsics held at their input values: {', '.join(held)} (refined, the "
+            f"camera's projection over the whole image was {free}, above the "
+            f"{threshold:.3g} px allowed, and holding them does not worsen the fit: "
+            f"likelihood ratio {chi2:.3g} within the 1e-3 tail "
+            f"{chi2_upper(len(held), OUTLIER_TAIL):.3g}); now {spread:.3g} px")
+    if kept is not None:
+        notes.append(f"intrinsics: {kept} stays free: the data reject its input value "
+                     "(holding it worsens the fit beyond the 1e-3 tail)")
+    return best, IntrinsicsHold(held, spread_free, spread, deviation, threshold, chi2, kept,
+                                tuple(notes))
+
+
+SPLIT_HALF_IMAGES = 8  # the fewest usable images for the split-half check
+
+
+@dataclass(frozen=True)
+class SplitHalf:
+    """The split-half check: the used images split in two by the direction their mirror is
+    tilted (azimuth about the mean normal: each half a different geometry), each half
+    refitted from the full solution; ``chi2`` is the difference of the halves'
+    cam_from_base against the sum of their covariances (6 dof, at the covariance's sigma),
+    ``images`` the halves' sizes."""
+
+    chi2: float
+    images: tuple[int, int]
+
+
+def split_half(fit: Fit) -> SplitHalf | None:
+    """Calibrate two disjoint halves of the used images, warm-started from ``fit``, and
+    compare them: a difference beyond their covariances means model error (lens model,
+    labelling, a non-flat mirror) that a chi-square at an estimated sigma cannot see. None
+    with fewer than :data:`SPLIT_HALF_IMAGES` used images, unknown points or refined
+    intrinsics, or where a half is not determined."""
+    problem, values = fit.problem, fit.result.values
+    used = [j for j in range(len(problem.used)) if problem.used[j]]
+    if (len(used) < SPLIT_HALF_IMAGES or problem.unknown_index
+            or problem.intrinsics is not None):
+        return None
+    sigma = _covariance_sigma(fit)
+    if not np.isfinite(sigma):
+        return None
+    normals = np.array([values.atOrientedPlane3(M(j)).normal().point3() for j in used])
+    mean = normals.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    u = np.cross(mean, [1.0, 0.0, 0.0] if abs(mean[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    azimuth = np.arctan2(normals @ np.cross(mean, u), normals @ u)
+    order = [used[k] for k in np.argsort(azimuth)]
+    halves = (order[: len(order) // 2], order[len(order) // 2:])
+    poses, covariances = [], []
+    for half in halves:
+        p = replace(problem, used=tuple(j in half for j in range(len(problem.used))))
+        graph = build_batched(p, None)
+        step = solve(graph, restrict(values, p), 1e-8, required=False)
+        if not step.succeeded:
+            return None
+        try:
+            cov = graph.marginal_covariances(step.values, [X(0)])[X(0)]
+        except RuntimeError:
+            return None
+        pose = step.values.atPose3(X(0))
+        J = tangent_to_camera_frame(pose)
+        poses.append(pose)
+        covariances.append((sigma / fit.sigma) ** 2 * J @ cov @ J.T)
+    d = pose_error(poses[0], poses[1])
+    try:
+        chi2 = float(d @ np.linalg.solve(covariances[0] + covariances[1], d))
+    except np.linalg.LinAlgError:
+        return None
+    return SplitHalf(chi2, (len(halves[0]), len(halves[1])))
 
 
 @dataclass(frozen=True)
@@ -368,7 +566,7 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
             notes.append(f"the residuals suggest a pixel sigma of {sigma_hat:.3g} px, below "
                          f"the stated {stated:g} px: the covariance is conservative")
     sigmas = SigmaRecord(stated, robust.robust_sigma, robust.replaced, problem.pixel_sigma,
-                         sigma_hat, dof, fit.sigma)
+                         sigma_hat, dof, fit.sigma, robust.gate)
     model = problem.intrinsics
     try:
         wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
