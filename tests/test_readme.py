@@ -144,13 +144,16 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     scope = run_page(DOCS / "calibrate-your-robot.md", tmp_path)
     out = tmp_path / "out" / "robot"
     board = json.loads((out / "board_result.json").read_text())
-    assert board["quality"] == "good" and board["units"] == "mm"
-    # "from about [341, 12, 355] mm to [348, 14, 346] mm, beside the [349, 13, 345] mm"
+    # step 1 is suspect: five poses do not determine the camera over the whole image
+    assert board["quality"] == "suspect" and board["units"] == "mm"
+    assert any("not determined over the whole image" in r for r in board["quality_reasons"])
+    # "from about [341, 12, 355] mm to [348, 12, 345] mm, beside the [348, 12, 347] mm"
     demo = json.loads((out / "demo" / "result_70.json").read_text())
     refit = json.loads((out / "result_70_opencv.json").read_text())
-    assert demo["quality"] == "suspect" and refit["quality"] == "good"
-    for result, said in ((demo, [341, 12, 355]), (refit, [348, 14, 346]),
-                         (board, [349, 13, 345])):
+    assert demo["quality"] == "suspect" and refit["quality"] == "suspect"
+    assert refit["camera"]["held"] == ["k2", "p1", "p2"]
+    for result, said in ((demo, [341, 12, 355]), (refit, [348, 12, 345]),
+                         (board, [348, 12, 347])):
         assert np.abs(np.array(result["cam_from_base"]["translation"]) - said).max() < 0.6
     # the composition: a board point lands on the same camera point both ways
     p_board = np.array([0.1, 0.05, 0.0])
@@ -187,7 +190,7 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     assert solved.status.name == "CONVERGED"
     slam = solved.values.atPose3(scope["X"](0)).translation()
     assert np.linalg.norm(slam - calibrated) < 1.5
-    # ... "and with [detect's first estimate] the same graph ends 53 mm away"
+    # ... "and with [detect's first estimate] the same graph ends 55 mm away"
     code = next(t for k, t in blocks(DOCS / "calibrate-your-robot.md")
                 if k == "python" and "analytic_solution" in t)
     refined = 'read_camera("out/robot/board_result.json").calibration()'
@@ -196,7 +199,7 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     first: dict = {}
     exec(compile(code.replace(refined, "obs.camera.calibration()"), "first", "exec"), first)
     biased = first["solved"].values.atPose3(first["X"](0)).translation()
-    assert 52.5 < np.linalg.norm(biased - calibrated) < 53.5
+    assert 54.9 < np.linalg.norm(biased - calibrated) < 55.9
 
 
 def test_commands_on_every_page_are_real_subcommands():

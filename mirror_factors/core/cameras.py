@@ -160,8 +160,9 @@ class Camera:
         missing = [k for k in ("model", "width", "height", "params") if k not in block]
         if missing:
             raise InputError(f"{where}: missing field(s) {', '.join(missing)}")
+        # a result file's camera also says which parameters were refined and which held
         unknown = [k for k in block if k not in ("model", "width", "height", "params",
-                                                 "refined")]
+                                                 "refined", "held")]
         if unknown:
             raise InputError(f"{where}: unknown field '{unknown[0]}' (expected model, width, "
                              "height, params)")
