@@ -309,6 +309,12 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_live(args: argparse.Namespace) -> int:
+    from mirror_factors.apps.live import command
+
+    return command(args)
+
+
 def _cmd_pick(args: argparse.Namespace) -> int:
     from mirror_factors.calibration.observations import parse_points
     from mirror_factors.frontend import frames
@@ -516,6 +522,38 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--workers", type=int, default=0, help="processes (0: one per core)")
     st.add_argument("--force", action="store_true")
     st.set_defaults(func=_cmd_study)
+
+    lv = sub.add_parser("live", help="guided capture: says which mirror pose to take next and "
+                                     "when to stop, then writes the calibration")
+    lv.add_argument("source", metavar="SOURCE",
+                    help="camera device (0, /dev/video0), video file, or a folder being filled")
+    lv.add_argument("--camera", required=True, metavar="CAMERA", help="intrinsics (as detect)")
+    lv.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
+    lv.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
+    lv.add_argument("--fiducials", metavar="FIDUCIALS.json", help="not supported by live")
+    lv.add_argument("--square", type=float, default=1.0, help="square size (point units)")
+    lv.add_argument("--marker", type=float, help="ChArUco marker size (point units)")
+    lv.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary")
+    lv.add_argument("--first-square", choices=["black", "white"], default="black")
+    lv.add_argument("--units", choices=["m", "cm", "mm", "in"], help="unit of --square")
+    lv.add_argument("--target-deg", type=float, default=0.3,
+                    help="1-sigma attitude target per camera axis (deg; default 0.3)")
+    lv.add_argument("--target-mm", type=float, default=5.0,
+                    help="1-sigma position target per camera axis (mm; default 5)")
+    lv.add_argument("--pixel-sigma", type=_sigma, default="auto")
+    lv.add_argument("--steady-px", type=float, default=1.5,
+                    help="a frame is steady when the board moved less than this since the "
+                         "previous one (px)")
+    lv.add_argument("--new-px", type=float, default=None,
+                    help="a pose is new when its corners lie farther than this from every "
+                         "accepted pose's (px; default 2 %% of the image diagonal)")
+    lv.add_argument("--realtime", action="store_true",
+                    help="play a video at its frame rate (default: as fast as possible)")
+    lv.add_argument("--no-report", action="store_true", help="write no report")
+    lv.add_argument("--seed", type=_seed, default=0)
+    lv.add_argument("-o", "--output", required=True, metavar="DIR")
+    lv.add_argument("--force", action="store_true")
+    lv.set_defaults(func=_cmd_live)
 
     d = sub.add_parser("demo", help="calibrate the bundled real data set")
     d.add_argument("-o", "--output", default="mirror-calib-demo", metavar="DIR")
