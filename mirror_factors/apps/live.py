@@ -1,19 +1,24 @@
 """``mirror-calib live``: guided capture from a camera, a video or a folder being filled.
 
 Per frame: a quick board detection on a reduced frame (OpenCV's fast check) measures how
-much the board moved since the previous frame; a frame where it moved less than
-``steady_px`` (no motion blur) and whose board lies more than ``new_px`` (mean corner
-distance) from every accepted pose's is detected in full, mirror-aware, by the functions
+much the board moved since the previous frame; a frame ending :data:`STEADY_FRAMES`
+frames in which it moved less than ``steady_px`` each (no motion blur) and whose board
+lies more than ``new_px`` (mean corner distance) from every accepted pose's is detected in
+full, mirror-aware, by the functions
 ``detect`` uses (:func:`~mirror_factors.frontend.targets.board_view` and
 :func:`~mirror_factors.frontend.targets.settle_orderings`, or
-:func:`~mirror_factors.frontend.detect.detect_charuco`) and accepted as a mirror pose.
+:func:`~mirror_factors.frontend.detect.detect_charuco`), in a thread so that the loop goes
+on, and accepted as a mirror pose when that finds the board.
 
-A worker process calibrates the accepted poses (``mirror_factors.calibrate``: the
-analytical solution, then maximum likelihood) whenever it is free, on the newest set, and
+A worker process calibrates the accepted poses whenever it is free, on the newest set, and
 asks :func:`~mirror_factors.calibration.guidance.suggest` for the next pose; the frame loop
-never waits for it. The public calibrate API has no warm start: each update solves from the
-analytical solution (0.1-0.5 s for tens of poses). When the targets are met and the verdict
-is good, or on Ctrl-C, the accepted frames go to ``DIR/frames/`` (PNG, lossless), the
+never waits for it. The first solve, every fifth pose after it and any solve whose targets
+look met run ``mirror_factors.calibrate`` (analytical solution, robust maximum likelihood,
+the verdict); the others maximum likelihood warm-started from the previous estimate (the
+public calibrate API has no warm start: this is GTSAM's Levenberg-Marquardt on the core's
+``MirrorImageFactor``, the new mirror placed by ``initial_mirror``). "done" is said only on
+a full calibration. When the targets are met and the verdict is good, or on Ctrl-C, the
+accepted frames go to ``DIR/frames/`` (PNG, lossless), the
 observation file to ``DIR/observations.json`` (what ``detect`` gives on those frames) and
 ``calibrate``'s result on it to ``DIR/result.json``, then the report to ``DIR/report/``;
 every file whole, none replaced without ``--force``.
@@ -27,7 +32,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,8 +56,10 @@ from mirror_factors.frontend.targets import (
 from mirror_factors.io.output import check_output, write_json_atomic
 
 Gray = NDArray[np.uint8]
+FloatArray = NDArray[np.float64]
 QUICK_WIDTH = 640  # px: the quick detection's frame width
 FOLDER_POLL_S = 0.1
+STEADY_FRAMES = 3  # a pose: the board still over this many consecutive frames
 
 
 @dataclass
@@ -203,36 +210,110 @@ def corner_distance(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
 # ---------------------------------------------------------------- the solver process
 
 
+FULL_EVERY = 5  # poses between full calibrations (verdict, outlier test) in the worker
+# The worker process's last estimate: cam_from_base, the mirrors by image name, the verdict
+# of the last full calibration and how many poses it had.
+_STATE: dict[str, Any] = {}
+
+
+def _warm_start(obs: Any) -> tuple[Any, list[Any], FloatArray, float] | None:
+    """Maximum likelihood from the worker's last estimate (new images' mirrors in closed
+    form from it, :func:`~mirror_factors.core.slam.initial_mirror`), every observation
+    Gaussian at the pixel sigma: cam_from_base, the mirrors (None where not placed), its
+    covariance (camera frame; at the a posteriori sigma where the file says "auto") and
+    the sigma. None when it does not converge (then a full calibration runs)."""
+    import gtsam
+    from gtsam.symbol_shorthand import M, X
+
+    from mirror_factors.core.factors import MirrorImageFactor
+    from mirror_factors.core.geometry import tangent_to_camera_frame
+    from mirror_factors.core.optimize import levenberg_marquardt
+    from mirror_factors.core.slam import initial_mirror
+
+    pose = _STATE["pose"]
+    sigma = obs.pixel_sigma if obs.pixel_sigma is not None else _STATE["sigma"]
+    cal = obs.camera.calibration()
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    values.insert(X(0), pose)
+    placed: list[Any] = []
+    count = 0
+    for j, img in enumerate(obs.images):
+        pts = np.array([obs.points_in_base[k] for k in img.point_ids])
+        plane = _STATE["mirrors"].get(img.name) or initial_mirror(pose, img.pixels, pts, cal)
+        placed.append(plane)
+        if plane is None:
+            continue
+        noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(pts), sigma)
+        graph.add(MirrorImageFactor(img.pixels, noise, X(0), M(j), pts, cal))
+        values.insert(M(j), plane)
+        count += 2 * len(pts)
+    step = levenberg_marquardt(graph, values)
+    dof = count - step.values.dim()
+    if not step.succeeded or dof <= 0:
+        return None
+    try:
+        marginal = gtsam.Marginals(graph, step.values).marginalCovariance(X(0))
+    except RuntimeError:
+        return None
+    if obs.pixel_sigma is None:  # "auto": the a posteriori sigma, as calibrate
+        fitted = sigma * float(np.sqrt(2.0 * step.error / dof))
+        marginal, sigma = marginal * (fitted / sigma) ** 2, fitted
+    new_pose = step.values.atPose3(X(0))
+    J = tangent_to_camera_frame(new_pose)
+    mirrors = [step.values.atOrientedPlane3(M(j)) if plane is not None else None
+               for j, plane in enumerate(placed)]
+    return new_pose, mirrors, J @ marginal @ J.T, sigma
+
+
 def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict[str, Any]:
-    """Calibrate an observation file's data and say what to do next (run in the worker):
-    ``sigma`` (6,) per axis (radians, points' unit), ``verdict``, ``reasons``, ``done``,
-    ``instruction``, ``normals`` of the used mirrors and the ``suggested`` one (camera
-    frame), or ``error``."""
+    """The running calibration of an observation file's data and what to do next (run in
+    the worker): from the first poses (and every :data:`FULL_EVERY` poses, and whenever the
+    targets look met) ``mirror_factors.calibrate`` (analytical solution, robust maximum
+    likelihood, verdict); between those, maximum likelihood warm-started from the last
+    estimate (:func:`_warm_start`), with the last verdict. Returns ``sigma`` (6,) per axis
+    (radians, points' unit), ``verdict`` (and ``verdict_poses``: of how many poses),
+    ``reasons``, ``done`` (only from a full calibration), ``instruction``, ``normals`` of the
+    used mirrors and the ``suggested`` one (camera frame), ``full``, or ``error``."""
     from mirror_factors import DegenerateGeometryError, calibrate, parse_observations
     from mirror_factors.calibration import guidance
     from mirror_factors.core.geometry import normal_distance_from_plane
 
     start = time.perf_counter()
     obs = parse_observations(data)
-    try:
-        result = calibrate(obs, seed=seed)
-    except (DegenerateGeometryError, InputError) as e:
-        return {"error": str(e), "seconds": time.perf_counter() - start}
-    mirrors = [normal_distance_from_plane(m) for m in result.mirrors if m is not None]
-    normals = np.array([n for n, _ in mirrors])
-    distances = np.array([d for _, d in mirrors])
+    goal = guidance.Targets(*targets)
     points = np.array([obs.points_in_base[k] for k in obs.known_ids])
-    quality = result.quality
-    verdict = quality.verdict if quality is not None else "suspect"
-    s = guidance.suggest(result.cam_from_base, normals, distances, points, obs.camera,
-                         result.pixel_sigma_used, guidance.Targets(*targets), verdict,
-                         result.covariance, data.get("units") or "")
-    return {"sigma": s.sigma.tolist(), "verdict": verdict,
-            "reasons": list(quality.reasons) if quality is not None else [],
-            "done": s.done, "instruction": s.instruction, "fixes": s.fixes,
-            "notes": s.notes, "normals": normals.tolist(),
+    warm = None
+    if _STATE and len(obs.images) - _STATE["poses"] < FULL_EVERY:
+        warm = _warm_start(obs)
+        if warm is not None and guidance.targets_met(guidance.per_axis_sigma(warm[2]), goal):
+            warm = None  # it may be done: say so only on a full calibration's verdict
+    if warm is None:
+        try:
+            result = calibrate(obs, seed=seed)
+        except (DegenerateGeometryError, InputError) as e:
+            return {"error": str(e), "seconds": time.perf_counter() - start}
+        quality = result.quality
+        _STATE.update(verdict=quality.verdict if quality is not None else "suspect",
+                      reasons=list(quality.reasons) if quality is not None else [],
+                      poses=len(obs.images))
+        pose, mirrors, cov, sigma = (result.cam_from_base, result.mirrors, result.covariance,
+                                     result.pixel_sigma_used)
+    else:
+        pose, mirrors, cov, sigma = warm
+    _STATE.update(pose=pose, sigma=sigma, mirrors={
+        img.name: m for img, m in zip(obs.images, mirrors, strict=True) if m is not None})
+    nd = [normal_distance_from_plane(m) for m in mirrors if m is not None]
+    normals = np.array([n for n, _ in nd])
+    distances = np.array([d for _, d in nd])
+    verdict = _STATE["verdict"]
+    # a warm start never meets the targets here (that ran a full calibration): not done
+    s = guidance.suggest(pose, normals, distances, points, obs.camera, sigma, goal, verdict,
+                         cov, data.get("units") or "")
+    return {"sigma": s.sigma.tolist(), "verdict": verdict, "verdict_poses": _STATE["poses"],
+            "reasons": _STATE["reasons"], "done": s.done, "instruction": s.instruction,
+            "fixes": s.fixes, "notes": s.notes, "normals": normals.tolist(),
             "suggested": None if s.normal is None else s.normal.tolist(),
-            "poses": len(data["images"]), "used": int(sum(result.used)),
+            "poses": len(obs.images), "used": len(nd), "full": warm is None,
             "seconds": time.perf_counter() - start}
 
 
@@ -245,7 +326,8 @@ class Accepted:
     gray: Gray
     view: Any  # BoardView (chessboard) or FrameDetection (ChArUco)
     quick: NDArray[np.float64]
-    when: float
+    seen: float  # when its frame came (perf_counter)
+    when: float  # when it was accepted: its full detection done
 
 
 @dataclass
@@ -258,7 +340,10 @@ class Capture:
     frames: int = 0
     started: float = field(default_factory=time.perf_counter)
     latency: list[float] = field(default_factory=list)  # accepted pose -> its guidance (s)
+    since_seen: list[float] = field(default_factory=list)  # its frame -> its guidance (s)
     lines: int = 0  # lines of the status block on a terminal
+    last_frame: float = 0.0  # when the last frame was done with
+    solves: list[dict[str, Any]] = field(default_factory=list)  # every solve's outcome
 
     def frames_dir(self) -> Path:
         return self.options.out / "frames"
@@ -305,7 +390,8 @@ def _status(cap: Capture) -> list[str]:
     lines.append("1-sigma attitude x/y/z: " + "/".join(f"{math.degrees(v):.3g}" for v in s[:3])
                  + f" deg (target {o.target_deg:g}); position x/y/z: "
                  + "/".join(f"{v:.3g}" for v in s[3:]) + f" {unit} (target {o.target_len:g})")
-    lines.append(f"verdict {r['verdict']} ({r['used']} of {r['poses']} poses used)"
+    lines.append(f"verdict {r['verdict']} (of the calibration of {r['verdict_poses']} poses; "
+                 f"{r['used']} of {r['poses']} used now)"
                  + (": " + "; ".join(r["reasons"]) if r["reasons"] else ""))
     lines.append(("" if r["done"] else "next: ") + r["instruction"])
     lines += [f"note: {n}" for n in r["notes"]]
@@ -337,13 +423,17 @@ def check_outputs(out: Path, force: bool) -> None:
         raise InputError(f"{out.parent}: no such directory")
 
 
-def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None) -> int:
-    """Capture from ``source`` until done (or Ctrl-C), write the outputs; exit status."""
+def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None,
+        keep: list[Capture] | None = None) -> int:
+    """Capture from ``source`` until done (or Ctrl-C), write the outputs; exit status.
+    ``keep``: the :class:`Capture` is appended to it (its figures, for benchmarks)."""
     stream = stream or sys.stdout
     tty = stream.isatty() if tty is None else tty
     check_outputs(o.out, o.force)
     frames = open_source(source, o.realtime)
     cap = Capture(o)
+    if keep is not None:
+        keep.append(cap)
     diag = math.hypot(o.camera.width, o.camera.height)
     new_px = o.new_px if o.new_px is not None else 0.02 * diag
     targets = (math.radians(o.target_deg), o.target_len)
@@ -352,9 +442,11 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
     pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_quiet_worker)
     pool.submit(_warm)
+    detector = ThreadPoolExecutor(max_workers=1)
+    pending: list[tuple[str, Gray, NDArray[np.float64], float, Future]] = []
     running: tuple[Future, int, float] | None = None
     solved = 0  # poses in the latest solve
-    previous = None
+    recent: list[NDArray[np.float64] | None] = []  # the last frames' quick corners
     interrupted = False
     try:
         _show(cap, stream, tty)
@@ -366,24 +458,37 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
                                  "resolution")
             cap.frames += 1
             quick = quick_corners(gray, o.target)
-            steady = (quick is not None and previous is not None
-                      and len(quick) == len(previous)
-                      and corner_distance(quick, previous) < o.steady_px)
-            previous = quick
-            if steady and all(corner_distance(quick, a.quick) > new_px for a in cap.accepted):
+            recent = [*recent[1 - STEADY_FRAMES:], quick]
+            steady = (quick is not None and len(recent) == STEADY_FRAMES
+                      and all(q is not None and len(q) == len(quick) for q in recent)
+                      and all(corner_distance(a, b) < o.steady_px
+                              for a, b in zip(recent, recent[1:], strict=False)))
+            if steady and all(corner_distance(quick, q) > new_px
+                              for q in [a.quick for a in cap.accepted] + [p[2] for p in pending]):
+                # the full detection (0.3-2 s at these sizes) in a thread: OpenCV releases
+                # the GIL, the loop goes on
                 path = str(cap.frames_dir() / f"{name}.png")
-                view = _full_view(name, path, gray, o)
+                pending.append((name, gray, quick, time.perf_counter(),
+                                detector.submit(_full_view, name, path, gray, o)))
+            while pending and pending[0][4].done():
+                name_, gray_, quick_, when, job = pending.pop(0)
+                view = job.result()
                 if view is not None:
-                    cap.accepted.append(Accepted(name, gray, view, quick, time.perf_counter()))
+                    cap.accepted.append(Accepted(name_, gray_, view, quick_, when,
+                                                 time.perf_counter()))
             if running is not None and running[0].done():
                 future, n, _ = running
                 cap.latest = future.result()
+                cap.solves.append(cap.latest)
                 solved = n
-                cap.latency.append(time.perf_counter() - cap.accepted[n - 1].when)
+                now = time.perf_counter()
+                cap.latency.append(now - cap.accepted[n - 1].when)
+                cap.since_seen.append(now - cap.accepted[n - 1].seen)
                 running = None
                 _show(cap, stream, tty)
                 if cap.latest.get("done") and n == len(cap.accepted):
                     break
+            cap.last_frame = time.perf_counter()
             if running is None and len(cap.accepted) >= 3 and solved < len(cap.accepted):
                 n = len(cap.accepted)
                 running = (pool.submit(solve, cap.observation_data(), targets, o.seed), n,
@@ -392,6 +497,11 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
                 solved = len(cap.accepted)
                 _show(cap, stream, tty)
         else:  # the video ended: the guidance of every pose taken, then the verdict
+            for name_, gray_, quick_, when, job in pending:
+                view = job.result()
+                if view is not None:
+                    cap.accepted.append(Accepted(name_, gray_, view, quick_, when,
+                                                 time.perf_counter()))
             if running is not None:
                 cap.latest, solved, running = running[0].result(), running[1], None
             if len(cap.accepted) >= 3 and solved < len(cap.accepted):
@@ -407,6 +517,7 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
         interrupted = True
     finally:
         pool.shutdown(wait=False, cancel_futures=True)
+        detector.shutdown(wait=True, cancel_futures=True)
     if len(cap.accepted) < 3:
         raise InputError(f"{'interrupted' if interrupted else 'stopped'} with "
                          f"{len(cap.accepted)} pose(s) accepted: a calibration needs 3; "

@@ -58,7 +58,7 @@ def test_live_result_equals_detect_and_calibrate_of_its_frames(replay, capsys):
     # one frame per held pose, the first steady one of each, no repeat
     assert 4 <= len(obs["images"]) == len(frames) <= 10
     assert [f.stem for f in frames] == sorted(i["name"] for i in obs["images"])
-    assert all(int(f.stem.split("_")[-1]) % 4 == 2 for f in frames)
+    assert all(int(f.stem.split("_")[-1]) % 4 == 3 for f in frames)
     assert main(["detect", *map(str, frames), "--camera", str(replay / "cam.json"),
                  "--chessboard", f"{COLS}x{ROWS}", "--square", str(SQUARE), "--units", "m",
                  "--pixel-sigma", "0.5", "-o", str(replay / "obs.json")]) == 0

@@ -1,0 +1,112 @@
+"""Frames per second of ``mirror-calib live`` while its calibration runs, and the time from
+an accepted pose to its updated guidance.
+
+    python benchmarks/bench_live.py
+
+A rendered video per size (640x480, 1280x720, 1920x1080; a 7x6 chessboard of 4 cm squares
+seen in a mirror 0.6 m away, rendered as the detection tests do): ``--poses`` mirror poses,
+each held for ``--hold`` frames, with ``--moves`` frames of the mirror moving between them
+(the board visible, at poses in between). ``live`` replays it as fast as it can (no
+``--realtime``) with targets it cannot meet, so that the worker process calibrates all the
+time; printed: frames per second of the frame loop (quick detection, steadiness and repeat
+checks, full detection of candidate frames; no drawing: the terminal status only) from its
+first frame to the video's end, and the time from each accepted pose to the guidance that
+includes it (median, max), the worker's solve time being part of it, and from the pose's
+frame (its full detection, in a thread, added).
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests" / "frontend"))
+from test_detection import chessboard_texture, facing_scene, render_plane  # noqa: E402
+
+from mirror_factors.apps.live import LiveOptions, run  # noqa: E402
+from mirror_factors.core.cameras import Camera  # noqa: E402
+from mirror_factors.core.geometry import (  # noqa: E402
+    normal_distance_from_plane,
+    plane_from_normal_distance,
+)
+from mirror_factors.errors import InputError  # noqa: E402
+from mirror_factors.frontend.targets import ChessboardTarget  # noqa: E402
+
+SIZES = ((640, 480), (1280, 720), (1920, 1080))
+COLS, ROWS, SQUARE = 7, 6, 0.04
+
+
+def video(path: Path, camera: Camera, poses: int, hold: int, moves: int, seed: int) -> int:
+    target = ChessboardTarget(COLS, ROWS, SQUARE)
+    sc = facing_scene(target.points(), poses + 1, seed)
+    held = len(sc.mirrors)
+    for j in range(poses):  # the mirror on its way from pose j to pose j + 1
+        (n0, d0), (n1, d1) = (normal_distance_from_plane(sc.mirrors[k]) for k in (j, j + 1))
+        for a in np.linspace(0.0, 1.0, moves + 2)[1:-1]:
+            n = (1 - a) * n0 + a * n1
+            sc.mirrors.append(plane_from_normal_distance(n / np.linalg.norm(n),
+                                                         (1 - a) * d0 + a * d1))
+    px = max(8, camera.width // 32)
+    tex = chessboard_texture(COLS, ROWS, px)
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 30.0,
+                          (camera.width, camera.height), False)
+    n = 0
+    for j in range(poses):
+        still = render_plane(tex, px / SQUARE, np.array([SQUARE, SQUARE]), sc, j, camera)
+        for _ in range(hold):
+            out.write(still)
+            n += 1
+        for k in range(moves):
+            out.write(render_plane(tex, px / SQUARE, np.array([SQUARE, SQUARE]), sc,
+                                   held + j * moves + k, camera))
+            n += 1
+    out.release()
+    return n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--poses", type=int, default=12)
+    ap.add_argument("--hold", type=int, default=15, help="frames per held pose")
+    ap.add_argument("--moves", type=int, default=15, help="frames of motion between poses")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        for w, h in SIZES:
+            camera = Camera("PINHOLE", w, h, (0.68 * w, 0.68 * w, w / 2, h / 2))
+            path = Path(tmp) / f"v{w}.avi"
+            frames = video(path, camera, args.poses, args.hold, args.moves, args.seed)
+            o = LiveOptions(camera, ChessboardTarget(COLS, ROWS, SQUARE), Path(tmp) / f"o{w}",
+                            target_deg=1e-4, target_len=1e-6, units="m", pixel_sigma=0.5,
+                            report=False)
+            keep: list = []
+            start = time.perf_counter()
+            try:
+                run(str(path), o, stream=io.StringIO(), tty=False, keep=keep)
+            except InputError:
+                pass  # the video ends before these targets: as intended
+            cap = keep[0]
+            # the loop's own rate: frames over the time to the video's end (not the final
+            # wait for the last solve)
+            loop = cap.frames / max(cap.last_frame - cap.started, 1e-9)
+            lat = cap.latency
+            solve = [r["seconds"] for r in cap.solves]
+            print(f"{w}x{h}: {cap.frames}/{frames} frames, {loop:.1f} fps while solving; "
+                  f"{len(cap.accepted)} poses accepted, accepted -> guidance median "
+                  f"{statistics.median(lat):.2f} s, max {max(lat):.2f} s over {len(lat)} "
+                  f"updates (solve median {statistics.median(solve):.2f} s; from the pose's "
+                  f"frame, with its full detection: median "
+                  f"{statistics.median(cap.since_seen):.2f} s); total "
+                  f"{time.perf_counter() - start:.1f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
