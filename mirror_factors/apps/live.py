@@ -88,11 +88,12 @@ def _is_device(spec: str) -> bool:
     return spec.isdigit() or spec.startswith("/dev/video")
 
 
-def open_source(spec: str, realtime: bool = False) -> Iterator[tuple[str, Gray]]:
+def open_source(spec: str, realtime: bool = False) -> Iterator[tuple[str, Gray | None]]:
     """``(name, grey frame)`` from a camera device (``0``, ``/dev/video0``), a video file
     (``realtime``: at its own frame rate) or a folder still being filled (files picked up as
-    they appear and are no longer growing). Ends only for a video; a camera that cannot be
-    opened or stops giving frames and a folder that is removed are an :class:`InputError`."""
+    they appear and are no longer growing; ``("", None)`` while nothing new has come).
+    Ends only for a video; a camera that cannot be opened or stops giving frames and a
+    folder that is removed are an :class:`InputError`."""
     path = Path(spec)
     if _is_device(spec):
         return _device(spec)
@@ -148,7 +149,7 @@ def _video(path: Path, realtime: bool) -> Iterator[tuple[str, Gray]]:
         cap.release()
 
 
-def _folder(folder: Path) -> Iterator[tuple[str, Gray]]:
+def _folder(folder: Path) -> Iterator[tuple[str, Gray | None]]:
     done: set[str] = set()
     sizes: dict[str, int] = {}
     while True:
@@ -176,6 +177,7 @@ def _folder(folder: Path) -> Iterator[tuple[str, Gray]]:
             yield Path(name).stem, img
         if not fresh:
             time.sleep(FOLDER_POLL_S)
+            yield "", None  # a tick: the capture shows the guidance meanwhile
 
 
 # ---------------------------------------------------------------- per-frame checks
@@ -423,6 +425,84 @@ def check_outputs(out: Path, force: bool) -> None:
         raise InputError(f"{out.parent}: no such directory")
 
 
+class _Loop:
+    """The frame loop's helpers: the detection thread, the solver process, the display."""
+
+    def __init__(self, cap: Capture, stream: Any, tty: bool) -> None:
+        import multiprocessing
+
+        self.cap, self.stream, self.tty = cap, stream, tty
+        o = cap.options
+        self.targets = (math.radians(o.target_deg), o.target_len)
+        self.new_px = o.new_px if o.new_px is not None else 0.02 * math.hypot(
+            o.camera.width, o.camera.height)
+        self.pool = ProcessPoolExecutor(max_workers=1, initializer=_quiet_worker,
+                                        mp_context=multiprocessing.get_context("spawn"))
+        self.pool.submit(_warm)
+        self.detector = ThreadPoolExecutor(max_workers=1)
+        self.pending: list[tuple[str, Gray, FloatArray, float, Future]] = []
+        self.running: tuple[Future, int] | None = None
+        self.solved = 0  # poses in the latest guidance
+        self.recent: list[FloatArray | None] = []  # the last frames' quick corners
+
+    def frame(self, name: str, gray: Gray) -> None:
+        """Quick detection, steadiness and repeat checks; a candidate to the detector."""
+        o, cap = self.cap.options, self.cap
+        cap.frames += 1
+        quick = quick_corners(gray, o.target)
+        self.recent = [*self.recent[1 - STEADY_FRAMES:], quick]
+        steady = (quick is not None and len(self.recent) == STEADY_FRAMES
+                  and all(q is not None and len(q) == len(quick) for q in self.recent)
+                  and all(corner_distance(a, b) < o.steady_px
+                          for a, b in zip(self.recent, self.recent[1:], strict=False)))
+        taken = [a.quick for a in cap.accepted] + [p[2] for p in self.pending]
+        if steady and all(corner_distance(quick, q) > self.new_px for q in taken):
+            # the full detection (0.3-2 s at these sizes) in a thread: OpenCV releases the
+            # GIL, the loop goes on
+            path = str(cap.frames_dir() / f"{name}.png")
+            self.pending.append((name, gray, quick, time.perf_counter(),
+                                 self.detector.submit(_full_view, name, path, gray, o)))
+        cap.last_frame = time.perf_counter()
+
+    def service(self, wait: bool = False) -> bool:
+        """Take finished detections and solves, start the next solve; True when done.
+        ``wait``: for every detection and solve (the source has ended)."""
+        cap = self.cap
+        while self.pending and (wait or self.pending[0][4].done()):
+            name, gray, quick, seen, job = self.pending.pop(0)
+            view = job.result()
+            if view is not None:
+                cap.accepted.append(Accepted(name, gray, view, quick, seen,
+                                             time.perf_counter()))
+        if self.running is not None and (wait or self.running[0].done()):
+            future, n = self.running
+            cap.latest = future.result()
+            cap.solves.append(cap.latest)
+            self.solved, self.running = n, None
+            now = time.perf_counter()
+            cap.latency.append(now - cap.accepted[n - 1].when)
+            cap.since_seen.append(now - cap.accepted[n - 1].seen)
+            self.show()
+        if self.solved == len(cap.accepted):
+            return bool(cap.latest and cap.latest.get("done"))
+        if len(cap.accepted) < 3:  # no estimate yet: the opening instructions
+            self.solved = len(cap.accepted)
+            self.show()
+        elif self.running is None:
+            self.running = (self.pool.submit(solve, cap.observation_data(), self.targets,
+                                             cap.options.seed), len(cap.accepted))
+            if wait:
+                return self.service(wait=True)
+        return False
+
+    def show(self, final: bool = False) -> None:
+        _show(self.cap, self.stream, self.tty, final)
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.detector.shutdown(wait=True, cancel_futures=True)
+
+
 def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None,
         keep: list[Capture] | None = None) -> int:
     """Capture from ``source`` until done (or Ctrl-C), write the outputs; exit status.
@@ -434,90 +514,30 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
     cap = Capture(o)
     if keep is not None:
         keep.append(cap)
-    diag = math.hypot(o.camera.width, o.camera.height)
-    new_px = o.new_px if o.new_px is not None else 0.02 * diag
-    targets = (math.radians(o.target_deg), o.target_len)
-    import multiprocessing
-
-    pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_quiet_worker)
-    pool.submit(_warm)
-    detector = ThreadPoolExecutor(max_workers=1)
-    pending: list[tuple[str, Gray, NDArray[np.float64], float, Future]] = []
-    running: tuple[Future, int, float] | None = None
-    solved = 0  # poses in the latest solve
-    recent: list[NDArray[np.float64] | None] = []  # the last frames' quick corners
-    interrupted = False
+    loop = _Loop(cap, stream, tty)
+    interrupted = done = False
     try:
-        _show(cap, stream, tty)
+        loop.show()
         for name, gray in frames:
-            h, w = gray.shape[:2]
-            if (w, h) != (o.camera.width, o.camera.height):
-                raise InputError(f"{source}: frame {name} is {w}x{h} px but the camera is "
-                                 f"{o.camera.width}x{o.camera.height}: intrinsics of another "
-                                 "resolution")
-            cap.frames += 1
-            quick = quick_corners(gray, o.target)
-            recent = [*recent[1 - STEADY_FRAMES:], quick]
-            steady = (quick is not None and len(recent) == STEADY_FRAMES
-                      and all(q is not None and len(q) == len(quick) for q in recent)
-                      and all(corner_distance(a, b) < o.steady_px
-                              for a, b in zip(recent, recent[1:], strict=False)))
-            if steady and all(corner_distance(quick, q) > new_px
-                              for q in [a.quick for a in cap.accepted] + [p[2] for p in pending]):
-                # the full detection (0.3-2 s at these sizes) in a thread: OpenCV releases
-                # the GIL, the loop goes on
-                path = str(cap.frames_dir() / f"{name}.png")
-                pending.append((name, gray, quick, time.perf_counter(),
-                                detector.submit(_full_view, name, path, gray, o)))
-            while pending and pending[0][4].done():
-                name_, gray_, quick_, when, job = pending.pop(0)
-                view = job.result()
-                if view is not None:
-                    cap.accepted.append(Accepted(name_, gray_, view, quick_, when,
-                                                 time.perf_counter()))
-            if running is not None and running[0].done():
-                future, n, _ = running
-                cap.latest = future.result()
-                cap.solves.append(cap.latest)
-                solved = n
-                now = time.perf_counter()
-                cap.latency.append(now - cap.accepted[n - 1].when)
-                cap.since_seen.append(now - cap.accepted[n - 1].seen)
-                running = None
-                _show(cap, stream, tty)
-                if cap.latest.get("done") and n == len(cap.accepted):
-                    break
-            cap.last_frame = time.perf_counter()
-            if running is None and len(cap.accepted) >= 3 and solved < len(cap.accepted):
-                n = len(cap.accepted)
-                running = (pool.submit(solve, cap.observation_data(), targets, o.seed), n,
-                           time.perf_counter())
-            elif running is None and len(cap.accepted) < 3 and solved < len(cap.accepted):
-                solved = len(cap.accepted)
-                _show(cap, stream, tty)
-        else:  # the video ended: the guidance of every pose taken, then the verdict
-            for name_, gray_, quick_, when, job in pending:
-                view = job.result()
-                if view is not None:
-                    cap.accepted.append(Accepted(name_, gray_, view, quick_, when,
-                                                 time.perf_counter()))
-            if running is not None:
-                cap.latest, solved, running = running[0].result(), running[1], None
-            if len(cap.accepted) >= 3 and solved < len(cap.accepted):
-                cap.latest = pool.submit(solve, cap.observation_data(), targets,
-                                         o.seed).result()
-                solved = len(cap.accepted)
-            if not (cap.latest and cap.latest.get("done") and solved == len(cap.accepted)):
-                raise InputError(
-                    f"{source}: the video ended after {cap.frames} frame(s) with "
-                    f"{len(cap.accepted)} pose(s) accepted, before the targets were met; "
-                    "nothing written (Ctrl-C during a capture writes what it has)")
+            if gray is not None:  # None: the folder has nothing new yet
+                h, w = gray.shape[:2]
+                if (w, h) != (o.camera.width, o.camera.height):
+                    raise InputError(f"{source}: frame {name} is {w}x{h} px but the camera "
+                                     f"is {o.camera.width}x{o.camera.height}: intrinsics of "
+                                     "another resolution")
+                loop.frame(name, gray)
+            if loop.service():
+                done = True
+                break
+        if not done and not loop.service(wait=True):
+            raise InputError(
+                f"{source}: the video ended after {cap.frames} frame(s) with "
+                f"{len(cap.accepted)} pose(s) accepted, before the targets were met; "
+                "nothing written (Ctrl-C during a capture writes what it has)")
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        pool.shutdown(wait=False, cancel_futures=True)
-        detector.shutdown(wait=True, cancel_futures=True)
+        loop.close()
     if len(cap.accepted) < 3:
         raise InputError(f"{'interrupted' if interrupted else 'stopped'} with "
                          f"{len(cap.accepted)} pose(s) accepted: a calibration needs 3; "

@@ -98,3 +98,93 @@ def test_bad_sources_are_one_line_errors(replay, tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and what in err[0], err
         assert not (tmp_path / "out").exists()
+
+
+def _start_on_folder(replay, folder, out):
+    import subprocess
+    import sys
+    import threading
+
+    args = live_args(replay, out, "--target-deg", "0.001")
+    args[1] = str(folder)
+    proc = subprocess.Popen([sys.executable, "-m", "mirror_factors.apps.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    watchdog = threading.Timer(240, proc.kill)  # a hang fails the test, not the suite
+    watchdog.daemon = True
+    watchdog.start()
+    return proc
+
+
+def _feed(folder, frames):
+    for k, f in enumerate(frames):  # each file appears whole, as a camera tool writes them
+        cv2.imwrite(str(folder / f"part_{k:04d}.tmp.png"), f)
+        (folder / f"part_{k:04d}.tmp.png").rename(folder / f"frame_{k:04d}.png")
+
+
+def _wait_for_poses(proc, n):
+    """Read the status lines until one shows guidance from at least ``n`` poses."""
+    import re
+
+    while True:
+        line = proc.stdout.readline()
+        assert line, proc.stderr.read()
+        m = re.search(r"poses accepted (\d+) \| 1-sigma", line)
+        if m and int(m.group(1)) >= n:
+            return int(m.group(1))
+
+
+def test_a_folder_being_filled_then_ctrl_c_writes_what_it_has(replay, tmp_path):
+    import signal
+
+    folder, out = tmp_path / "incoming", tmp_path / "out"
+    folder.mkdir()
+    proc = _start_on_folder(replay, folder, out)
+    _feed(folder, capture_frames(6))
+    seen = _wait_for_poses(proc, 5)
+    proc.send_signal(signal.SIGINT)
+    rest, err = proc.communicate(timeout=120)
+    assert proc.returncode in (0, 3), err
+    assert "interrupted: what it has so far" in rest
+    obs = json.loads((out / "observations.json").read_text())
+    assert seen <= len(obs["images"]) == len(list((out / "frames").glob("*.png"))) <= 6
+    assert json.loads((out / "result.json").read_text())["cam_from_base"]
+
+
+def test_a_folder_removed_is_an_error_and_writes_nothing(replay, tmp_path):
+    import shutil
+
+    folder, out = tmp_path / "incoming", tmp_path / "out"
+    folder.mkdir()
+    proc = _start_on_folder(replay, folder, out)
+    _feed(folder, capture_frames(4))
+    _wait_for_poses(proc, 3)
+    shutil.rmtree(folder)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 2
+    assert err.strip().splitlines() == [f"error: {folder}: the folder was removed"]
+    assert not out.exists()
+
+
+def test_the_status_block_is_redrawn_in_place_on_a_terminal(tmp_path):
+    import io
+
+    from mirror_factors.apps.live import Capture, LiveOptions, _show
+    from mirror_factors.frontend.targets import ChessboardTarget
+
+    cap = Capture(LiveOptions(CAM, ChessboardTarget(COLS, ROWS, SQUARE), tmp_path, units="m"))
+    term, pipe = io.StringIO(), io.StringIO()
+    for stream, tty in ((term, True), (pipe, False)):
+        _show(cap, stream, tty)
+        cap.latest = {"sigma": [0.01, 0.02, 0.003, 0.004, 0.005, 0.006], "verdict": "good",
+                      "verdict_poses": 5, "used": 5, "poses": 5, "reasons": [],
+                      "done": False, "instruction": "Move the mirror closer: it fixes x",
+                      "notes": []}
+        _show(cap, stream, tty)
+        cap.latest = None
+    first = term.getvalue().split("\x1b[")[0]
+    assert first.count("\n") == 2  # the opening block: status and instruction
+    assert "\x1b[2F\x1b[J" in term.getvalue()  # back over it, cleared, redrawn
+    assert "0.573/1.15/0.172 deg (target 0.3)" in term.getvalue()
+    lines = pipe.getvalue().splitlines()  # off a terminal: one line each, no escapes
+    assert len(lines) == 2 and "\x1b" not in pipe.getvalue()
+    assert "next: Move the mirror closer" in lines[1]
