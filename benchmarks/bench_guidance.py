@@ -11,11 +11,11 @@ Two simulated operators per trial, on the same scene:
   reflections leave the image is retried (the person sees the target leave the view). The
   suggestion is computed at an estimate of cam_from_base drawn from the current Cramer-Rao
   bound (as a calibration of these poses would be off), capped at 5 deg and 5 cm;
-  it stops when the suggestion says "done" (every axis within target at the estimate, at
-  least 4 poses: the calibration's minimum for a good verdict);
+  it stops when the suggestion says "done" (every direction within the targets at the
+  estimate, at least 4 poses: the calibration's minimum for a good verdict);
 * random: the mirror waved uniformly within the geometry's tilt range about both axes
   (the distance within its range), poses leaving the image redrawn; it stops when the
-  Cramer-Rao bound meets every target (at least 4 poses).
+  Cramer-Rao bound meets the targets in every direction (at least 4 poses).
 
 Both are judged by the Cramer-Rao bound at the truth (the data are simulated without
 outliers: the verdict would be good). Geometries: the standard one (the paper's triangle,
@@ -23,10 +23,12 @@ or a 9x6 board of 3 cm squares, mirror 0.45-0.55 m, +-30 deg, 1024x768 f=600) an
 robot-like one (3 fiducials 0.25-0.45 m beside the camera, mirror 1.3-1.7 m, +-20 deg,
 640x480 f=525), 1 px. Printed per case: the median and mean poses of each operator, their
 ratio, trials where an operator hit the pose cap, guided "done" claims the true bound does
-not support (any axis over 1.2x its target), and final poses with a weak direction
-(quality's rule: the largest attitude or position 1-sigma over 3x the smallest and over
-the floor) for each operator. ``--same-range`` also runs the guided operator held to the
-random one's tilt range.
+not support (any axis over 1.2x its target), final poses with a weak direction
+(quality's rule: the largest attitude or position 1-sigma over 3x the smallest and over its
+floor: a direction far better known than the others counts too), and guided ends with a
+direction (any, in target units) worse than the targets where the random operator's end
+has it within them. ``--same-range`` also runs the guided operator held to the random
+one's tilt range.
 """
 
 from __future__ import annotations
@@ -109,6 +111,23 @@ def weak(cov: np.ndarray, sc: Scene) -> bool:
     return False
 
 
+def missed(cov: np.ndarray, other: np.ndarray, targets: guidance.Targets) -> bool:
+    """A direction (any, not only the axes) known worse than the targets by ``cov`` but
+    within them by ``other``: among the eigenvectors of ``cov`` and the generalised ones of
+    (``cov``, ``other``), in target units."""
+    D = targets.vector()
+    A, B = cov / np.outer(D, D), other / np.outer(D, D)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        return bool(np.all(np.isfinite(B)))
+    _, V = np.linalg.eigh(0.5 * (A + A.T))
+    vals, W = np.linalg.eig(np.linalg.solve(0.5 * (B + B.T), 0.5 * (A + A.T)))
+    dirs = np.column_stack([V, np.real(W)])
+    dirs /= np.linalg.norm(dirs, axis=0)
+    g = np.einsum("ik,ij,jk->k", dirs, A, dirs)
+    r = np.einsum("ik,ij,jk->k", dirs, B, dirs)
+    return bool(np.any((g > 1.0) & (r <= 1.0)))
+
+
 def random_operator(sc: Scene, targets: guidance.Targets, rng: np.random.Generator,
                     cap: int) -> tuple[int, np.ndarray]:
     normals: list = []
@@ -128,8 +147,7 @@ def random_operator(sc: Scene, targets: guidance.Targets, rng: np.random.Generat
         distances.append(d)
         if len(normals) >= 3:
             cov = bound(sc, normals, distances)
-            if len(normals) >= MIN_IMAGES and guidance.targets_met(
-                    guidance.per_axis_sigma(cov), targets):
+            if len(normals) >= MIN_IMAGES and guidance.targets_met(cov, targets):
                 break
     return len(normals), cov
 
@@ -196,8 +214,9 @@ def trial(job: tuple[str, int, int, bool]) -> dict[str, Any]:
     sc = scene(case, np.random.default_rng(seed))
     out: dict[str, Any] = {}
     n, cov = random_operator(sc, targets, np.random.default_rng([seed, 1]), cap)
+    random_cov = cov
     out["random"] = n
-    out["random_met"] = guidance.targets_met(guidance.per_axis_sigma(cov), targets)
+    out["random_met"] = guidance.targets_met(cov, targets)
     out["random_weak"] = weak(cov, sc)
     runs = [("guided", guidance.MAX_FROM_MEAN_DEG)]
     if same_range:
@@ -211,14 +230,15 @@ def trial(job: tuple[str, int, int, bool]) -> dict[str, Any]:
         out[f"{key}_done"] = done
         out[f"{key}_unsupported"] = bool(done and not np.all(sigma <= 1.2 * targets.vector()))
         out[f"{key}_weak"] = weak(cov, sc)
+        out[f"{key}_missed"] = missed(cov, random_cov, targets)
         out[f"{key}_seconds_per_pose"] = (time.perf_counter() - start) / n
     return out
 
 
 def summary(name: str, rows: list[dict[str, Any]], cap: int, keys: list[str]) -> list[str]:
     c = CASES[name]
-    lines = [f"{name} (targets {c.target_deg:g} deg, {c.target_mm:g} mm per axis at 1 px; "
-             f"{len(rows)} trials, cap {cap} poses):"]
+    lines = [f"{name} (targets {c.target_deg:g} deg, {c.target_mm:g} mm in every direction "
+             f"at 1 px; {len(rows)} trials, cap {cap} poses):"]
     rnd = [r["random"] for r in rows]
     lines.append(f"  random : median {statistics.median(rnd):.0f}, mean {statistics.mean(rnd):.1f}"
                  f" poses; {sum(not r['random_met'] for r in rows)} at the cap without the "
@@ -233,7 +253,8 @@ def summary(name: str, rows: list[dict[str, Any]], cap: int, keys: list[str]) ->
             f"{sum(g) / sum(rnd):.2f}; not done by the cap where random met the targets: "
             f"{worse}; 'done' the true bound does not support (>1.2x target): "
             f"{sum(r[f'{key}_unsupported'] for r in rows)}; ends with a weak direction: "
-            f"{sum(r[f'{key}_weak'] for r in rows)}; "
+            f"{sum(r[f'{key}_weak'] for r in rows)}; ends with a direction worse than the "
+            f"targets that random's end has within them: {sum(r[f'{key}_missed'] for r in rows)}; "
             f"{1000 * statistics.mean(r[f'{key}_seconds_per_pose'] for r in rows):.1f} ms "
             "per guided pose")
     return lines

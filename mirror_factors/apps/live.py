@@ -287,7 +287,7 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
     warm = None
     if _STATE and len(obs.images) - _STATE["poses"] < FULL_EVERY:
         warm = _warm_start(obs)
-        if warm is not None and guidance.targets_met(guidance.per_axis_sigma(warm[2]), goal):
+        if warm is not None and guidance.targets_met(warm[2], goal):
             warm = None  # it may be done: say so only on a full calibration's verdict
     if warm is None:
         try:

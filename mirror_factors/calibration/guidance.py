@@ -9,8 +9,8 @@ after adding each: the current information plus the candidate mirror's Fisher in
 with the mirror's own three parameters eliminated (Schur complement). The one that most
 shrinks the worst-known direction (the largest eigenvalue of the covariance scaled by the
 per-axis targets) is said as one instruction ("tilt the mirror's top towards the camera by
-about 30 deg"), with the axis it fixes; "done" once every axis' 1-sigma is within its
-target and the verdict is good.
+about 30 deg"), with the axis it fixes; "done" once the 1-sigma of every direction (so of
+every axis) is within the targets and the verdict is good.
 
 Frames and conventions: everything in the camera frame (x right, y down, z forward); the
 mirror normal points from the camera to the mirror (``n . x = d`` on the mirror, ``d > 0``);
@@ -152,9 +152,21 @@ def per_axis_sigma(covariance: FloatArray) -> FloatArray:
     return np.sqrt(np.maximum(np.diag(covariance), 0.0))
 
 
-def targets_met(sigma: FloatArray, targets: Targets) -> bool:
-    """Every axis' 1-sigma within its target."""
-    return bool(np.all(np.isfinite(sigma)) and np.all(sigma <= targets.vector()))
+def worst_ratio(covariance: FloatArray, targets: Targets) -> float:
+    """The 1-sigma of the worst-known direction in target units: the square root of the
+    largest eigenvalue of the covariance scaled by the targets (1: exactly at the targets).
+    It bounds every axis' 1-sigma over its target, and off-axis directions too."""
+    D = targets.vector()
+    S = np.asarray(covariance, dtype=float) / np.outer(D, D)
+    if not np.all(np.isfinite(S)):
+        return math.inf
+    return math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (S + S.T))[-1]), 0.0))
+
+
+def targets_met(covariance: FloatArray, targets: Targets) -> bool:
+    """Every direction's 1-sigma within the targets (so every axis' too): per-axis 1-sigma
+    alone would let a direction between two axes stay up to sqrt(3)x a target."""
+    return worst_ratio(covariance, targets) <= 1.0
 
 
 def candidates(normal: FloatArray, distance: float, mean_normal: FloatArray,
@@ -248,8 +260,8 @@ def suggest(cam_from_base: gtsam.Pose3, normals: FloatArray, distances: FloatArr
         info_now = np.linalg.pinv(0.5 * (covariance + covariance.T), hermitian=True)
     sigma = per_axis_sigma(covariance)
     enough = len(normals) >= MIN_IMAGES
-    if targets_met(sigma, targets) and verdict == "good" and enough:
-        return Suggestion(True, "done: every axis is within its target ("
+    if targets_met(covariance, targets) and verdict == "good" and enough:
+        return Suggestion(True, "done: every direction is within the targets ("
                           + _describe(sigma, units) + ")", sigma)
     mean = normals.mean(axis=0)
     cand_n, cand_d, change = candidates(normals[-1], float(distances[-1]), mean, reach_deg)
@@ -281,7 +293,7 @@ def suggest(cam_from_base: gtsam.Pose3, normals: FloatArray, distances: FloatArr
     fixes, _ = worst_direction(covariance, targets)
     text = instruction(change[best, 0], change[best, 1], change[best, 2], float(cand_d[best]),
                        units)
-    if not enough and targets_met(sigma, targets):
+    if not enough and targets_met(covariance, targets):
         notes.append(f"at least {MIN_IMAGES} poses are needed for an honest covariance")
     return Suggestion(False, f"{text}: it fixes {fixes}", sigma, predicted, cand_n[best],
                       float(cand_d[best]), fixes, math.degrees(change[best, 0]),
