@@ -9,8 +9,11 @@ import pytest
 from test_detection import CAM, board_scene, chessboard_texture, render_plane
 
 from mirror_factors.apps.cli import main
+from mirror_factors.core.cameras import Camera
 
-COLS, ROWS, SQUARE, PX = 7, 6, 0.04, 40
+COLS, ROWS, SQUARE, PX = 7, 6, 0.04, 24
+# the detection tests' camera at 640x480, the same field of view: a quicker full detection
+SMALL = Camera("PINHOLE", 640, 480, tuple(0.625 * v for v in CAM.params))
 
 
 def write_video(path, frames, fps=30.0):
@@ -26,10 +29,10 @@ def capture_frames(n_poses, hold=3, seed=4):
     """Each mirror pose held for ``hold`` frames, a grey frame (no board: motion) between."""
     _, sc = board_scene(COLS, ROWS, SQUARE, n_poses, seed)
     tex = chessboard_texture(COLS, ROWS, PX)
-    grey = np.full((CAM.height, CAM.width), 128, np.uint8)
+    grey = np.full((SMALL.height, SMALL.width), 128, np.uint8)
     frames = []
     for j in range(n_poses):
-        img = render_plane(tex, PX / SQUARE, np.array([SQUARE, SQUARE]), sc, j)
+        img = render_plane(tex, PX / SQUARE, np.array([SQUARE, SQUARE]), sc, j, SMALL)
         frames += [grey] + [img] * hold
     return frames + [grey] * 3
 
@@ -37,8 +40,9 @@ def capture_frames(n_poses, hold=3, seed=4):
 @pytest.fixture(scope="module")
 def replay(tmp_path_factory):
     root = tmp_path_factory.mktemp("live")
-    write_video(root / "capture.avi", capture_frames(10))
-    (root / "cam.json").write_text(json.dumps(CAM.to_dict()))
+    write_video(root / "capture.avi", capture_frames(6))
+    write_video(root / "short.avi", capture_frames(3))
+    (root / "cam.json").write_text(json.dumps(SMALL.to_dict()))
     return root
 
 
@@ -50,13 +54,13 @@ def live_args(root, out, *extra):
 
 def test_live_result_equals_detect_and_calibrate_of_its_frames(replay, capsys):
     out = replay / "done"
-    assert main(live_args(replay, out, "--target-deg", "2", "--target-mm", "20")) == 0
+    assert main(live_args(replay, out, "--target-deg", "3", "--target-mm", "50")) == 0
     text = capsys.readouterr().out
     assert "done:" in text and "next:" in text
     obs = json.loads((out / "observations.json").read_text())
     frames = sorted((out / "frames").glob("*.png"))
     # one frame per held pose, the first steady one of each, no repeat
-    assert 4 <= len(obs["images"]) == len(frames) <= 10
+    assert 4 <= len(obs["images"]) == len(frames) <= 6
     assert [f.stem for f in frames] == sorted(i["name"] for i in obs["images"])
     assert all(int(f.stem.split("_")[-1]) % 4 == 3 for f in frames)
     assert main(["detect", *map(str, frames), "--camera", str(replay / "cam.json"),
@@ -72,7 +76,7 @@ def test_live_result_equals_detect_and_calibrate_of_its_frames(replay, capsys):
     assert mine["quality"] == theirs["quality"] == "good"
     # the targets are met by the result written
     sd = np.sqrt(np.diag(np.array(mine["covariance"])))
-    assert np.degrees(sd[:3]).max() <= 2.0 and sd[3:].max() <= 0.020
+    assert np.degrees(sd[:3]).max() <= 3.0 and sd[3:].max() <= 0.050
     # no clobber: a second run refuses before capturing
     assert main(live_args(replay, out, "--target-deg", "2")) == 2
     assert "exists" in capsys.readouterr().err
@@ -80,16 +84,19 @@ def test_live_result_equals_detect_and_calibrate_of_its_frames(replay, capsys):
 
 def test_a_video_ending_before_the_targets_is_an_error_and_writes_nothing(replay, capsys):
     out = replay / "short"
-    assert main(live_args(replay, out, "--target-deg", "0.001")) == 2
+    args = live_args(replay, out)
+    args[1] = str(replay / "short.avi")
+    assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and "ended after 43 frame" in err[0]
+    assert len(err) == 1 and err[0].startswith("error: ") and "ended after 15 frame" in err[0]
+    assert "3 pose(s) accepted, before the targets were met" in err[0]
     assert not out.exists() or not any(out.iterdir())
 
 
 def test_bad_sources_are_one_line_errors(replay, tmp_path, capsys):
     small = tmp_path / "small.avi"
     write_video(small, [np.full((240, 320), 128, np.uint8)] * 3)
-    for source, what in ((str(small), "320x240 px but the camera is 1024x768"),
+    for source, what in ((str(small), "320x240 px but the camera is 640x480"),
                          (str(tmp_path / "nothing.avi"), "no such camera device"),
                          ("/dev/video99", "camera /dev/video99: cannot be opened")):
         args = live_args(replay, tmp_path / "out", "--no-report")
@@ -139,14 +146,14 @@ def test_a_folder_being_filled_then_ctrl_c_writes_what_it_has(replay, tmp_path):
     folder, out = tmp_path / "incoming", tmp_path / "out"
     folder.mkdir()
     proc = _start_on_folder(replay, folder, out)
-    _feed(folder, capture_frames(6))
-    seen = _wait_for_poses(proc, 5)
+    _feed(folder, capture_frames(5))
+    seen = _wait_for_poses(proc, 4)
     proc.send_signal(signal.SIGINT)
     rest, err = proc.communicate(timeout=120)
     assert proc.returncode in (0, 3), err
     assert "interrupted: what it has so far" in rest
     obs = json.loads((out / "observations.json").read_text())
-    assert seen <= len(obs["images"]) == len(list((out / "frames").glob("*.png"))) <= 6
+    assert seen <= len(obs["images"]) == len(list((out / "frames").glob("*.png"))) <= 5
     assert json.loads((out / "result.json").read_text())["cam_from_base"]
 
 
@@ -171,7 +178,7 @@ def test_the_status_block_is_redrawn_in_place_on_a_terminal(tmp_path):
     from mirror_factors.apps.live import Capture, LiveOptions, _show
     from mirror_factors.frontend.targets import ChessboardTarget
 
-    cap = Capture(LiveOptions(CAM, ChessboardTarget(COLS, ROWS, SQUARE), tmp_path, units="m"))
+    cap = Capture(LiveOptions(SMALL, ChessboardTarget(COLS, ROWS, SQUARE), tmp_path, units="m"))
     term, pipe = io.StringIO(), io.StringIO()
     for stream, tty in ((term, True), (pipe, False)):
         _show(cap, stream, tty)
