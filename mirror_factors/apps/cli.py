@@ -550,6 +550,9 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--realtime", action="store_true",
                     help="play a video at its frame rate (default: as fast as possible)")
     lv.add_argument("--no-report", action="store_true", help="write no report")
+    lv.add_argument("--serve", type=int, metavar="PORT",
+                    help="also show the capture as a web page on http://127.0.0.1:PORT/ "
+                         "(0: any free port, printed)")
     lv.add_argument("--seed", type=_seed, default=0)
     lv.add_argument("-o", "--output", required=True, metavar="DIR")
     lv.add_argument("--force", action="store_true")

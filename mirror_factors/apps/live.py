@@ -79,6 +79,7 @@ class LiveOptions:
     force: bool = False
     seed: int = 0
     report: bool = True
+    serve: int | None = None  # a port for the page on 127.0.0.1 (0: any free one)
 
 
 # ---------------------------------------------------------------- sources
@@ -346,6 +347,7 @@ class Capture:
     lines: int = 0  # lines of the status block on a terminal
     last_frame: float = 0.0  # when the last frame was done with
     solves: list[dict[str, Any]] = field(default_factory=list)  # every solve's outcome
+    shown: tuple[Gray, FloatArray | None] | None = None  # the latest frame and its corners
 
     def frames_dir(self) -> Path:
         return self.options.out / "frames"
@@ -450,6 +452,7 @@ class _Loop:
         o, cap = self.cap.options, self.cap
         cap.frames += 1
         quick = quick_corners(gray, o.target)
+        cap.shown = (gray, quick)
         self.recent = [*self.recent[1 - STEADY_FRAMES:], quick]
         steady = (quick is not None and len(self.recent) == STEADY_FRAMES
                   and all(q is not None and len(q) == len(quick) for q in self.recent)
@@ -514,6 +517,12 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
     cap = Capture(o)
     if keep is not None:
         keep.append(cap)
+    server = None
+    if o.serve is not None:
+        from mirror_factors.apps.live_page import LiveServer
+
+        server = LiveServer(cap, o.serve)
+        stream.write(f"the capture's page: {server.url}\n")
     loop = _Loop(cap, stream, tty)
     interrupted = done = False
     try:
@@ -538,6 +547,8 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
         interrupted = True
     finally:
         loop.close()
+        if server is not None:
+            server.close()
     if len(cap.accepted) < 3:
         raise InputError(f"{'interrupted' if interrupted else 'stopped'} with "
                          f"{len(cap.accepted)} pose(s) accepted: a calibration needs 3; "
@@ -620,6 +631,8 @@ def command(args: Any) -> int:
                         ("--target-mm", args.target_mm), ("--steady-px", args.steady_px)):
         if not (value > 0 and math.isfinite(value)):
             raise InputError(f"{flag} must be positive, got {value}")
+    if args.serve is not None and not 0 <= args.serve <= 65535:
+        raise InputError(f"--serve takes a port from 0 to 65535, got {args.serve}")
     camera = read_camera(args.camera)
     board = args.chessboard or args.charuco
     cols, rows = _parse_grid(board, "--chessboard" if args.chessboard else "--charuco")
@@ -636,6 +649,7 @@ def command(args: Any) -> int:
     per_mm = {"m": 1e-3, "cm": 0.1, "mm": 1.0, "in": 1 / 25.4}[units]
     o = LiveOptions(camera, target, Path(args.output), args.target_deg,
                     args.target_mm * per_mm, units, args.pixel_sigma, args.steady_px,
-                    args.new_px, args.realtime, args.force, args.seed, not args.no_report)
+                    args.new_px, args.realtime, args.force, args.seed, not args.no_report,
+                    args.serve)
     return run(args.source, o)
 

@@ -107,12 +107,12 @@ def test_bad_sources_are_one_line_errors(replay, tmp_path, capsys):
         assert not (tmp_path / "out").exists()
 
 
-def _start_on_folder(replay, folder, out):
+def _start_on_folder(replay, folder, out, *extra):
     import subprocess
     import sys
     import threading
 
-    args = live_args(replay, out, "--target-deg", "0.001")
+    args = live_args(replay, out, "--target-deg", "0.001", *extra)
     args[1] = str(folder)
     proc = subprocess.Popen([sys.executable, "-m", "mirror_factors.apps.cli", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
