@@ -414,7 +414,7 @@ def _show(cap: Capture, stream: Any, tty: bool, final: bool = False) -> None:
     stream.flush()
 
 
-def check_outputs(out: Path, force: bool) -> None:
+def check_outputs(out: Path, force: bool, report: bool = True) -> None:
     """Refuse early (before any capture) when the outputs cannot be written."""
     if out.exists() and not out.is_dir():
         raise InputError(f"{out} exists and is not a directory (-o takes a folder)")
@@ -423,6 +423,12 @@ def check_outputs(out: Path, force: bool) -> None:
             check_output(out / name, force)
         if (out / "frames").exists() and not force:
             raise OutputExistsError(f"{out / 'frames'} exists")
+        if report and not force:
+            from mirror_factors.apps.report import existing_outputs
+
+            clash = existing_outputs(out / "report")
+            if clash:
+                raise OutputExistsError(f"{clash[0]} exists")
     elif not out.parent.is_dir() and str(out.parent):
         raise InputError(f"{out.parent}: no such directory")
 
@@ -512,7 +518,7 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
     ``keep``: the :class:`Capture` is appended to it (its figures, for benchmarks)."""
     stream = stream or sys.stdout
     tty = stream.isatty() if tty is None else tty
-    check_outputs(o.out, o.force)
+    check_outputs(o.out, o.force, o.report)
     frames = open_source(source, o.realtime)
     cap = Capture(o)
     if keep is not None:
@@ -566,7 +572,7 @@ def _finish(cap: Capture, stream: Any, tty: bool, interrupted: bool) -> int:
     obs = parse_observations(data, str(o.out / "observations.json"))
     result = calibrate(obs, seed=o.seed)
     o.out.mkdir(parents=True, exist_ok=True)
-    check_outputs(o.out, o.force)
+    check_outputs(o.out, o.force, report=False)
     tmp = Path(tempfile.mkdtemp(prefix=".frames.", dir=o.out))
     try:
         for a in cap.accepted:
@@ -595,6 +601,8 @@ def _finish(cap: Capture, stream: Any, tty: bool, interrupted: bool) -> int:
             make_report(o.out / "result.json", obs, o.out / "observations.json",
                         o.out / "report")
             written.append("report/")
+        else:  # made meanwhile by something else: not replaced
+            written.append("not the report (report/ exists; --force replaces it)")
     _show(cap, stream, tty, final=True)
     stream.write(summary(result, obs) + "\n")
     how = "interrupted: what it has so far" if interrupted else "done"

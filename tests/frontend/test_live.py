@@ -54,9 +54,13 @@ def live_args(root, out, *extra):
 
 def test_live_result_equals_detect_and_calibrate_of_its_frames(replay, capsys):
     out = replay / "done"
-    assert main(live_args(replay, out, "--target-deg", "3", "--target-mm", "50")) == 0
+    args = live_args(replay, out, "--target-deg", "3", "--target-mm", "50")
+    args.remove("--no-report")
+    assert main(args) == 0
     text = capsys.readouterr().out
     assert "done:" in text and "next:" in text
+    assert "frames/, observations.json, result.json, report/ written" in text
+    assert (out / "report" / "report.md").exists()
     obs = json.loads((out / "observations.json").read_text())
     frames = sorted((out / "frames").glob("*.png"))
     # one frame per held pose, the first steady one of each, no repeat
