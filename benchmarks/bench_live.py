@@ -7,10 +7,11 @@ A rendered video per size (640x480, 1280x720, 1920x1080; a 7x6 chessboard of 4 c
 seen in a mirror 0.6 m away, rendered as the detection tests do): ``--poses`` mirror poses,
 each held for ``--hold`` frames, with ``--moves`` frames of the mirror moving between them
 (the board visible, at poses in between). ``live`` replays it as fast as it can (no
-``--realtime``) with targets it cannot meet, so that the worker process calibrates all the
-time; printed: frames per second of the frame loop (quick detection, steadiness and repeat
-checks, full detection of candidate frames; no drawing: the terminal status only) from its
-first frame to the video's end, and the time from each accepted pose to the guidance that
+``--realtime``) with targets it cannot meet (it never stops early; the worker calibrates
+after each new pose, a few tenths of a second each). Printed: frames per second of the
+frame loop (quick detection, steadiness and repeat checks, full detection of candidate
+frames; no drawing: the terminal status only) from its first frame to the video's end and
+within the worker's solves, and the time from each accepted pose to the guidance that
 includes it (median, max), the worker's solve time being part of it, and from the pose's
 frame (its full detection, in a thread, added).
 """
@@ -98,8 +99,14 @@ def main() -> None:
             # wait for the last solve)
             loop = cap.frames / max(cap.last_frame - cap.started, 1e-9)
             lat = cap.latency
+            # the rate while the worker is solving: frames done within its solves
+            times = np.array(cap.frame_times)
+            spans = [(a, min(b, cap.last_frame)) for a, b in cap.busy if a < cap.last_frame]
+            inside = sum(int(np.sum((times > a) & (times <= b))) for a, b in spans)
+            span = sum(b - a for a, b in spans)
             solve = [r["seconds"] for r in cap.solves]
-            print(f"{w}x{h}: {cap.frames}/{frames} frames, {loop:.1f} fps while solving; "
+            print(f"{w}x{h}: {cap.frames}/{frames} frames, {loop:.1f} fps overall, "
+                  f"{inside / max(span, 1e-9):.1f} fps during the solves ({span:.1f} s); "
                   f"{len(cap.accepted)} poses accepted, accepted -> guidance median "
                   f"{statistics.median(lat):.2f} s, max {max(lat):.2f} s over {len(lat)} "
                   f"updates (solve median {statistics.median(solve):.2f} s; from the pose's "

@@ -348,6 +348,8 @@ class Capture:
     last_frame: float = 0.0  # when the last frame was done with
     solves: list[dict[str, Any]] = field(default_factory=list)  # every solve's outcome
     shown: tuple[Gray, FloatArray | None] | None = None  # the latest frame and its corners
+    frame_times: list[float] = field(default_factory=list)  # when each frame was done
+    busy: list[tuple[float, float]] = field(default_factory=list)  # solves: submitted, taken
 
     def frames_dir(self) -> Path:
         return self.options.out / "frames"
@@ -449,7 +451,7 @@ class _Loop:
         self.pool.submit(_warm)
         self.detector = ThreadPoolExecutor(max_workers=1)
         self.pending: list[tuple[str, Gray, FloatArray, float, Future]] = []
-        self.running: tuple[Future, int] | None = None
+        self.running: tuple[Future, int, float] | None = None
         self.solved = 0  # poses in the latest guidance
         self.recent: list[FloatArray | None] = []  # the last frames' quick corners
 
@@ -472,6 +474,7 @@ class _Loop:
             self.pending.append((name, gray, quick, time.perf_counter(),
                                  self.detector.submit(_full_view, name, path, gray, o)))
         cap.last_frame = time.perf_counter()
+        cap.frame_times.append(cap.last_frame)
 
     def service(self, wait: bool = False) -> bool:
         """Take finished detections and solves, start the next solve; True when done.
@@ -484,11 +487,12 @@ class _Loop:
                 cap.accepted.append(Accepted(name, gray, view, quick, seen,
                                              time.perf_counter()))
         if self.running is not None and (wait or self.running[0].done()):
-            future, n = self.running
+            future, n, submitted = self.running
             cap.latest = future.result()
             cap.solves.append(cap.latest)
             self.solved, self.running = n, None
             now = time.perf_counter()
+            cap.busy.append((submitted, now))
             cap.latency.append(now - cap.accepted[n - 1].when)
             cap.since_seen.append(now - cap.accepted[n - 1].seen)
             self.show()
@@ -499,7 +503,8 @@ class _Loop:
             self.show()
         elif self.running is None:
             self.running = (self.pool.submit(solve, cap.observation_data(), self.targets,
-                                             cap.options.seed), len(cap.accepted))
+                                             cap.options.seed), len(cap.accepted),
+                            time.perf_counter())
             if wait:
                 return self.service(wait=True)
         return False
