@@ -96,10 +96,19 @@ def scene(case: Case, rng: np.random.Generator) -> Scene:
     return Scene(ROBOT_CAMERA, base_from_cam.inverse(), pts, (1.3, 1.7), 20.0)
 
 
-def bound(sc: Scene, normals: list, distances: list) -> np.ndarray:
-    info = guidance.mirror_information(sc.cam_from_base, np.array(normals), np.array(distances),
-                                       sc.points, sc.camera, 1.0).sum(axis=0)
-    return guidance.covariance_of(info)
+class Bound:
+    """The Cramer-Rao bound of the poses taken so far, their information summed as they come."""
+
+    def __init__(self, sc: Scene) -> None:
+        self.sc, self.info, self.n = sc, np.zeros((6, 6)), 0
+
+    def add(self, normal: np.ndarray, distance: float) -> np.ndarray:
+        sc = self.sc
+        self.info += guidance.mirror_information(sc.cam_from_base, normal[None],
+                                                 np.array([distance]), sc.points, sc.camera,
+                                                 1.0)[0]
+        self.n += 1
+        return guidance.covariance_of(self.info) if self.n >= 3 else np.full((6, 6), np.inf)
 
 
 def weak(cov: np.ndarray, sc: Scene) -> bool:
@@ -133,7 +142,7 @@ def random_operator(sc: Scene, targets: guidance.Targets, rng: np.random.Generat
     normals: list = []
     distances: list = []
     t = math.radians(sc.tilt_deg)
-    cov = np.full((6, 6), np.inf)
+    crb = Bound(sc)
     while len(normals) < cap:
         for _ in range(500):
             n = guidance.normal_from_angles(rng.uniform(-t, t), rng.uniform(-t, t))
@@ -145,10 +154,9 @@ def random_operator(sc: Scene, targets: guidance.Targets, rng: np.random.Generat
             raise RuntimeError("no visible random mirror pose")
         normals.append(n)
         distances.append(d)
-        if len(normals) >= 3:
-            cov = bound(sc, normals, distances)
-            if len(normals) >= MIN_IMAGES and guidance.targets_met(cov, targets):
-                break
+        cov = crb.add(n, d)
+        if len(normals) >= MIN_IMAGES and guidance.targets_met(cov, targets):
+            break
     return len(normals), cov
 
 
@@ -171,6 +179,7 @@ def guided_operator(sc: Scene, targets: guidance.Targets, rng: np.random.Generat
     normals: list = []
     distances: list = []
     cov = np.full((6, 6), np.inf)
+    crb = Bound(sc)
     while len(normals) < cap:
         k = len(normals)
         if k < len(guidance.OPENING_DEG):
@@ -202,8 +211,7 @@ def guided_operator(sc: Scene, targets: guidance.Targets, rng: np.random.Generat
         top, side, dist = a, b, d
         normals.append(n)
         distances.append(d)
-        if len(normals) >= 3:
-            cov = bound(sc, normals, distances)
+        cov = crb.add(n, d)
     return len(normals), cov, False
 
 
