@@ -296,9 +296,13 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
         except (DegenerateGeometryError, InputError) as e:
             return {"error": str(e), "seconds": time.perf_counter() - start}
         quality = result.quality
+        # poses the calibration set aside or found outliers in: named in the status
+        odd = [img.name for img, used in zip(obs.images, result.used, strict=True)
+               if not used]
+        odd += sorted({name for name, _ in result.outliers} - set(odd))
         _STATE.update(verdict=quality.verdict if quality is not None else "suspect",
                       reasons=list(quality.reasons) if quality is not None else [],
-                      poses=len(obs.images))
+                      poses=len(obs.images), odd=odd)
         pose, mirrors, cov, sigma = (result.cam_from_base, result.mirrors, result.covariance,
                                      result.pixel_sigma_used)
     else:
@@ -313,7 +317,8 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
     s = guidance.suggest(pose, normals, distances, points, obs.camera, sigma, goal, verdict,
                          cov, data.get("units") or "")
     return {"sigma": s.sigma.tolist(), "verdict": verdict, "verdict_poses": _STATE["poses"],
-            "reasons": _STATE["reasons"], "done": s.done, "instruction": s.instruction,
+            "reasons": _STATE["reasons"], "odd": _STATE["odd"], "done": s.done,
+            "instruction": s.instruction,
             "fixes": s.fixes, "notes": s.notes, "normals": normals.tolist(),
             "suggested": None if s.normal is None else s.normal.tolist(),
             "poses": len(obs.images), "used": len(nd), "full": warm is None,
@@ -399,6 +404,8 @@ def _status(cap: Capture) -> list[str]:
     lines.append(f"verdict {r['verdict']} (of the calibration of {r['verdict_poses']} poses; "
                  f"{r['used']} of {r['poses']} used now)"
                  + (": " + "; ".join(r["reasons"]) if r["reasons"] else ""))
+    if r.get("odd"):
+        lines.append("poses set aside or with outliers (kept): " + ", ".join(r["odd"]))
     lines.append(("" if r["done"] else "next: ") + r["instruction"])
     lines += [f"note: {n}" for n in r["notes"]]
     return lines
@@ -407,9 +414,12 @@ def _status(cap: Capture) -> list[str]:
 def _show(cap: Capture, stream: Any, tty: bool, final: bool = False) -> None:
     lines = _status(cap)
     if tty:
+        import shutil
+
+        width = max(shutil.get_terminal_size().columns - 1, 20)  # no wrapped lines
         if cap.lines:
             stream.write(f"\x1b[{cap.lines}F\x1b[J")
-        stream.write("\n".join(ln[:200] for ln in lines) + "\n")
+        stream.write("\n".join(ln[:width] for ln in lines) + "\n")
         cap.lines = len(lines)
     elif not final:
         stream.write(" | ".join(lines) + "\n")

@@ -2,6 +2,7 @@
 its result is what ``detect`` + ``calibrate`` give on the frames it accepted."""
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -199,3 +200,30 @@ def test_the_status_block_is_redrawn_in_place_on_a_terminal(tmp_path):
     lines = pipe.getvalue().splitlines()  # off a terminal: one line each, no escapes
     assert len(lines) == 2 and "\x1b" not in pipe.getvalue()
     assert "next: Move the mirror closer" in lines[1]
+
+
+def test_the_warm_start_agrees_with_calibrate_and_odd_poses_are_named():
+    import math
+
+    from mirror_factors import calibrate, parse_observations
+    from mirror_factors.apps import live
+    from mirror_factors.apps.simulation import simulate
+
+    sc = simulate(np.random.default_rng(11), n_images=9, pixel_sigma=0.5)
+    data = sc.observation_dict()
+    targets = (math.radians(0.01), 1e-5)
+    live._STATE.clear()
+    assert live.solve(dict(data, images=data["images"][:8]), targets, 0)["full"]
+    warm = live.solve(data, targets, 0)  # one more pose: warm-started from the last estimate
+    assert not warm["full"] and warm["poses"] == 9 and warm["instruction"]
+    result = calibrate(parse_observations(data))
+    np.testing.assert_allclose(warm["sigma"], np.sqrt(np.diag(result.covariance)), rtol=1e-3)
+    # a pose with a gross error: the full calibration names it
+    data["images"][2]["observations"]["P1"][0] += 60.0
+    live._STATE.clear()
+    odd = live.solve(data, targets, 0)
+    assert odd["full"] and odd["odd"] == ["sim_0002"]
+    assert "poses set aside or with outliers (kept): sim_0002" in "\n".join(
+        live._status(live.Capture(live.LiveOptions(SMALL, None, Path("."), units="m"),
+                                  latest=odd)))
+    live._STATE.clear()
