@@ -239,6 +239,7 @@ def trial(job: tuple[str, int, int, bool]) -> dict[str, Any]:
         out[f"{key}_unsupported"] = bool(done and not np.all(sigma <= 1.2 * targets.vector()))
         out[f"{key}_weak"] = weak(cov, sc)
         out[f"{key}_missed"] = missed(cov, random_cov, targets)
+        out[f"{key}_worst"] = guidance.worst_ratio(cov, targets)
         out[f"{key}_seconds_per_pose"] = (time.perf_counter() - start) / n
     return out
 
@@ -262,7 +263,10 @@ def summary(name: str, rows: list[dict[str, Any]], cap: int, keys: list[str]) ->
             f"{worse}; 'done' the true bound does not support (>1.2x target): "
             f"{sum(r[f'{key}_unsupported'] for r in rows)}; ends with a weak direction: "
             f"{sum(r[f'{key}_weak'] for r in rows)}; ends with a direction worse than the "
-            f"targets that random's end has within them: {sum(r[f'{key}_missed'] for r in rows)}; "
+            f"targets that random's end has within them: {sum(r[f'{key}_missed'] for r in rows)}"
+            f" (the worst direction at the end, true bound over target: median "
+            f"{statistics.median(r[f'{key}_worst'] for r in rows):.2f}, max "
+            f"{max(r[f'{key}_worst'] for r in rows):.2f}); "
             f"{1000 * statistics.mean(r[f'{key}_seconds_per_pose'] for r in rows):.1f} ms "
             "per guided pose")
     return lines
