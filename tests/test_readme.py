@@ -144,14 +144,13 @@ def test_walkthrough_runs_and_says_what_it_gets(tmp_path, capsys, monkeypatch):
     scope = run_page(DOCS / "calibrate-your-robot.md", tmp_path)
     out = tmp_path / "out" / "robot"
     board = json.loads((out / "board_result.json").read_text())
-    # step 1 is suspect: five poses do not determine the camera over the whole image
-    assert board["quality"] == "suspect" and board["units"] == "mm"
-    assert any("not determined over the whole image" in r for r in board["quality_reasons"])
+    assert board["quality"] == "good" and board["units"] == "mm"
     # "from about [341, 12, 355] mm to [348, 12, 345] mm, beside the [348, 12, 347] mm"
     demo = json.loads((out / "demo" / "result_70.json").read_text())
     refit = json.loads((out / "result_70_opencv.json").read_text())
     assert demo["quality"] == "suspect" and refit["quality"] == "suspect"
     assert refit["camera"]["held"] == ["k2", "p1", "p2"]
+    assert any("not determined over the whole image" in r for r in refit["quality_reasons"])
     for result, said in ((demo, [341, 12, 355]), (refit, [348, 12, 345]),
                          (board, [348, 12, 347])):
         assert np.abs(np.array(result["cam_from_base"]["translation"]) - said).max() < 0.6

@@ -68,6 +68,7 @@ OUTSIDE_MIN = 3
 MIRROR_METRES = (0.1, 5.0)  # plausible camera-to-mirror distances (median over the images)
 EXTENT_METRES = (0.01, 5.0)  # plausible spans of the known points (largest bounding-box side)
 SPREAD_FRACTION = 0.01  # of the image diagonal: the refined camera's whole-image 3-sigma
+FEW_PX = 3.0  # a refined camera this close to the given one over the whole image is kept
 
 
 @dataclass(frozen=True)
@@ -92,8 +93,9 @@ REASON_CODES = {
     "few_images": "fewer than 4 usable mirror poses",
     "implausible_units": "the stated unit puts the mirrors or the points at an implausible "
                          "scale",
-    "intrinsics_undetermined": "the refined camera's projection over the whole image is not "
-                               "determined (3-sigma above 1 % of the image diagonal)",
+    "intrinsics_undetermined": "the refined camera moved the given one's projection by more "
+                               "than a few pixels where the data cannot tell (within its "
+                               "3-sigma, itself above 1 % of the image diagonal)",
     "halves_disagree": "two halves of the images disagree beyond their covariances",
     "intrinsics_misfit": "the data reject the given focal length (or, refined without a "
                          "distortion term, moved far from it)",
@@ -291,24 +293,36 @@ def spread_threshold(camera: Camera) -> float:
 
 def undetermined_camera_reason(problem: Problem, camera_covariance: FloatArray | None
                                ) -> Reason | None:
-    """Refined intrinsics whose projection over the whole image (a grid over it, unprojected
-    by the given camera) has a 3-sigma above :func:`spread_threshold`: the camera written
-    is not determined where the board was not seen. None otherwise."""
-    model = problem.intrinsics
-    if model is None or camera_covariance is None:
+    """Refined intrinsics that moved the given camera's projection where the data cannot
+    tell: over a grid spanning the whole image (unprojected by the given camera), the
+    refined camera's 3-sigma is above :func:`spread_threshold`, and it moves the given
+    camera's rays by more than a few pixels (:data:`FEW_PX`) but by no more than that
+    3-sigma. A move the data determine (beyond its 3-sigma), or a camera left within a few
+    pixels of the given one, is not a reason. None otherwise."""
+    if problem.intrinsics is None or camera_covariance is None:
         return None
+    # every requested term, held ones too: the covariance keeps their uncertainty
+    model = IntrinsicsModel(problem.intrinsics.camera, problem.intrinsics.groups)
     theta = np.asarray(problem.camera.params, dtype=float)[model.free]
+    if np.isinf(np.diag(camera_covariance)).any():
+        return Reason("intrinsics_undetermined", (
+            f"the refined camera ({', '.join(model.names)}) is not determined: with the terms "
+            f"held at their given values ({', '.join(problem.intrinsics.held)}) free, the "
+            "information is singular, so not even their effect on the pose and the other "
+            "intrinsics is known, and the covariance leaves it out: use more mirror poses "
+            "covering the image's edges, refine fewer terms, or fix the intrinsics"))
     spread, deviation = projection_spread(
         model, theta, camera_covariance[np.ix_(model.free, model.free)], problem.obs.camera)
     limit = spread_threshold(problem.obs.camera)
-    if spread <= limit:
+    if spread <= limit or deviation <= FEW_PX or deviation > spread:
         return None
     return Reason("intrinsics_undetermined", (
         f"the refined camera ({', '.join(model.names)}) is not determined over the whole "
-        f"image: its projection is uncertain to {spread:.3g} px (3-sigma, above "
-        f"{limit:.3g} px, 1 % of the image diagonal) and moves the given camera's rays by up "
-        f"to {deviation:.3g} px; use more mirror poses covering the image's edges, refine "
-        "fewer terms, or fix the intrinsics"))
+        f"image: it moves the given camera's rays by up to {deviation:.3g} px, within its "
+        f"own 3-sigma of {spread:.3g} px (above {limit:.3g} px, 1 % of the image diagonal), "
+        "so the data do not tell that move; the extrinsic's covariance includes this "
+        "uncertainty, but the camera written is not fit for other uses: use more mirror poses "
+        "covering the image's edges, refine fewer terms, or fix the intrinsics"))
 
 
 def undistorted_focal_reason(problem: Problem, camera_covariance: FloatArray | None

@@ -568,12 +568,29 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
     sigmas = SigmaRecord(stated, robust.robust_sigma, robust.replaced, problem.pixel_sigma,
                          sigma_hat, dof, fit.sigma, robust.gate)
     model = problem.intrinsics
+    wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
+    wanted += [K(0)] if model is not None else []
+    # every factor has the one pixel sigma: the covariance scales with its square
+    scale = (problem.pixel_sigma / fit.sigma) ** 2
+    marginal, singular = None, False
+    if model is not None and model.held:
+        # the held terms' values are the input's, not known: the covariance is that of every
+        # requested term free, at the held estimate, so it keeps what they do to the pose
+        full = IntrinsicsModel(model.camera, model.groups)
+        free = gtsam.Values(values)
+        free.erase(K(0))
+        free.insert(K(0), model.params(values.atVector(K(0)))[full.free])
+        try:
+            marginal = {k: scale * c for k, c in build_batched(
+                replace(problem, intrinsics=full), None).marginal_covariances(
+                free, wanted).items()}
+            model = full
+        except RuntimeError:  # not even their effect is determined: said by the verdict
+            singular = True
     try:
-        wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
-        # every factor has the one pixel sigma: the covariance scales with its square
-        scale = (problem.pixel_sigma / fit.sigma) ** 2
-        marginal = {k: scale * c for k, c in fit.graph.marginal_covariances(
-            values, wanted + ([K(0)] if model is not None else [])).items()}
+        if marginal is None:
+            marginal = {k: scale * c for k, c in fit.graph.marginal_covariances(
+                values, wanted).items()}
     except RuntimeError as e:
         raise DegenerateGeometryError(f"the calibration is not determined by the data "
                                       f"(singular information matrix: {first_line(e)})"
@@ -584,6 +601,10 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
     if model is not None:
         camera = np.zeros((len(problem.obs.camera.params),) * 2)
         camera[np.ix_(model.free, model.free)] = marginal[K(0)]
+        if singular:  # the held terms: undetermined even in their effect on the rest
+            held = [i for i, n in enumerate(str(problem.obs.camera.params_info).split(", "))
+                    if n in model.held]
+            camera[held, held] = np.inf
         notes += _weak_intrinsics(problem, model, camera)
     return Uncertainty(sigmas, problem, J @ marginal[X(0)] @ J.T, points, camera, tuple(notes))
 

@@ -22,10 +22,13 @@ def test_refine_intrinsics_before_the_file_leaves_the_file_alone(tmp_path, monke
     for name, args in runs.items():
         res = tmp_path / f"{name}.json"
         assert main(["calibrate", *args, "-o", str(res)]) in (0, 3), name
-        refined = json.loads(res.read_text())["camera"]["refined"]
+        camera = json.loads(res.read_text())["camera"]
+        refined = camera["refined"]
         everything = name in ("bare", "no_suffix")
         # without a value, every group: the file's OPENCV camera has distortion to refine
-        assert (set(refined) >= {"fx", "fy", "cx", "cy", "k1"} if everything
+        # (terms these 3-point images do not determine are held, and named so)
+        assert (sorted(refined + camera["held"]) == sorted(
+                    ["fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"]) if everything
                 else refined == ["fx", "fy"]), name
 
 

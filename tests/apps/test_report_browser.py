@@ -6,47 +6,26 @@ Skips where chromium or playwright is missing, except under CI=true, where it fa
 """
 
 import json
-import os
-import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from browser import launch, require_browser, screenshot
 
 from mirror_factors.apps.cli import main
 from mirror_factors.apps.datasets import takahashi2012, takahashi2012_dir
 from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 ROOT = Path(__file__).resolve().parents[2]
-SHOTS = ROOT / "out" / "screenshots"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run"]
-
-
-def _unavailable() -> str | None:
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "the playwright package is not installed (pip install -e .[test])"
-    if not (shutil.which("chromium") or Path("/usr/bin/chromium").exists()):
-        return "chromium is not installed (apt-get install chromium)"
-    return None
 
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
-    why = _unavailable()
-    if why:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"browser test under CI: {why}")
-        pytest.skip(why)
+    require_browser()
     from playwright.sync_api import sync_playwright
 
-    executable = shutil.which("chromium") or "/usr/bin/chromium"
     with sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(
-            str(tmp_path_factory.mktemp("chromium-profile")), executable_path=executable,
-            headless=True, args=FLAGS, viewport={"width": 1300, "height": 900})
+        context = launch(p, tmp_path_factory.mktemp("chromium-profile"), 1300, 900)
         yield context
         context.close()
 
@@ -67,12 +46,6 @@ def open_report(context, path: Path):
         " && document.querySelectorAll('[id^=view-]:not(.js-plotly-plot)').length === 0",
         timeout=60_000)
     return page, errors
-
-
-def screenshot(page, name: str) -> None:
-    SHOTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(SHOTS / name), full_page=True)
-    print(f"screenshot: {SHOTS / name}")
 
 
 def check_row_click(page, view: str, index: int, name: str) -> None:

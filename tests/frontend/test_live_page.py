@@ -7,30 +7,13 @@ Skips where chromium or playwright is missing, except under CI=true, where it fa
 """
 
 import json
-import os
-import shutil
 import signal
 import time
 import urllib.request
-from pathlib import Path
 
 import pytest
+from browser import launch, require_browser, screenshot
 from test_live import SMALL, _feed, _start_on_folder, _wait_for_poses, capture_frames
-
-ROOT = Path(__file__).resolve().parents[2]
-SHOTS = ROOT / "out" / "screenshots"
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-         "--disable-component-update", "--disable-sync", "--no-first-run"]
-
-
-def _unavailable():
-    try:
-        import playwright.sync_api  # noqa: F401
-    except ImportError:
-        return "the playwright package is not installed (pip install playwright)"
-    if not (shutil.which("chromium") or Path("/usr/bin/chromium").exists()):
-        return "chromium is not installed (apt-get install chromium)"
-    return None
 
 
 def _stable_state(url, frames):
@@ -48,11 +31,7 @@ def _stable_state(url, frames):
 
 
 def test_the_page_shows_the_capture_in_a_browser(tmp_path):
-    why = _unavailable()
-    if why:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"browser test under CI: {why}")
-        pytest.skip(why)
+    require_browser()
     from playwright.sync_api import sync_playwright
 
     (tmp_path / "cam.json").write_text(json.dumps(SMALL.to_dict()))
@@ -68,10 +47,7 @@ def test_the_page_shows_the_capture_in_a_browser(tmp_path):
     state = _stable_state(url, len(frames))
     errors = []
     with sync_playwright() as p:
-        context = p.chromium.launch_persistent_context(
-            str(tmp_path / "profile"), executable_path=shutil.which("chromium")
-            or "/usr/bin/chromium", headless=True, args=FLAGS,
-            viewport={"width": 1200, "height": 800})
+        context = launch(p, tmp_path / "profile", 1200, 800)
         page = context.new_page()
         page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: errors.append(str(e)))
@@ -92,8 +68,7 @@ def test_the_page_shows_the_capture_in_a_browser(tmp_path):
         assert len(page.query_selector_all("#dots .normal")) == len(state["normals"]) >= 4
         assert len(page.query_selector_all("#dots .suggested")) == 1
         assert page.eval_on_selector("#frame", "i => i.naturalWidth") == SMALL.width
-        SHOTS.mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(SHOTS / "live.png"), full_page=True)
+        screenshot(page, "live.png")
         context.close()
     assert errors == []
     proc.send_signal(signal.SIGINT)
