@@ -215,33 +215,12 @@ def _estimated_gate(work: list[tuple[int, FloatArray, FloatArray]], focal: float
     return _Gate(max(GATE_SIGMAS * sigma, FLOOR_GATE_PX / focal), sigma, focal)
 
 
-def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
-             ) -> tuple[_Images, list[str], _Gate | None]:
-    """The usable images, each one's reason where not usable, and the gate used (``gate``
-    None: estimated from the data, :func:`_estimated_gate`)."""
-    known = {k: v for k, v in obs.points_in_base.items() if v is not None}
-    known_pts = np.array(list(known.values())).reshape(-1, 3)
-    if len(known) < 3 or not _non_collinear(known_pts, _probe(known_pts)):
-        raise DegenerateGeometryError(
-            "need at least 3 non-collinear points known in the base frame, have "
-            f"{len(known)}" + ("" if len(known) < 3 else " (collinear)"))
-    reasons: list[str] = [""] * len(obs.images)
+def _usable(obs: ObservationSet, known: dict[str, FloatArray], reasons: list[str]
+            ) -> list[tuple[int, FloatArray, FloatArray]]:
+    """(image index, its known points (k, 3), their normalised pixels (k, 2)) of every image
+    with 3 or more non-collinear known points whose pixels undistort; the others' reasons
+    written into ``reasons``."""
     spread: dict[tuple[str, ...], bool] = {}
-    # filled in place, one row per usable image (lists of small arrays cost ~1 kB an image)
-    N = len(obs.images)
-    G = len(motions)
-    W = 4 * G  # P3P's up to 4 solutions times the labellings
-    P = max([sum(pid in known for pid in img.point_ids) for img in obs.images] + [3])
-    rows = np.zeros(N, dtype=np.intp)
-    A = np.tile(np.eye(3), (N, W, 1, 1))
-    b = np.zeros((N, W, 3))
-    nc = np.zeros(N, dtype=np.intp)
-    label = np.zeros((N, W), dtype=np.intp)
-    points = np.zeros((N, P, 3))
-    xy_all = np.zeros((N, P, 2))
-    mask = np.zeros((N, P), dtype=bool)
-    probe = np.zeros((N, 3), dtype=np.intp)
-    U = 0
     all_px = [img.pixels for img in obs.images]
     offsets = np.cumsum([0] + [len(p) for p in all_px])
     normalized = obs.camera.normalized_from_pixels(np.concatenate(all_px)) if offsets[-1] else None
@@ -263,6 +242,53 @@ def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
             reasons[j] = "undistortion failed for some of its pixels"
             continue
         work.append((j, p, xy))
+    return work
+
+
+def _too_few_images(obs: ObservationSet, reasons: list[str], details: dict[int, str],
+                    usable: int) -> DegenerateGeometryError:
+    """The refusal for fewer than 3 usable images: each reason with the images it holds
+    (and an image's own residual scale where RANSAC set it aside)."""
+    by_reason: dict[str, list[str]] = {}
+    for j, r in enumerate(reasons):
+        if r:
+            name = obs.images[j].name
+            by_reason.setdefault(r.split("; ")[0], []).append(
+                f"{name}: {details[j]} from its own best pose" if j in details else name)
+    parts = [f"{len(names)} image(s) {r} ({', '.join(names[:3])}"
+             + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
+             for r, names in by_reason.items()]
+    return DegenerateGeometryError(f"need at least 3 usable images, have {usable}"
+                                   + (f": {'; '.join(parts)}" if parts else ""))
+
+
+def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
+             ) -> tuple[_Images, list[str], _Gate | None]:
+    """The usable images, each one's reason where not usable, and the gate used (``gate``
+    None: estimated from the data, :func:`_estimated_gate`)."""
+    known = {k: v for k, v in obs.points_in_base.items() if v is not None}
+    known_pts = np.array(list(known.values())).reshape(-1, 3)
+    if len(known) < 3 or not _non_collinear(known_pts, _probe(known_pts)):
+        raise DegenerateGeometryError(
+            "need at least 3 non-collinear points known in the base frame, have "
+            f"{len(known)}" + ("" if len(known) < 3 else " (collinear)"))
+    reasons: list[str] = [""] * len(obs.images)
+    # filled in place, one row per usable image (lists of small arrays cost ~1 kB an image)
+    N = len(obs.images)
+    G = len(motions)
+    W = 4 * G  # P3P's up to 4 solutions times the labellings
+    P = max([sum(pid in known for pid in img.point_ids) for img in obs.images] + [3])
+    rows = np.zeros(N, dtype=np.intp)
+    A = np.tile(np.eye(3), (N, W, 1, 1))
+    b = np.zeros((N, W, 3))
+    nc = np.zeros(N, dtype=np.intp)
+    label = np.zeros((N, W), dtype=np.intp)
+    points = np.zeros((N, P, 3))
+    xy_all = np.zeros((N, P, 2))
+    mask = np.zeros((N, P), dtype=bool)
+    probe = np.zeros((N, 3), dtype=np.intp)
+    U = 0
+    work = _usable(obs, known, reasons)
     focal = 0.5 * sum(obs.camera.focal_lengths)
     if gate is None:
         gate = _estimated_gate(work, focal)
@@ -302,17 +328,7 @@ def _prepare(obs: ObservationSet, gate: _Gate | None, motions: Motions
     for j, detail in details.items():  # the image's own scale, after the grouping key
         reasons[j] += f"; its own best pose leaves them {detail} from it (residual scale)"
     if U < 3:
-        by_reason: dict[str, list[str]] = {}
-        for j, r in enumerate(reasons):
-            if r:
-                name = obs.images[j].name
-                by_reason.setdefault(r.split("; ")[0], []).append(
-                    f"{name}: {details[j]} from its own best pose" if j in details else name)
-        parts = [f"{len(names)} image(s) {r} ({', '.join(names[:3])}"
-                 + (f" and {len(names) - 3} more)" if len(names) > 3 else ")")
-                 for r, names in by_reason.items()]
-        raise DegenerateGeometryError(f"need at least 3 usable images, have {U}"
-                                      + (f": {'; '.join(parts)}" if parts else ""))
+        raise _too_few_images(obs, reasons, details, U)
     P = int(mask[:U].sum(axis=1).max())
     W = 4 if G == 1 else int(nc[:U].max())
     return _Images(rows[:U], A[:U, :W], b[:U, :W], nc[:U], points[:U, :P], xy_all[:U, :P],

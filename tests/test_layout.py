@@ -72,3 +72,15 @@ def test_no_module_reads_private_names_of_another():
                 if not (isinstance(base, ast.Name) and base.id in ("self", "cls")):
                     bad.append(f"{path.relative_to(ROOT)}:{node.lineno}: .{node.attr}")
     assert not bad, bad
+
+
+def test_no_function_is_over_80_lines():
+    """Small functions with one job each; only the declarative argument parser is long."""
+    long = []
+    for path in sorted([*ROOT.glob("mirror_factors/**/*.py"), *ROOT.glob("initializers/*.py")]):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > 80 and node.name != "build_parser":
+                    long.append(f"{path.relative_to(ROOT)}: {node.name} ({lines} lines)")
+    assert not long, long

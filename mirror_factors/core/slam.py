@@ -117,6 +117,48 @@ def _lookup(key: int, values: gtsam.Values, estimate: gtsam.Values | None) -> bo
     return values.exists(key) or (estimate is not None and estimate.exists(key))
 
 
+def _unknown_rows(unknown_pixels: Sequence[ArrayLike], point_keys: Sequence[int]
+                  ) -> list[FloatArray]:
+    """The (2,) pixel of each unknown point, checked: one per key, one row each."""
+    if len(unknown_pixels) != len(point_keys):
+        raise ValueError(f"{len(unknown_pixels)} unknown_pixels for {len(point_keys)} "
+                         "point_keys: one pixel per unknown point")
+    unknown = []
+    for i, z in enumerate(unknown_pixels):
+        rows = as_pixels(z, f"unknown_pixels[{i}]")
+        if len(rows) != 1:
+            raise ValueError(f"unknown_pixels[{i}] must be one pixel [u, v], got "
+                             f"{len(rows)} rows")
+        unknown.append(rows[0])
+    return unknown
+
+
+def _mirror_of(values: gtsam.Values, estimate: gtsam.Values | None, mirror_key: int,
+               cam_from_base_key: int, mirror: gtsam.OrientedPlane3 | None, px: FloatArray,
+               pts: FloatArray, calibration: Any) -> tuple[gtsam.OrientedPlane3, bool]:
+    """The image's mirror and whether it is new: the one in ``values`` or ``estimate``, else
+    ``mirror``, else fitted in closed form from the cam_from_base value in either."""
+    if values.exists(mirror_key):
+        return values.atOrientedPlane3(mirror_key), False
+    if estimate is not None and estimate.exists(mirror_key):
+        return estimate.atOrientedPlane3(mirror_key), False
+    if mirror is not None:
+        return mirror, True
+    source = values if values.exists(cam_from_base_key) else estimate
+    if source is None or not source.exists(cam_from_base_key) or len(px) < 2:
+        raise ValueError(
+            f"no mirror given for {key_name(mirror_key)} and none can be fitted: "
+            f"that needs a cam_from_base value ({key_name(cam_from_base_key)}) in "
+            "values or estimate, and at least 2 known points")
+    fitted = initial_mirror(source.atPose3(cam_from_base_key), px, pts, calibration)
+    if fitted is None:
+        raise ValueError(
+            "no mirror in front of the camera explains this image's known points "
+            "from the current cam_from_base value: improve that guess (e.g. with "
+            "mirror_factors.calibrate on a few images) or pass mirror=")
+    return fitted, True
+
+
 def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                      pixels: ArrayLike, points_in_base: ArrayLike, calibration: Calibration,
                      noise_model: gtsam.noiseModel.Base, cam_from_base_key: int,
@@ -158,16 +200,7 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
     """
     calibration = as_calibration(calibration)
     px, pts = matched_pixels(pixels, points_in_base, "pixels", "points_in_base")
-    if len(unknown_pixels) != len(point_keys):
-        raise ValueError(f"{len(unknown_pixels)} unknown_pixels for {len(point_keys)} "
-                         "point_keys: one pixel per unknown point")
-    unknown = []
-    for i, z in enumerate(unknown_pixels):
-        rows = as_pixels(z, f"unknown_pixels[{i}]")
-        if len(rows) != 1:
-            raise ValueError(f"unknown_pixels[{i}] must be one pixel [u, v], got "
-                             f"{len(rows)} rows")
-        unknown.append(rows[0])
+    unknown = _unknown_rows(unknown_pixels, point_keys)
     if not len(px) and not unknown:
         raise ValueError("no pixels: give the pixels of known points and/or unknown_pixels")
     roles = {"cam_from_base_key": cam_from_base_key, "mirror_key": mirror_key,
@@ -190,24 +223,9 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         factors.append(MirrorLandmarkFactor(z, landmark_noise, cam_from_base_key, mirror_key,
                                             key, calibration))
     new: list[tuple[int, Any]] = []
-    if values.exists(mirror_key):
-        mirror = values.atOrientedPlane3(mirror_key)
-    elif estimate is not None and estimate.exists(mirror_key):
-        mirror = estimate.atOrientedPlane3(mirror_key)
-    else:
-        if mirror is None:
-            source = values if values.exists(cam_from_base_key) else estimate
-            if source is None or not source.exists(cam_from_base_key) or len(px) < 2:
-                raise ValueError(
-                    f"no mirror given for {key_name(mirror_key)} and none can be fitted: "
-                    f"that needs a cam_from_base value ({key_name(cam_from_base_key)}) in "
-                    "values or estimate, and at least 2 known points")
-            mirror = initial_mirror(source.atPose3(cam_from_base_key), px, pts, calibration)
-            if mirror is None:
-                raise ValueError(
-                    "no mirror in front of the camera explains this image's known points "
-                    "from the current cam_from_base value: improve that guess (e.g. with "
-                    "mirror_factors.calibrate on a few images) or pass mirror=")
+    mirror, inserted = _mirror_of(values, estimate, mirror_key, cam_from_base_key, mirror, px,
+                                  pts, calibration)
+    if inserted:
         new.append((mirror_key, mirror))
     if points_initial is not None:
         for key in point_keys:

@@ -20,6 +20,7 @@ vignetting, shot and read noise; gamma, 8-bit quantisation and JPEG. Frames and 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -376,6 +377,78 @@ def _in_mirror(points_in_cam: FloatArray, normal: FloatArray, distance: float,
     return (np.abs(q @ mirror[1]) < mirror[3]) & (np.abs(q @ mirror[2]) < mirror[4])
 
 
+def _video_views(camera: Camera, p_cam: FloatArray, renderer: Renderer, defects: Defects,
+                 frame_width: float, theta: float, d0: float, n_views: int, max_tries: int,
+                 rng: np.random.Generator, accept: Callable[..., bool], notes: list[str]
+                 ) -> list[RenderedView]:
+    """Consecutive frames of a mirror moved along a smooth path (motion blur from the
+    corners' motion between frames)."""
+    views: list[RenderedView] = []
+    phase = rng.uniform(0, 2 * np.pi, 4)
+    period = max(n_views, 10)
+    k = 0
+    prev = None
+    while len(views) < n_views and k < max_tries:
+        tt = 2 * np.pi * k / period
+        a = theta * 0.8 * np.sin(tt + phase[0])
+        b = theta * 0.8 * np.sin(0.7 * tt + phase[1])
+        d = d0 * (1 + 0.1 * np.sin(0.5 * tt + phase[2]))
+        n = mirror_normal(a, b)
+        k += 1
+        uv = true_corners(camera, p_cam, n, d)
+        if not accept(uv, np.ones(len(uv), bool), False):
+            prev = None
+            continue
+        mirror = _mirror_frame(p_cam, n, d, (4.0, 4.0), frame_width, np.zeros(2))
+        if prev is not None:
+            step = np.nanmean(uv - prev, axis=0)  # px per frame: the exposure is half
+            shown = replace(defects, motion_px=0.5 * float(np.hypot(*step)),
+                            motion_deg=float(np.degrees(np.arctan2(step[1], step[0]))))
+        else:
+            shown = defects
+        prev = uv
+        views.append(RenderedView(renderer.render(n, d, mirror, shown), uv,
+                                  np.ones(len(uv), bool), n, float(d)))
+    if len(views) < n_views:
+        notes.append(f"only {len(views)} of {n_views} video frames show the board")
+    return views
+
+
+def _still_views(camera: Camera, p_cam: FloatArray, renderer: Renderer, defects: Defects,
+                 scene: Scene, theta: float, d0: float, board_width: float, n_views: int,
+                 max_tries: int, rng: np.random.Generator, accept: Callable[..., bool],
+                 notes: list[str]) -> list[RenderedView]:
+    """Independent mirror poses; the last ``scene.cut`` of them with the glass moved until
+    its edge crosses the board."""
+    views: list[RenderedView] = []
+    n_cut = int(round(scene.cut * n_views))
+    for v in range(n_views):
+        cut = v >= n_views - n_cut
+        for _ in range(max_tries):
+            a, b = rng.uniform(-theta, theta, 2)
+            d = d0 * rng.uniform(0.85, 1.15)
+            n = mirror_normal(a, b)
+            uv = true_corners(camera, p_cam, n, d)
+            shift = np.zeros(2)
+            size = scene.mirror_size if cut else (4.0, 4.0)
+            if cut:  # the glass moved along one of its axes until its edge crosses the board
+                axis = int(rng.integers(2))
+                footprint = 0.25 * board_width  # the board's half-width on the glass, about
+                shift[axis] = rng.choice([-1.0, 1.0]) * (
+                    size[axis] / 2 + footprint * rng.uniform(-0.6, 0.6))
+            mirror = _mirror_frame(p_cam, n, d, size, scene.frame_width, shift)
+            seen = _in_mirror(p_cam, n, d, mirror)
+            if accept(uv, seen, cut):
+                break
+        else:
+            notes.append(f"view {v}: no mirror pose met the staging after {max_tries} tries")
+            continue
+        uv_seen = np.where(seen[:, None], uv, np.nan)
+        views.append(RenderedView(renderer.render(n, d, mirror, defects), uv_seen, seen, n,
+                                  float(d)))
+    return views
+
+
 def render_capture(camera: Camera, board: Board, n_views: int, seed: int,
                    defects: Defects = Defects(), scene: Scene = Scene(),
                    supersample: int = 8, max_tries: int = 4000) -> RenderedCapture:
@@ -412,59 +485,10 @@ def render_capture(camera: Camera, board: Board, n_views: int, seed: int,
         return 0.2 <= frac <= 0.8 if cut else bool(seen.all())
 
     theta = np.radians(scene.tilt_deg)
-    views: list[RenderedView] = []
     if scene.video:
-        phase = rng.uniform(0, 2 * np.pi, 4)
-        period = max(n_views, 10)
-        k = 0
-        prev = None
-        while len(views) < n_views and k < max_tries:
-            tt = 2 * np.pi * k / period
-            a = theta * 0.8 * np.sin(tt + phase[0])
-            b = theta * 0.8 * np.sin(0.7 * tt + phase[1])
-            d = d0 * (1 + 0.1 * np.sin(0.5 * tt + phase[2]))
-            n = mirror_normal(a, b)
-            k += 1
-            uv = true_corners(camera, p_cam, n, d)
-            if not accept(uv, np.ones(len(uv), bool), False):
-                prev = None
-                continue
-            mirror = _mirror_frame(p_cam, n, d, (4.0, 4.0), scene.frame_width, np.zeros(2))
-            if prev is not None:
-                step = np.nanmean(uv - prev, axis=0)  # px per frame: the exposure is half
-                shown = replace(defects, motion_px=0.5 * float(np.hypot(*step)),
-                                motion_deg=float(np.degrees(np.arctan2(step[1], step[0]))))
-            else:
-                shown = defects
-            prev = uv
-            views.append(RenderedView(renderer.render(n, d, mirror, shown), uv,
-                                      np.ones(len(uv), bool), n, float(d)))
-        if len(views) < n_views:
-            notes.append(f"only {len(views)} of {n_views} video frames show the board")
-        return RenderedCapture(camera, board, T, views, defects, notes)
-    n_cut = int(round(scene.cut * n_views))
-    for v in range(n_views):
-        cut = v >= n_views - n_cut
-        for _ in range(max_tries):
-            a, b = rng.uniform(-theta, theta, 2)
-            d = d0 * rng.uniform(0.85, 1.15)
-            n = mirror_normal(a, b)
-            uv = true_corners(camera, p_cam, n, d)
-            shift = np.zeros(2)
-            size = scene.mirror_size if cut else (4.0, 4.0)
-            if cut:  # the glass moved along one of its axes until its edge crosses the board
-                axis = int(rng.integers(2))
-                footprint = 0.25 * (x1 - x0)  # the board's half-width on the glass, about
-                shift[axis] = rng.choice([-1.0, 1.0]) * (
-                    size[axis] / 2 + footprint * rng.uniform(-0.6, 0.6))
-            mirror = _mirror_frame(p_cam, n, d, size, scene.frame_width, shift)
-            seen = _in_mirror(p_cam, n, d, mirror)
-            if accept(uv, seen, cut):
-                break
-        else:
-            notes.append(f"view {v}: no mirror pose met the staging after {max_tries} tries")
-            continue
-        uv_seen = np.where(seen[:, None], uv, np.nan)
-        views.append(RenderedView(renderer.render(n, d, mirror, defects), uv_seen, seen, n,
-                                  float(d)))
+        views = _video_views(camera, p_cam, renderer, defects, scene.frame_width, theta, d0,
+                             n_views, max_tries, rng, accept, notes)
+    else:
+        views = _still_views(camera, p_cam, renderer, defects, scene, theta, d0, x1 - x0,
+                             n_views, max_tries, rng, accept, notes)
     return RenderedCapture(camera, board, T, views, defects, notes)
