@@ -174,7 +174,7 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
         known = np.array([p for p in obs.points_in_base.values() if p is not None])
         weak = weak_directions(covariance, values.atPose3(X(0)),
                                np.array([n for n, _ in planes]),
-                               np.array([d for _, d in planes]), known)
+                               np.array([d for _, d in planes]), known, obs.units)
     return Quality("suspect" if reasons else "good", tuple(reasons), tuple(weak))
 
 
@@ -432,8 +432,10 @@ def _best_normal(direction: FloatArray, rotation: bool, cam_from_base: gtsam.Pos
 
 
 def weak_directions(covariance: FloatArray, cam_from_base: gtsam.Pose3, normals: FloatArray,
-                    distances: FloatArray, points: FloatArray) -> list[str]:
-    """Lines naming the poorly constrained attitude axis / position direction, with advice."""
+                    distances: FloatArray, points: FloatArray, units: str | None = None
+                    ) -> list[str]:
+    """Lines naming the poorly constrained attitude axis / position direction, with advice;
+    a position's 1-sigma in the points' ``units`` (named when stated)."""
     lines = []
     scale = max(float(np.linalg.norm(cam_from_base.inverse().translation())), 1e-12)
     for rotation, block, floor in ((True, covariance[:3, :3], math.radians(0.1)),
@@ -443,7 +445,8 @@ def weak_directions(covariance: FloatArray, cam_from_base: gtsam.Pose3, normals:
         if sd[-1] <= floor or sd[-1] < WEAK_RATIO * max(sd[0], 1e-300):
             continue
         v = vecs[:, -1]
-        size = f"{math.degrees(sd[-1]):.2g} deg" if rotation else f"{sd[-1]:.3g}"
+        size = (f"{math.degrees(sd[-1]):.2g} deg" if rotation
+                else f"{sd[-1]:.3g}" + (f" {units}" if units else " (the points' unit)"))
         what = "attitude about" if rotation else "position along"
         line = (f"weak direction: the {what} {axis_name(v)} is known to {size} (1 sigma), "
                 f"{sd[-1] / max(sd[0], 1e-300):.0f}x worse than the best-known one")

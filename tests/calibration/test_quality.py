@@ -119,3 +119,20 @@ def test_a_unit_ten_times_off_is_suspect_and_the_fitting_one_named(units, scale,
     q = calibrate(wrong).quality
     assert q.verdict == "suspect" and q.codes == ["implausible_units"], q.reasons
     assert f"in {fits} they would be 0.8" in q.reasons[0].text
+
+
+def test_a_weak_position_is_said_in_the_points_unit():
+    """The weak-direction line of a position names the points' unit (or says it is theirs)."""
+    import gtsam
+
+    from mirror_factors.calibration.quality import weak_directions
+
+    cov = np.diag([1e-8, 1e-8, 1e-8, 1e-4, 1e-4, 1e-2])  # position along z 10x worse
+    pose = gtsam.Pose3(gtsam.Rot3(), np.array([0.0, 0.0, 0.5]))
+    normals = np.array([[0.0, 0.0, 1.0], [0.2, 0.0, 0.98], [0.0, 0.2, 0.98]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    points = np.array([[0.0, 0.0, 0.0], [0.2, 0.0, 0.0], [0.0, 0.2, 0.0]])
+    for units, said in (("m", "known to 0.1 m (1 sigma)"),
+                        (None, "known to 0.1 (the points' unit) (1 sigma)")):
+        lines = weak_directions(cov, pose, normals, np.full(3, 0.5), points, units)
+        assert any(said in line for line in lines), lines
