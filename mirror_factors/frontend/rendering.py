@@ -28,6 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.geometry import reflect_points
+from mirror_factors.core.simulation import mirror_normal
 from mirror_factors.frontend.targets import ChessboardTarget
 
 FloatArray = NDArray[np.float64]
@@ -322,17 +324,10 @@ def facing_board_pose(rng: np.random.Generator, board: Board) -> FloatArray:
     return T
 
 
-def mirror_normal(alpha: float, beta: float) -> FloatArray:
-    """Unit normal (camera to mirror) of a mirror turned by alpha about x, beta about y."""
-    ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
-    return np.array([sb, -sa * cb, ca * cb])
-
-
 def true_corners(camera: Camera, points_in_cam: FloatArray, normal: FloatArray,
                  distance: float) -> FloatArray:
     """Pixels (N, 2) of camera-frame points (N, 3) reflected in ``{x : n . x = d}``."""
-    virtual = points_in_cam + 2.0 * (distance - points_in_cam @ normal)[:, None] * normal
-    return camera.pixels_from_points(virtual)
+    return camera.pixels_from_points(reflect_points(points_in_cam, normal, distance))
 
 
 @dataclass(frozen=True)
@@ -358,8 +353,7 @@ def _mirror_frame(points_in_cam: FloatArray, normal: FloatArray, distance: float
                   ) -> tuple[FloatArray, FloatArray, FloatArray, float, float, float]:
     """The mirror's rectangle: centred where the ray to the board's virtual centre crosses
     the mirror, moved by ``shift`` (2,) in its plane (m)."""
-    virtual = points_in_cam.mean(axis=0)
-    virtual = virtual + 2.0 * (distance - virtual @ normal) * normal
+    virtual = reflect_points(points_in_cam.mean(axis=0), normal, distance)[0]
     centre = virtual * distance / (virtual @ normal)
     e1 = np.array([1.0, 0, 0]) - normal[0] * normal
     e1 /= np.linalg.norm(e1)
@@ -372,7 +366,7 @@ def _in_mirror(points_in_cam: FloatArray, normal: FloatArray, distance: float,
                mirror: tuple[FloatArray, FloatArray, FloatArray, float, float, float]
                ) -> NDArray[np.bool_]:
     """Which points' reflections reach the camera through the mirror's glass."""
-    virtual = points_in_cam + 2.0 * (distance - points_in_cam @ normal)[:, None] * normal
+    virtual = reflect_points(points_in_cam, normal, distance)
     q = virtual * (distance / (virtual @ normal))[:, None] - mirror[0]
     return (np.abs(q @ mirror[1]) < mirror[3]) & (np.abs(q @ mirror[2]) < mirror[4])
 
