@@ -160,7 +160,8 @@ def _probe(points: FloatArray) -> NDArray[np.intp]:
 
 
 GATE_SIGMAS = 4.0  # the per-image RANSAC gate, in pixel sigmas
-SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the data's is replaced (pipeline's)
+SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the data's is replaced (here and by
+# the calibration's robust stage)
 MIN_GATE_PX = 2.0  # ... at least this with a stated sigma
 FLOOR_GATE_PX = 0.01  # the least estimated gate (noise-free data), far below any detector's
 

@@ -79,12 +79,3 @@ def relabelled(obs: ObservationSet, labels: dict[str, int]) -> ObservationSet:
                                     img.pixels, img.path)
         images.append(img)
     return replace(obs, images=images)
-
-
-def describe(obs: ObservationSet, k: int) -> str:
-    """A short name of labelling ``k`` (0: as given) for messages: the turn's angle."""
-    if k == 0:
-        return "as given"
-    R = symmetry_motions(obs).R[k]
-    angle = float(np.degrees(np.arccos(np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0))))
-    return f"turned {angle:.0f} deg (symmetries[{k - 1}])"

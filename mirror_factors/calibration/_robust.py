@@ -1,16 +1,15 @@
 """The robust stage of the pipeline: mirror refits, the chi-square outlier test, the
 re-admission of inliers and the images that cannot be trusted.
 
-Private to :mod:`mirror_factors.calibration.pipeline`; the outlier test, the re-admission
-and the mirror refits share one gate on the residual norm
-(:func:`~mirror_factors.calibration.statistics.mixture_gate`, 99.9 %). Each function returns a new
-:class:`~mirror_factors.calibration.problem.Problem` (and new values) rather than changing
-the ones it is given.
+Private to the calibration's stages (:mod:`mirror_factors.calibration.stages`); the
+outlier test, the re-admission and the mirror refits share one gate on the residual norm
+(:func:`~mirror_factors.calibration.statistics.mixture_gate`, 99.9 %). Each function returns
+a new :class:`~mirror_factors.calibration.problem.Problem` (and new values) rather than
+changing the ones it is given.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import gtsam
@@ -21,7 +20,6 @@ from numpy.typing import NDArray
 from mirror_factors.calibration.problem import Problem, image_residuals
 from mirror_factors.calibration.statistics import (
     CHI2_1DOF_999,
-    CHI2_2DOF_999,
     OutlierGate,
     chi2_gate,
     mixture_gate,
@@ -308,7 +306,7 @@ def outlier_gate(problem: Problem, values: gtsam.Values, stated_kept: bool) -> O
                                     if problem.used[j] and values.exists(M(j)))
     gate = mixture_gate(norms, max(shared, 0), problem.pixel_sigma,
                         float(cam.width * cam.height))
-    floor = math.sqrt(CHI2_2DOF_999) * problem.pixel_sigma
+    floor = chi2_gate(problem.pixel_sigma).gate
     if stated_kept and gate.gate < floor:
         gate = replace(gate, gate=floor)
     return gate

@@ -8,10 +8,12 @@
 2. robust stage (``auto`` = Cauchy): Levenberg-Marquardt on the robust cost, GTSAM's
    m-estimator applied to each observation separately (``MirrorImageFactor(point_kernel=)``,
    ``noiseModel.Robust`` for unknown-point factors); the pixel sigma settled;
-3. observations failing a chi-square test (99.9 %, 2 dof) at the pixel sigma are
-   outliers, unless their image passes it whole after a plain least-squares refit of its
-   mirror; an image of 3 points left with 2 whose rejected point could as well have been
-   another is dropped; a final plain-Gaussian Levenberg-Marquardt runs on the inliers;
+3. observations beyond the outlier gate fitted to the residuals (a Student-t and gross-error
+   mixture; the 99.9 % chi-square gate for images of few points) are outliers, unless their
+   image passes it whole after a plain least-squares refit of its mirror; an image of 3
+   points left with 2 whose rejected point could as well have been another is dropped; a
+   final plain-Gaussian Levenberg-Marquardt runs on the inliers;
+   refined distortion terms the views do not determine are held at their given values;
 4. the marginal covariance of cam_from_base and of unknown points (the mirrors eliminated
    in bulk: :meth:`~mirror_factors.core.batch.BatchedGraph.marginal_covariances`);
 5. the verdict (:func:`~mirror_factors.calibration.quality.assess`).
@@ -74,7 +76,8 @@ class Uncertainty:
     points: dict[str, FloatArray]
     """(3, 3) per reconstructed point (NaN for the analytical solution)."""
     camera: FloatArray | None
-    """(P, P) over the camera's COLMAP parameters, 0 where held; None unless refined."""
+    """(P, P) over the camera's COLMAP parameters: 0 where not refined; terms held for the
+    estimate keep their uncertainty (inf where even that is singular); None unless refined."""
     refined_parameters: list[str]
     """The names of the camera parameters that were estimated."""
     held_parameters: list[str] = field(default_factory=list)
@@ -222,8 +225,8 @@ def _refined(chosen: stages.Start, model: IntrinsicsModel | None, robust: str, b
     fit = stages.final_fit(inliers, progress)
     fit, hold = stages.determine_intrinsics(fit, progress)
     unc = stages.uncertainty(fit, inliers)
+    fit = replace(fit, graph=None)  # free the evaluator before the self-check builds others
     split = stages.split_half(fit)
-    fit = replace(fit, graph=None)  # free the evaluator before the self-check builds another
     quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
                      list(inliers.outliers), placed.repeats, unc.camera,
                      None if split is None else (split.chi2, split.images))

@@ -27,6 +27,7 @@ from gtsam.symbol_shorthand import K, L, M, X
 from numpy.typing import NDArray
 
 from initializers import AnalyticSolution, analytic_solution
+from initializers.analytic import SIGMA_UNDERSTATED
 from initializers.labels import relabelled
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.problem import Problem, build_batched, restrict
@@ -49,7 +50,6 @@ from mirror_factors.errors import DegenerateGeometryError, InputError, first_lin
 
 FloatArray = NDArray[np.float64]
 Progress = Callable[[str], object] | None
-SIGMA_UNDERSTATED = 1.5  # a stated sigma this far below the residuals' estimate is replaced
 HYPOTHESIS_IMAGES = 20  # below this many usable images, several starts are tried
 
 
@@ -115,7 +115,7 @@ def start(obs: ObservationSet, seed: int) -> Start:
 def _analytic_without_repeats(obs: ObservationSet, repeats: Mapping[int, int], seed: int,
                               tolerance: float) -> AnalyticSolution:
     """The analytical solution on the images that do not repeat an earlier mirror pose
-    (every pixel within ``tolerance`` px), mirrors mapped back to every input image (None
+    (their pixels within ``tolerance`` px RMS), mirrors mapped back to every input image (None
     for the repeats)."""
     if not repeats:
         return analytic_solution(obs, seed=seed)
@@ -126,7 +126,7 @@ def _analytic_without_repeats(obs: ObservationSet, repeats: Mapping[int, int], s
     except DegenerateGeometryError as e:
         raise DegenerateGeometryError(
             f"{e}; {len(repeats)} of {len(obs.images)} images were set aside as repeats of "
-            f"an earlier mirror pose (every pixel within {tolerance:.3g} px of it)") from None
+            f"an earlier mirror pose (their pixels within {tolerance:.3g} px RMS of it)") from None
     mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
     for k, j in enumerate(keep):
         mirrors[j] = init.mirrors[k]
@@ -366,14 +366,19 @@ class IntrinsicsHold:
     notes: tuple[str, ...] = ()
 
 
+def a_posteriori_sigma(fit: Fit) -> float:
+    """The fit's a posteriori pixel sigma: its chi-square over its degrees of freedom (NaN
+    without any)."""
+    dof = fit.problem.measurement_count() - fit.result.values.dim()
+    return fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof)) if dof > 0 else np.nan
+
+
 def _covariance_sigma(fit: Fit) -> float:
     """The sigma the covariance is given at: the a posteriori one for "auto" (NaN without
     degrees of freedom), else the sigma in use."""
-    problem, values = fit.problem, fit.result.values
-    if problem.obs.pixel_sigma is not None:
-        return problem.pixel_sigma
-    dof = problem.measurement_count() - values.dim()
-    return fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof)) if dof > 0 else np.nan
+    if fit.problem.obs.pixel_sigma is not None:
+        return fit.problem.pixel_sigma
+    return a_posteriori_sigma(fit)
 
 
 def _intrinsics_spread(fit: Fit, sigma: float) -> tuple[float, float]:
@@ -533,8 +538,8 @@ def split_half(fit: Fit) -> SplitHalf | None:
 class Uncertainty:
     """The covariances at the pixel sigma used: ``sigmas``, ``problem`` (at that sigma),
     ``covariance`` (6, 6) of cam_from_base in the camera frame (rad, the points' unit),
-    ``points`` (id -> (3, 3)), ``camera`` (P, P) over the camera's parameters (0 where held;
-    None unless refined), ``notes`` about the sigma and the intrinsics."""
+    ``points`` (id -> (3, 3)), ``camera`` (P, P) over the camera's parameters (0 where not
+    refined; held terms keep their uncertainty, inf where singular; None unless refined), ``notes`` about the sigma and the intrinsics."""
 
     sigmas: SigmaRecord
     problem: Problem
@@ -551,11 +556,9 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
     problem, values = fit.problem, fit.result.values
     stated, robust = problem.obs.pixel_sigma, inl.fit
     notes = []
-    sigma_hat = float("nan")
     dof = problem.measurement_count() - values.dim()
+    sigma_hat = a_posteriori_sigma(fit)
     if dof > 0:
-        # a posteriori pixel sigma: chi-square of the MLE over its degrees of freedom
-        sigma_hat = fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof))
         if stated is None:
             problem = replace(problem, pixel_sigma=sigma_hat)
         elif robust.replaced:

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from initializers.reflected_pnp import RAYLEIGH_MEDIAN  # median of |r| / sigma, 2-d Gaussian
+
 FloatArray = NDArray[np.float64]
 CHI2_TAIL_Z = 3.719  # standard normal quantile of 1 - 1e-4 (Wilson-Hilferty, large dof)
 VERDICT_TAIL = 1e-4  # the verdict's tests: a good calibration fails one 1 time in 10 000
 OUTLIER_TAIL = 1e-3  # the per-observation outlier test: 99.9 %
-RAYLEIGH_MEDIAN = math.sqrt(2.0 * math.log(2.0))  # median of |r| / sigma, 2-d Gaussian
 
 
 def chi2_survival(x: float, dof: int) -> float:
