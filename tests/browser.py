@@ -1,7 +1,9 @@
 """Headless Debian chromium for the browser tests, driven by the playwright package.
 
-The tests skip where chromium or playwright is missing, except under CI=true, where they
-fail (``.ci/run`` installs chromium). Screenshots go to ``out/screenshots/``.
+The tests skip where chromium or playwright is missing, except where
+MIRROR_CALIB_REQUIRE_BROWSER=1 (``.ci/run`` sets it and installs chromium), where they fail:
+another project's CI that sets CI=true without chromium skips them. Screenshots go to
+``out/screenshots/``.
 """
 
 import os
@@ -17,7 +19,8 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-ne
 
 
 def require_browser() -> None:
-    """Skip (or, under CI, fail) the calling test unless chromium and playwright are here."""
+    """Skip (or, where MIRROR_CALIB_REQUIRE_BROWSER=1, fail) the calling test unless chromium
+    and playwright are here."""
     try:
         import playwright.sync_api  # noqa: F401
     except ImportError:
@@ -26,8 +29,8 @@ def require_browser() -> None:
         why = (None if shutil.which("chromium") or Path("/usr/bin/chromium").exists()
                else "chromium is not installed (apt-get install chromium)")
     if why:
-        if os.environ.get("CI") == "true":
-            pytest.fail(f"browser test under CI: {why}")
+        if os.environ.get("MIRROR_CALIB_REQUIRE_BROWSER") == "1":
+            pytest.fail(f"browser test where MIRROR_CALIB_REQUIRE_BROWSER=1: {why}")
         pytest.skip(why)
 
 

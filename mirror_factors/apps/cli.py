@@ -239,7 +239,10 @@ def _cmd_detect(args: argparse.Namespace) -> int:
                                 max_rate=args.max_rate, want_camera=args.camera is None)
 
     def first_image_size() -> tuple[int, int]:  # for a bare 3x3 camera matrix file
-        first = next(iter(source), None)
+        # a look at the first frame, its notes not kept: the detection's pass writes them
+        first = next(iter(frames.open_source(args.inputs, [], bag=args.bag, topic=args.topic,
+                                             every=args.every, max_rate=args.max_rate,
+                                             want_camera=False)), None)
         if first is None:
             raise InputError(f"{args.camera}: a bare camera matrix needs the image size, and "
                              "no input frame is readable to take it from")

@@ -42,9 +42,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.observations import UNITS
 from mirror_factors.errors import InputError, OutputExistsError
 from mirror_factors.frontend import detect
-from mirror_factors.frontend.frames import IMAGE_SUFFIXES, VIDEO_SUFFIXES
+from mirror_factors.frontend.detect import units_from_square
+from mirror_factors.frontend.frames import IMAGE_SUFFIXES, VIDEO_SUFFIXES, to_gray
 from mirror_factors.frontend.targets import (
     BoardView,
     CharucoTarget,
@@ -107,10 +109,6 @@ def open_source(spec: str, realtime: bool = False) -> Iterator[tuple[str, Gray |
     raise InputError(f"{spec}: no such camera device, video file or folder")
 
 
-def _gray(frame: NDArray) -> Gray:
-    return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-
-
 def _device(spec: str) -> Iterator[tuple[str, Gray]]:
     cap = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
     if not cap.isOpened():
@@ -121,7 +119,7 @@ def _device(spec: str) -> Iterator[tuple[str, Gray]]:
             ok, frame = cap.read()
             if not ok:
                 raise InputError(f"camera {spec}: no frame after {k} (disconnected?)")
-            yield f"frame_{k:06d}", _gray(frame)
+            yield f"frame_{k:06d}", to_gray(frame)
             k += 1
     finally:
         cap.release()
@@ -144,7 +142,7 @@ def _video(path: Path, realtime: bool) -> Iterator[tuple[str, Gray]]:
                 wait = start + k * period - time.perf_counter()
                 if wait > 0:
                     time.sleep(wait)
-            yield f"{path.stem}_{k:06d}", _gray(frame)
+            yield f"{path.stem}_{k:06d}", to_gray(frame)
             k += 1
     finally:
         cap.release()
@@ -170,12 +168,12 @@ def _folder(folder: Path) -> Iterator[tuple[str, Gray | None]]:
             if sizes.get(name) != size:  # new or still growing: look again next time
                 sizes[name] = size
                 continue
-            img = cv2.imread(str(folder / name), cv2.IMREAD_GRAYSCALE)
+            img = cv2.imread(str(folder / name), cv2.IMREAD_UNCHANGED)
             if img is None:
                 continue
             done.add(name)
             fresh = True
-            yield Path(name).stem, img
+            yield Path(name).stem, to_gray(img)
         if not fresh:
             time.sleep(FOLDER_POLL_S)
             yield "", None  # a tick: the capture shows the guidance meanwhile
@@ -656,6 +654,8 @@ def command(args: Any) -> int:
                         ("--target-mm", args.target_mm), ("--steady-px", args.steady_px)):
         if not (value > 0 and math.isfinite(value)):
             raise InputError(f"{flag} must be positive, got {value}")
+    if args.new_px is not None and not (args.new_px > 0 and math.isfinite(args.new_px)):
+        raise InputError(f"--new-px must be positive, got {args.new_px}")
     if args.serve is not None and not 0 <= args.serve <= 65535:
         raise InputError(f"--serve takes a port from 0 to 65535, got {args.serve}")
     camera = read_camera(args.camera)
@@ -668,10 +668,10 @@ def command(args: Any) -> int:
         if args.marker is None:
             raise InputError("--charuco needs --marker (the marker side length)")
         target = CharucoTarget(cols, rows, args.square, args.marker, args.dictionary)
-    units = args.units or ("mm" if args.square >= 5 else "m" if args.square < 0.5 else None)
+    units = args.units or units_from_square(args.square)[0]
     if units is None:
         raise InputError(f"--square {args.square:g} could be cm or in: pass --units")
-    per_mm = {"m": 1e-3, "cm": 0.1, "mm": 1.0, "in": 1 / 25.4}[units]
+    per_mm = 1e-3 / UNITS[units]  # the points' unit per millimetre
     o = LiveOptions(camera, target, Path(args.output), args.target_deg,
                     args.target_mm * per_mm, units, args.pixel_sigma, args.steady_px,
                     args.new_px, args.realtime, args.force, args.seed, not args.no_report,

@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 
-from initializers.labels import relabelled
 from mirror_factors.apps.figures import residual_gain
 from mirror_factors.apps.plotting import pyplot, save
 from mirror_factors.apps.report_html import CameraData, camera_page, rig_page
@@ -105,6 +104,8 @@ def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageRepr
     """Per image, the observed and predicted pixels of a result file's solution, projected
     with :func:`result_camera` (a symmetric target's images relabelled as the result's
     initializer settled them)."""
+    from initializers.labels import relabelled  # the initializer: only when reprojecting
+
     obs = relabelled(obs, _labels(result, obs))
     project = BatchProjector(result_camera(result, obs).calibration())
     T = pose_matrix(result["cam_from_base"])

@@ -24,6 +24,7 @@ from mirror_factors.apps import figures
 from mirror_factors.apps.page import Page, esc
 from mirror_factors.calibration.observations import ObservationSet
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.geometry import reflect_points
 from mirror_factors.io.jsonio import is_number
 
 MAX_SCENE_MIRRORS = 30  # mirror patches drawn in the 3-D scene (every virtual camera is)
@@ -108,11 +109,6 @@ def corner_rays(camera: Camera) -> np.ndarray:
         rays = (px - [cam.principal_point_x, cam.principal_point_y]) / list(
             camera.focal_lengths)
     return rays
-
-
-def reflect(points: np.ndarray, normal: np.ndarray, distance: float) -> np.ndarray:
-    """Points (k, 3) reflected in the plane ``normal . x = distance`` (camera frame)."""
-    return points - 2.0 * ((points @ normal) - distance)[:, None] * normal
 
 
 def image_uri(path: Path, max_side: int = IMAGE_MAX_SIDE, full_side: int | None = None
@@ -261,7 +257,7 @@ def scene_sections(page: Page, data: CameraData, key: str) -> None:
     dists = np.array([float(mirrors[j]["distance"]) for j in used])
     shown = np.unique(np.linspace(0, len(used) - 1, min(MAX_SCENE_MIRRORS, len(used)))
                       .round().astype(int)).tolist() if used else []
-    virtual = np.array([reflect(P, normals[k], dists[k]) for k in shown]).reshape(
+    virtual = np.array([reflect_points(P, normals[k], dists[k]) for k in shown]).reshape(
         len(shown), -1, 3)
     pos = {pid: i for i, pid in enumerate(ids)}
     slot = {j: k for k, j in enumerate(used)}
@@ -270,7 +266,7 @@ def scene_sections(page: Page, data: CameraData, key: str) -> None:
         if j not in slot:
             continue
         k = slot[j]
-        bad += [reflect(P[pos[pid]][None], normals[k], dists[k])[0]
+        bad += [reflect_points(P[pos[pid]], normals[k], dists[k])[0]
                 for pid, flag in zip(r.ids, r.outlier, strict=True) if flag and pid in pos]
     page.heading(2, "Scene in the camera frame")
     page.paragraph("Drag to rotate, scroll to zoom, click a legend entry to hide it. Mirrors: "

@@ -539,7 +539,8 @@ class Uncertainty:
     """The covariances at the pixel sigma used: ``sigmas``, ``problem`` (at that sigma),
     ``covariance`` (6, 6) of cam_from_base in the camera frame (rad, the points' unit),
     ``points`` (id -> (3, 3)), ``camera`` (P, P) over the camera's parameters (0 where not
-    refined; held terms keep their uncertainty, inf where singular; None unless refined), ``notes`` about the sigma and the intrinsics."""
+    refined; held terms keep their uncertainty, inf where singular; None unless refined),
+    ``notes`` about the sigma and the intrinsics."""
 
     sigmas: SigmaRecord
     problem: Problem

@@ -229,8 +229,8 @@ def add_mirror_image(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
         new.append((mirror_key, mirror))
     if points_initial is not None:
         for key in point_keys:
-            if key in points_initial and not _lookup(key, values, estimate) \
-                    and all(key != k for k, _ in new):
+            # check_keys refused a point key twice or equal to the mirror's: none is in new
+            if key in points_initial and not _lookup(key, values, estimate):
                 new.append((key, as_points(points_initial[key], f"points_initial[{key}]")[0]))
     for f in factors:
         graph.add(f)

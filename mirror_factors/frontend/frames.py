@@ -119,7 +119,7 @@ class FrameSource:
             if img is None:
                 unreadable += 1
                 continue
-            gray = _gray(img)
+            gray = to_gray(img)
             if not _big_enough(gray, where, self.notes):
                 continue
             size = (gray.shape[1], gray.shape[0])
@@ -228,7 +228,8 @@ def count_frames(paths: list[Path]) -> int:
     return n
 
 
-def _gray(img: NDArray) -> NDArray[np.uint8]:
+def to_gray(img: NDArray) -> NDArray[np.uint8]:
+    """A grey 8-bit image of a decoded frame (BGR, BGRA, grey; 16-bit scaled to its range)."""
     if img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
     if img.dtype != np.uint8:

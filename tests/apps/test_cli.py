@@ -33,7 +33,8 @@ def test_calibrate_imports_only_what_it_uses(tmp_path):
     assert status == "0", r.stderr
     # start-up cost with nothing in return: scipy (its k-means), plots, progress bars off a
     # terminal, numpy.ma (np.median's NaN check), importlib.metadata (versions)
-    unused = ("scipy", "matplotlib", "tqdm", "numpy.ma", "importlib.metadata")
+    unused = ("scipy", "matplotlib", "tqdm", "numpy.ma", "importlib.metadata", "plotly",
+              "rosbags", "playwright")
     assert not [m for m in loaded if m.split(".")[0] in unused or m in unused]
 
 

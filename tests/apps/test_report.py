@@ -12,9 +12,10 @@ from mirror_factors.apps.cli import main
 from mirror_factors.apps.datasets import takahashi2012_dir
 from mirror_factors.apps.figures import mirror_quads, sphere_coordinates
 from mirror_factors.apps.report import reprojections
-from mirror_factors.apps.report_html import reflect, residuals, suggested_normals
+from mirror_factors.apps.report_html import residuals, suggested_normals
 from mirror_factors.calibration.observations import load_observations
 from mirror_factors.core.cameras import Camera
+from mirror_factors.core.geometry import reflect_points as reflect
 from mirror_factors.core.simulation import STRONG_DISTORTION_CAMERA, simulate
 
 

@@ -2,7 +2,8 @@
 it renders with no console error, shows the verdict and the pose, sorts its table, and a
 click on an image row shows that image's overlay. Screenshots go to ``out/screenshots/``.
 
-Skips where chromium or playwright is missing, except under CI=true, where it fails.
+Skips where chromium or playwright is missing, except where MIRROR_CALIB_REQUIRE_BROWSER=1
+(.ci/run sets it), where it fails.
 """
 
 import json

@@ -18,7 +18,7 @@ from mirror_factors.frontend.bags import (
     open_bag,
     write_image_bag,
 )
-from mirror_factors.frontend.frames import _gray, open_source
+from mirror_factors.frontend.frames import open_source, to_gray
 
 COLS, ROWS, SQUARE, PX = 7, 6, 0.03, 40
 STAMPS = [1_700_000_000_000_000_000 + 250_000_000 * k for k in range(4)]
@@ -131,7 +131,7 @@ def test_encodings_decode_as_files_do(tmp_path):
 
     def file_grey(pixels):  # what detect makes of the same pixels in an image file
         cv2.imwrite(str(tmp_path / "f.png"), pixels)
-        return _gray(cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED))
+        return to_gray(cv2.imread(str(tmp_path / "f.png"), cv2.IMREAD_UNCHANGED))
 
     deep = grey.astype(np.uint16) * 200
     for pixels, encoding, want in ((grey, "mono8", grey), (grey, "8UC1", grey),
@@ -140,7 +140,7 @@ def test_encodings_decode_as_files_do(tmp_path):
                                    (deep, "mono16", file_grey(deep)),
                                    (deep, "16UC1", file_grey(deep))):
         for pad in (0, 3):  # rows padded to an alignment are packed first
-            got = _gray(image_from_message(message(pixels, encoding, pad), "t", []))
+            got = to_gray(image_from_message(message(pixels, encoding, pad), "t", []))
             assert np.array_equal(got, want), (encoding, pad)
     # a Bayer mosaic of a red-orange scene: ROS's pattern names (rggb: red at the top-left)
     # must map to OpenCV's (named by the second row); swapped red and blue would be 87

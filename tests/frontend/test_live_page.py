@@ -3,7 +3,8 @@ by playwright) while a folder is filled with rendered frames: it shows the instr
 sigma bar per axis at the state's ratios, the accepted poses and mirror normals, with no
 console error. The screenshot goes to ``out/screenshots/live.png``.
 
-Skips where chromium or playwright is missing, except under CI=true, where it fails.
+Skips where chromium or playwright is missing, except where MIRROR_CALIB_REQUIRE_BROWSER=1
+(.ci/run sets it), where it fails.
 """
 
 import json
