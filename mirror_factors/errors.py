@@ -33,5 +33,9 @@ class DegenerateGeometryError(InputError):
     """The data cannot determine the calibration (too few points or images, one mirror axis)."""
 
 
+class NotTextError(InputError):
+    """A file that should hold text holds binary data (an image given for a camera file)."""
+
+
 class OutputExistsError(InputError):
     """An output file exists and the caller did not allow replacing it."""

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from mirror_factors.core.cameras import Camera
-from mirror_factors.errors import InputError
+from mirror_factors.errors import InputError, NotTextError
 from mirror_factors.io.jsonio import read_json, read_text
 
 CAMERA_FORMATS = ("a JSON camera block {model, width, height, params}, a COLMAP cameras.txt "
@@ -316,10 +316,8 @@ def read_camera(path: str | Path, image_size: ImageSize | None = None) -> Camera
         return camera_from_mapping(read_json(path), str(path), name)
     try:
         content = read_text(path)
-    except InputError as e:
-        if "not a text file" in str(e):
-            raise _not_a_camera(str(path), "not a text file (binary data: an image?)") from None
-        raise
+    except NotTextError:
+        raise _not_a_camera(str(path), "not a text file (binary data: an image?)") from None
     if _matrix_rows(content) is not None:
         return camera_from_matrix_text(content, str(path), image_size)
     return read_colmap_cameras(path, _colmap_id(name, path))

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mirror_factors.errors import InputError
+from mirror_factors.errors import InputError, NotTextError
 
 
 def read_text(path: str | Path) -> str:
@@ -24,7 +24,7 @@ def read_text(path: str | Path) -> str:
     except IsADirectoryError:
         raise InputError(f"{path}: is a folder, not a file") from None
     except UnicodeDecodeError:
-        raise InputError(f"{path}: not a text file (binary data: an image?)") from None
+        raise NotTextError(f"{path}: not a text file (binary data: an image?)") from None
     except OSError as e:
         raise InputError(f"{path}: cannot read ({e.strerror or e})") from None
 
