@@ -226,10 +226,9 @@ def _warm_start(obs: Any) -> tuple[Any, list[Any], FloatArray, float] | None:
     import gtsam
     from gtsam.symbol_shorthand import M, X
 
-    from mirror_factors.core.factors import MirrorImageFactor
     from mirror_factors.core.geometry import tangent_to_camera_frame
     from mirror_factors.core.optimize import levenberg_marquardt
-    from mirror_factors.core.slam import initial_mirror
+    from mirror_factors.core.slam import add_mirror_image
 
     pose = _STATE["pose"]
     sigma = obs.pixel_sigma if obs.pixel_sigma is not None else _STATE["sigma"]
@@ -238,15 +237,16 @@ def _warm_start(obs: Any) -> tuple[Any, list[Any], FloatArray, float] | None:
     values.insert(X(0), pose)
     placed: list[Any] = []
     count = 0
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
     for j, img in enumerate(obs.images):
         pts = np.array([obs.points_in_base[k] for k in img.point_ids])
-        plane = _STATE["mirrors"].get(img.name) or initial_mirror(pose, img.pixels, pts, cal)
-        placed.append(plane)
-        if plane is None:
+        try:  # the mirror of the last estimate, else fitted in closed form to this pose
+            added = add_mirror_image(graph, values, img.pixels, pts, cal, noise, X(0), M(j),
+                                     mirror=_STATE["mirrors"].get(img.name))
+        except ValueError:  # no mirror in front of the camera explains it: not placed
+            placed.append(None)
             continue
-        noise = gtsam.noiseModel.Isotropic.Sigma(2 * len(pts), sigma)
-        graph.add(MirrorImageFactor(img.pixels, noise, X(0), M(j), pts, cal))
-        values.insert(M(j), plane)
+        placed.append(added.mirror)
         count += 2 * len(pts)
     step = levenberg_marquardt(graph, values)
     dof = count - step.values.dim()
