@@ -13,17 +13,22 @@ frame loop (quick detection, steadiness and repeat checks, full detection of can
 frames; no drawing: the terminal status only) from its first frame to the video's end and
 within the worker's solves, and the time from each accepted pose to the guidance that
 includes it (median, max), the worker's solve time being part of it, and from the pose's
-frame (its full detection, in a thread, added).
+frame (its full detection, in a thread, added). ``--serve``: with the page served and a
+client on this machine asking for it as the page does (the page once, then the state and
+its frame twice a second; the count of requests answered is printed).
 """
 
 from __future__ import annotations
 
 import argparse
 import io
+import json
 import statistics
 import sys
 import tempfile
+import threading
 import time
+import urllib.request
 from pathlib import Path
 
 import cv2
@@ -73,12 +78,33 @@ def video(path: Path, camera: Camera, poses: int, hold: int, moves: int, seed: i
     return n
 
 
+def poll_page(stream: io.StringIO, stop: threading.Event, counts: list[int]) -> None:
+    """Ask the served page for what the browser asks: ``/`` once, then ``/state`` and its
+    frame every 0.5 s, until ``stop``; ``counts``: requests answered."""
+    direct = urllib.request.build_opener(urllib.request.ProxyHandler({}))
+    while "the capture's page: " not in stream.getvalue():
+        if stop.wait(0.05):
+            return
+    url = stream.getvalue().split("the capture's page: ", 1)[1].split()[0]
+    try:
+        direct.open(url, timeout=30).read()
+        counts[0] += 1
+        while not stop.wait(0.5):
+            frames = json.loads(direct.open(url + "state", timeout=30).read())["frames"]
+            direct.open(f"{url}frame.jpg?n={frames}", timeout=30).read()
+            counts[0] += 2
+    except OSError:
+        return  # the capture ended and its server with it
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--poses", type=int, default=12)
     ap.add_argument("--hold", type=int, default=15, help="frames per held pose")
     ap.add_argument("--moves", type=int, default=15, help="frames of motion between poses")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--serve", action="store_true",
+                    help="serve the page and poll it as a browser does")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         for w, h in SIZES:
@@ -87,13 +113,21 @@ def main() -> None:
             frames = video(path, camera, args.poses, args.hold, args.moves, args.seed)
             o = LiveOptions(camera, ChessboardTarget(COLS, ROWS, SQUARE), Path(tmp) / f"o{w}",
                             target_deg=1e-4, target_len=1e-6, units="m", pixel_sigma=0.5,
-                            report=False)
+                            report=False, serve=0 if args.serve else None)
             keep: list = []
+            stream, stop, polls = io.StringIO(), threading.Event(), [0]
+            client = threading.Thread(target=poll_page, args=(stream, stop, polls))
+            if args.serve:
+                client.start()
             start = time.perf_counter()
             try:
-                run(str(path), o, stream=io.StringIO(), tty=False, keep=keep)
+                run(str(path), o, stream=stream, tty=False, keep=keep)
             except InputError:
                 pass  # the video ends before these targets: as intended
+            finally:
+                stop.set()
+                if args.serve:
+                    client.join()
             cap = keep[0]
             # the loop's own rate: frames over the time to the video's end (not the final
             # wait for the last solve)
@@ -112,7 +146,8 @@ def main() -> None:
                   f"updates (solve median {statistics.median(solve):.2f} s; from the pose's "
                   f"frame, with its full detection: median "
                   f"{statistics.median(cap.since_seen):.2f} s); total "
-                  f"{time.perf_counter() - start:.1f} s", flush=True)
+                  f"{time.perf_counter() - start:.1f} s"
+                  + (f"; page served, {polls[0]} requests" if args.serve else ""), flush=True)
 
 
 if __name__ == "__main__":

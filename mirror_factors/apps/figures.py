@@ -212,14 +212,14 @@ def sphere_coordinates(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return tilt, np.degrees(np.arctan2(n[:, 1], n[:, 0]))
 
 
-def normals_figure(normals: np.ndarray, distances: np.ndarray, names: Sequence[str],
+def normals_figure(normals: np.ndarray, distances: np.ndarray | None, names: Sequence[str],
                    suggested: Sequence[tuple[np.ndarray, str]] = (), unit: str = "") -> Figure:
     """The mirror normals (m, 3; unit, camera frame, camera towards mirror) on the unit
     sphere, as seen from behind the camera in an equidistant projection about the optical
     axis (the radius is the normal's tilt from it, the angle its direction as in the image:
     right of centre is a mirror turned to the right), coloured by the mirror's distance,
-    with the suggested next normals. A 2-D plot: the capture's coverage reads at a glance
-    and 1000 normals cost no WebGL."""
+    with the suggested next normals (``distances`` None: one colour). A 2-D plot: the
+    capture's coverage reads at a glance and 1000 normals cost no WebGL."""
     tilt, azimuth = sphere_coordinates(normals)
     traces: list[dict[str, Any]] = []
     if len(tilt):
@@ -228,10 +228,10 @@ def normals_figure(normals: np.ndarray, distances: np.ndarray, names: Sequence[s
                        "theta": numbers(azimuth, 2), "text": list(names),
                        "hovertemplate": "%{text}: tilt %{r:.1f} deg, towards %{theta:.0f} deg"
                                         "<extra></extra>",
-                       "marker": {"size": 7, "color": numbers(distances),
-                                  "colorscale": "Viridis", "showscale": True,
-                                  "colorbar": {"title": {"text": "distance" + (
-                                      f" ({unit})" if unit else "")}, "len": 0.7}}})
+                       "marker": {"size": 7, "color": MIRROR} if distances is None else {
+                           "size": 7, "color": numbers(distances), "colorscale": "Viridis",
+                           "showscale": True, "colorbar": {"title": {"text": "distance" + (
+                               f" ({unit})" if unit else "")}, "len": 0.7}}})
     for k, (normal, label) in enumerate(suggested):
         t, az = sphere_coordinates(np.asarray(normal, float)[None])
         traces.append({"type": "scatterpolar", "mode": "markers",
@@ -244,9 +244,10 @@ def normals_figure(normals: np.ndarray, distances: np.ndarray, names: Sequence[s
         default=0.0)))
     layout = {"title": {"text": "mirror normals seen from behind the camera: what the capture "
                                 "covered", "font": {"size": 14}},
-              "height": 480, "margin": {"l": 40, "r": 40, "t": 50, "b": 30},
+              "height": 480, "margin": {"l": 60, "r": 40, "t": 50, "b": 30},
               "legend": {"x": 0, "y": -0.05, "orientation": "h"},
-              "polar": {"radialaxis": {"range": [0, max(10.0, 5 * np.ceil(top / 5 + 0.5))],
+              "polar": {"domain": {"x": [0.0, 0.84]},  # the colour bar beside, clear of it
+                        "radialaxis": {"range": [0, max(10.0, 5 * np.ceil(top / 5 + 0.5))],
                                        "ticksuffix": " deg", "angle": 90, "nticks": 5},
                         "angularaxis": {"rotation": 0, "direction": "clockwise",
                                         "tickvals": [0, 90, 180, 270],
@@ -256,23 +257,40 @@ def normals_figure(normals: np.ndarray, distances: np.ndarray, names: Sequence[s
 
 
 def bars_figure(groups: Sequence[tuple[str, Sequence[str], Sequence[float]]],
-                title: str, height: int = 260) -> Figure:
+                title: str, height: int = 260,
+                targets: Sequence[float | None] | None = None) -> Figure:
     """Bar charts side by side, one per ``(axis title, bar names, values)`` group (e.g. the
-    3-sigma of the attitude and of the position per camera axis)."""
+    3-sigma of the attitude and of the position per camera axis). ``targets``: per group a
+    value to reach (None: none), drawn as a dashed line, the bars green where within it and
+    orange where not."""
     traces, layout = [], {"title": {"text": title, "font": {"size": 14}}, "height": height,
                           "showlegend": False, "margin": {"l": 60, "r": 20, "t": 40, "b": 40}}
+    shapes = []
     gap, width = 0.08, (1.0 - 0.08 * (len(groups) - 1)) / max(len(groups), 1)
     for k, (axis_title, names, values) in enumerate(groups):
         sfx = "" if k == 0 else str(k + 1)
         v = numbers(values, 6)
+        target = targets[k] if targets is not None else None
+        colour: Any = AXIS_COLOURS[k % 3]
+        if target is not None:
+            colour = [INLIER if x is not None and x <= target else OUTLIER for x in v]
         traces.append({"type": "bar", "x": list(names), "y": v, "xaxis": f"x{sfx}",
-                       "yaxis": f"y{sfx}", "marker": {"color": AXIS_COLOURS[k % 3]},
+                       "yaxis": f"y{sfx}", "marker": {"color": colour},
                        "text": [f"{x:.3g}" if x is not None else "-" for x in v],
-                       "textposition": "auto", "hoverinfo": "x+y"})
+                       "textposition": "auto" if target is None else "outside",
+                       "cliponaxis": False, "hoverinfo": "x+y"})
         lo = k * (width + gap)
         layout[f"xaxis{sfx}"] = {"domain": [lo, lo + width], "anchor": f"y{sfx}"}
         layout[f"yaxis{sfx}"] = {"title": {"text": axis_title}, "anchor": f"x{sfx}",
                                  "rangemode": "tozero"}
+        if target is not None:
+            top = max([x for x in v if x is not None] + [target])
+            layout[f"yaxis{sfx}"]["range"] = [0.0, 1.15 * top]
+            shapes.append({"type": "line", "xref": f"x{sfx} domain", "yref": f"y{sfx}",
+                           "x0": 0, "x1": 1, "y0": target, "y1": target,
+                           "line": {"color": "#222222", "width": 2, "dash": "dash"}})
+    if shapes:
+        layout["shapes"] = shapes
     return {"data": traces, "layout": layout}
 
 
@@ -322,7 +340,8 @@ def histogram_figure(inliers: np.ndarray, outliers: np.ndarray, sigma: float | N
 def image_layout(width: int, height: int, title: str = "", image_uri: str | None = None,
                  plot_height: int = 520) -> dict[str, Any]:
     """A plot in pixel coordinates of a ``width`` x ``height`` image (y down, equal scale),
-    the image itself behind it when ``image_uri`` (a data: URI) is given."""
+    the image itself behind it when ``image_uri`` (a data: URI, or a URL the page can load;
+    any size: it is stretched over the image's pixels) is given."""
     layout: dict[str, Any] = {
         "title": {"text": title, "font": {"size": 13}}, "height": plot_height,
         "margin": {"l": 50, "r": 10, "t": 40, "b": 40}, "showlegend": True,
@@ -351,6 +370,31 @@ def residual_gain(observed: np.ndarray, predicted: np.ndarray, width: int,
     return float(max(m * power for m in (1, 2, 5) if m * power <= target))
 
 
+def pixel_markers(pixels: np.ndarray, name: str, text: Sequence[str] | None = None
+                  ) -> dict[str, Any]:
+    """Detected image points (k, 2 px) as open green circles (``text``: their hover labels)."""
+    p = np.asarray(pixels, float).reshape(-1, 2)
+    trace = {"type": "scatter", "mode": "markers", "x": numbers(p[:, 0], 2),
+             "y": numbers(p[:, 1], 2), "name": name,
+             "marker": {"symbol": "circle-open", "size": 8, "color": INLIER,
+                        "line": {"width": 2}}}
+    if text is not None:
+        trace.update(text=list(text), hoverinfo="text")
+    else:
+        trace["hoverinfo"] = "x+y"
+    return trace
+
+
+def frame_figure(width: int, height: int, points: np.ndarray | None, image_uri: str | None,
+                 title: str = "") -> Figure:
+    """A camera frame (``width`` x ``height`` px; ``image_uri`` as :func:`image_layout`) with
+    the points detected in it (k, 2 px; None: none found)."""
+    found = np.zeros((0, 2)) if points is None else np.asarray(points, float).reshape(-1, 2)
+    name = f"detected points ({len(found)})" if len(found) else "no board found"
+    return {"data": [pixel_markers(found, name)],
+            "layout": image_layout(width, height, title, image_uri)}
+
+
 def overlay_traces(observed: np.ndarray, predicted: np.ndarray, outlier: np.ndarray,
                    ids: Sequence[str], gain: float) -> list[dict[str, Any]]:
     """One image's observations (k, 2 px): observed corners, the residual vectors
@@ -368,11 +412,8 @@ def overlay_traces(observed: np.ndarray, predicted: np.ndarray, outlier: np.ndar
     traces.append({"type": "scatter", "mode": "lines", "x": numbers(x, 2), "y": numbers(y, 2),
                    "name": f"residual x{gain:g}", "line": {"color": RESIDUAL, "width": 2.5},
                    "hoverinfo": "skip"})
-    traces.append({"type": "scatter", "mode": "markers", "x": numbers(o[~bad, 0], 2),
-                   "y": numbers(o[~bad, 1], 2), "name": "observed",
-                   "text": [t for t, b in zip(labels, bad, strict=True) if not b],
-                   "hoverinfo": "text", "marker": {"symbol": "circle-open", "size": 8,
-                                                   "color": INLIER, "line": {"width": 2}}})
+    traces.append(pixel_markers(o[~bad], "observed",
+                                [t for t, b in zip(labels, bad, strict=True) if not b]))
     if bad.any():
         traces.append({"type": "scatter", "mode": "markers", "x": numbers(o[bad, 0], 2),
                        "y": numbers(o[bad, 1], 2), "name": f"outliers ({int(bad.sum())})",

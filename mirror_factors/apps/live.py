@@ -318,6 +318,9 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
             "reasons": _STATE["reasons"], "odd": _STATE["odd"], "done": s.done,
             "instruction": s.instruction,
             "fixes": s.fixes, "notes": s.notes, "normals": normals.tolist(),
+            "distances": distances.tolist(),  # the page's normals figure: colour and names
+            "names": [img.name for img, m in zip(obs.images, mirrors, strict=True)
+                      if m is not None],
             "suggested": None if s.normal is None else s.normal.tolist(),
             "poses": len(obs.images), "used": len(nd), "full": warm is None,
             "seconds": time.perf_counter() - start}

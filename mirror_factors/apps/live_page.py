@@ -1,185 +1,194 @@
 """``live --serve PORT``: the capture's state as a local web page (127.0.0.1 only).
 
-``/`` the page (self-contained: no script or style from elsewhere); ``/state`` the state as
-JSON (frames, poses, the per-axis 1-sigma against the targets, the verdict, the
-instruction, the mirror normals so far and the suggested one, as the mirror's top and side
-angles of :mod:`~mirror_factors.calibration.guidance`); ``/frame.jpg`` the latest frame
-with the board's corners drawn (encoded when asked for, not per frame). The page polls
-both twice a second.
+The page is drawn by the report's front end: the template, style and inlined plotly bundle
+of :mod:`mirror_factors.apps.page`, the figures of :mod:`mirror_factors.apps.figures` (the
+per-axis 1-sigma as bars against the targets, the mirror normals so far with the suggested
+one, the latest frame with the board's points). ``/`` the page (self-contained: no script
+or style from elsewhere); ``/state`` the state as JSON: the page's text (status,
+instruction), lists (accepted poses, verdict reasons and notes) and figure dicts with a
+revision each, which the page polls twice a second and redraws in place (``Plotly.react``)
+where the revision changed; ``/frame.jpg?n=N`` the frame of that state (grey JPEG, at most
+:data:`FRAME_SIDE` px, encoded when asked for). Figures are built in the server's thread
+when the state they show has changed (a new solve; a new frame for the frame's figure),
+never in the frame loop.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import threading
+import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 import cv2
 import numpy as np
 
+from mirror_factors.apps import figures
+from mirror_factors.apps.page import Page, esc, script_json
 from mirror_factors.errors import InputError
 
-PAGE = """<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>mirror-calib live</title>
-<link rel="icon" href="data:,">
-<style>
-body { font: 15px sans-serif; margin: 12px; color: #222; }
-#wrap { display: flex; gap: 18px; flex-wrap: wrap; }
-#frame { max-width: 640px; width: 100%; border: 1px solid #999; }
-#instruction { font-size: 20px; font-weight: bold; margin: 8px 0; min-height: 1.3em; }
-.bar { display: flex; align-items: center; gap: 6px; margin: 3px 0; }
-.bar .label { width: 150px; } .bar .track { position: relative; width: 260px; height: 14px;
-  background: #eee; } .bar .fill { height: 100%; }
-.bar .target { position: absolute; left: 33.3%; top: -3px; bottom: -3px; width: 2px;
-  background: #222; }
-.ok { background: #3a3; } .far { background: #d63; }
-#poses { max-height: 200px; overflow-y: auto; font-size: 13px; }
-</style></head><body>
-<div id="status">waiting for the capture...</div>
-<div id="instruction"></div>
-<div id="wrap">
- <div><img id="frame" alt="latest frame"></div>
- <div>
-  <h3>1-sigma against the targets (the line)</h3><div id="bars"></div>
-  <h3>mirror normals: side (x) and top (y) angles, deg</h3>
-  <svg id="normals" width="220" height="220" viewBox="-55 -55 110 110">
-   <rect x="-50" y="-50" width="100" height="100" fill="none" stroke="#999"
-    stroke-width="0.5"></rect>
-   <line x1="-50" y1="0" x2="50" y2="0" stroke="#ccc" stroke-width="0.4"></line>
-   <line x1="0" y1="-50" x2="0" y2="50" stroke="#ccc" stroke-width="0.4"></line>
-   <g id="dots"></g></svg>
-  <h3>accepted poses</h3><ol id="poses"></ol>
- </div>
-</div>
-<script>
-"use strict";
-const AXES = ["attitude x", "attitude y", "attitude z", "position x", "position y",
-              "position z"];
-function bars(state) {
-  const box = document.getElementById("bars");
-  box.textContent = "";
-  if (!state.sigma) return;
-  state.sigma.forEach((s, i) => {
-    const target = i < 3 ? state.target_deg : state.target_len;
-    const ratio = s / target;
-    const row = document.createElement("div");
-    row.className = "bar";
-    row.dataset.ratio = ratio.toFixed(4);
-    const label = document.createElement("span");
-    label.className = "label";
-    label.textContent = AXES[i] + " " + s.toPrecision(3) + (i < 3 ? " deg" : " " + state.units);
-    const track = document.createElement("span");
-    track.className = "track";
-    const fill = document.createElement("span");
-    fill.className = "fill " + (ratio <= 1 ? "ok" : "far");
-    fill.style.display = "block";
-    fill.style.width = Math.min(100, 100 * ratio / 3) + "%";
-    const mark = document.createElement("span");
-    mark.className = "target";
-    track.append(fill, mark);
-    row.append(label, track);
-    box.append(row);
-  });
-}
-function dots(state) {
-  const g = document.getElementById("dots");
-  g.textContent = "";
-  const ns = "http://www.w3.org/2000/svg";
-  const add = (p, cls, r, fill, stroke) => {
-    const c = document.createElementNS(ns, "circle");
-    c.setAttribute("cx", p[1]); c.setAttribute("cy", -p[0]); c.setAttribute("r", r);
-    c.setAttribute("fill", fill); c.setAttribute("stroke", stroke);
-    c.setAttribute("class", cls); g.append(c);
-  };
-  (state.normals || []).forEach(p => add(p, "normal", 1.8, "#36c", "none"));
-  if (state.suggested) add(state.suggested, "suggested", 4, "none", "#d63");
-}
-async function poll() {
-  try {
-    const state = await (await fetch("/state", {cache: "no-store"})).json();
-    document.getElementById("status").textContent =
-      "frames " + state.frames + " (" + state.fps.toFixed(1) + " fps), poses accepted " +
-      state.poses.length + (state.verdict ? ", verdict " + state.verdict : "");
-    document.getElementById("instruction").textContent = state.instruction;
-    bars(state);
-    dots(state);
-    const list = document.getElementById("poses");
-    list.textContent = "";
-    state.poses.forEach(n => { const li = document.createElement("li");
-                               li.textContent = n; list.append(li); });
-    const img = new Image();
-    img.onload = () => { document.getElementById("frame").src = img.src; };
-    img.src = "/frame.jpg?n=" + state.frames;
-  } catch (e) {
-    document.getElementById("status").textContent = "the capture has ended";
-    return;
-  }
-  setTimeout(poll, 500);
-}
-poll();
-</script></body></html>
-"""
+FRAME_SIDE = 960  # px: the longer side of the frame sent to the page
+POLL_MS = 500
+AXES = ("about x", "about y", "about z")
+ALONG = ("along x", "along y", "along z")
 
 
-def page_state(cap: Any) -> dict[str, Any]:
-    """The page's data from a :class:`~mirror_factors.apps.live.Capture`."""
-    import time
+def sigma_figure(sigma: list[float] | None, target_deg: float, target_len: float,
+                 units: str) -> figures.Figure:
+    """The per-axis 1-sigma (``sigma``: attitude deg x/y/z, position x/y/z in ``units``;
+    None: no estimate yet) as bars against the targets."""
+    values = sigma if sigma is not None else [float("nan")] * 6
+    title = ("1-sigma per camera axis against the targets (dashed)" if sigma is not None
+             else "1-sigma per camera axis: no estimate yet (targets dashed)")
+    return figures.bars_figure([("attitude 1-sigma (deg)", AXES, values[:3]),
+                                (f"position 1-sigma ({units})", ALONG, values[3:])],
+                               title, 300, targets=(target_deg, target_len))
 
-    from mirror_factors.calibration.guidance import mirror_angles, opening
 
-    o = cap.options
-    r = cap.latest or {}
-    state: dict[str, Any] = {
-        "frames": cap.frames,
-        "fps": cap.frames / max(time.perf_counter() - cap.started, 1e-9),
-        "poses": [a.name for a in cap.accepted], "units": o.units or "units",
-        "target_deg": o.target_deg, "target_len": o.target_len,
-        "instruction": (("" if r.get("done") else "next: ") + r["instruction"]
-                        if "instruction" in r else "next: " + opening(len(cap.accepted))),
-        "verdict": r.get("verdict"), "sigma": None, "normals": [], "suggested": None}
+def solve_figures(latest: dict[str, Any] | None, o: Any) -> dict[str, figures.Figure]:
+    """The bars and the normals of the worker's latest solve (``live.solve``'s dict)."""
+    r = latest or {}
+    units = o.units or "units"
+    sigma = None
     if "sigma" in r:
         s = r["sigma"]
-        state["sigma"] = [math.degrees(v) for v in s[:3]] + list(s[3:])
+        sigma = [math.degrees(v) for v in s[:3]] + list(s[3:])
+    normals = np.asarray(r.get("normals") or np.zeros((0, 3)), float).reshape(-1, 3)
+    distances = r.get("distances")
+    names = r.get("names") or [f"mirror {k + 1}" for k in range(len(normals))]
+    suggested = r.get("suggested")
+    return {
+        "sigma": sigma_figure(sigma, o.target_deg, o.target_len, units),
+        "normals": figures.normals_figure(
+            normals, None if distances is None else np.asarray(distances, float), names,
+            [] if suggested is None else [(np.asarray(suggested, float), "the next pose")],
+            units)}
 
-        def angles(n: list[float]) -> list[float]:
-            top, side = mirror_angles(np.asarray(n))
-            return [math.degrees(float(top)), math.degrees(float(side))]
 
-        state["normals"] = [angles(n) for n in r["normals"]]
-        state["suggested"] = None if r["suggested"] is None else angles(r["suggested"])
-    return state
+class PageState:
+    """What the page shows of a :class:`~mirror_factors.apps.live.Capture`, its figures
+    rebuilt only when the capture's latest solve (or latest frame) is another object; safe
+    to call from the server's threads."""
 
+    def __init__(self, cap: Any) -> None:
+        self.cap = cap
+        self.lock = threading.Lock()
+        self.latest: Any = object()  # the solve the figures show (identity)
+        self.solve_rev = 0
+        self.solve_figs: dict[str, figures.Figure] = {}
+        self.shown: Any = object()  # the frame the frame's figure shows (identity)
+        self.frame_no = 0
+        self.frame_fig: figures.Figure = {}
+        self.frame: np.ndarray | None = None
+        self.jpeg: bytes | None = None
 
-def frame_jpeg(cap: Any) -> bytes | None:
-    """The latest frame with its quick corners drawn, as JPEG; None before the first."""
-    shown = cap.shown
-    if shown is None:
-        return None
-    gray, corners = shown
-    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
-    if corners is not None:
-        r = max(2, gray.shape[1] // 300)
-        for u, v in corners:
-            cv2.circle(img, (int(round(u)), int(round(v))), r, (0, 200, 0), -1)
-    ok, data = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
-    return bytes(data) if ok else None
+    def _refresh(self) -> None:
+        cap, o = self.cap, self.cap.options
+        latest, shown, frames = cap.latest, cap.shown, cap.frames
+        if latest is not self.latest:
+            self.latest, self.solve_rev = latest, self.solve_rev + 1
+            self.solve_figs = solve_figures(latest, o)
+        if shown is not self.shown or not self.frame_fig:
+            self.shown, self.frame_no, self.jpeg = shown, frames, None
+            w, h = o.camera.width, o.camera.height
+            if shown is None:
+                self.frame = None
+                self.frame_fig = figures.frame_figure(w, h, None, None,
+                                                      "waiting for the first frame")
+            else:
+                gray, corners = shown
+                scale = min(1.0, FRAME_SIDE / max(gray.shape[:2]))
+                self.frame = gray if scale == 1.0 else cv2.resize(
+                    gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+                found = ("no board found" if corners is None
+                         else f"{len(corners)} points detected")
+                self.frame_fig = figures.frame_figure(
+                    w, h, corners, f"frame.jpg?n={frames}", f"frame {frames}: {found}")
+
+    def state(self) -> dict[str, Any]:
+        """The JSON state: the page's text, lists, figures and their revisions, and the data
+        they are drawn from (``sigma`` in deg and the points' unit, ``normals`` and the
+        ``suggested`` one in the camera frame)."""
+        from mirror_factors.calibration.guidance import opening
+
+        cap, o = self.cap, self.cap.options
+        with self.lock:
+            self._refresh()
+            figs = {**self.solve_figs, "frame": self.frame_fig}
+            revisions = {"sigma": self.solve_rev, "normals": self.solve_rev,
+                         "frame": self.frame_no}
+            r = self.latest or {}
+        poses = [a.name for a in cap.accepted]
+        fps = cap.frames / max(time.perf_counter() - cap.started, 1e-9)
+        instruction = (("" if r.get("done") else "next: ") + r["instruction"]
+                       if "instruction" in r else "next: " + opening(len(poses)))
+        verdict = r.get("verdict")
+        status = (f"frames {cap.frames} ({fps:.1f} fps), poses accepted {len(poses)}"
+                  + (f", verdict {verdict} (of the calibration of {r.get('verdict_poses')} "
+                     "poses)" if verdict else ""))
+        notes = [*(r.get("reasons") or []), *(f"note: {n}" for n in r.get("notes") or [])]
+        if r.get("odd"):
+            notes.append("poses set aside or with outliers (kept): " + ", ".join(r["odd"]))
+        if "error" in r:
+            notes.append(f"no estimate yet: {r['error']}")
+        sigma = None
+        if "sigma" in r:
+            sigma = [math.degrees(v) for v in r["sigma"][:3]] + list(r["sigma"][3:])
+        return {"frames": cap.frames, "fps": fps, "poses": poses, "units": o.units or "units",
+                "target_deg": o.target_deg, "target_len": o.target_len,
+                "instruction": instruction, "verdict": verdict, "sigma": sigma,
+                "normals": r.get("normals") or [], "suggested": r.get("suggested"),
+                "text": {"status": status, "instruction": instruction},
+                "lists": {"poses": poses, "notes": notes},
+                "figures": figs, "revisions": revisions}
+
+    def frame_jpeg(self) -> bytes | None:
+        """The frame of the last state, as JPEG (encoded once); None before the first."""
+        with self.lock:
+            if self.frame is None:
+                return None
+            if self.jpeg is None:
+                ok, data = cv2.imencode(".jpg", self.frame, [cv2.IMWRITE_JPEG_QUALITY, 80])
+                self.jpeg = bytes(data) if ok else None
+            return self.jpeg
+
+    def page(self) -> str:
+        """The page's HTML, its figures drawn from the current state at load."""
+        state = self.state()
+        page = Page("mirror-calib live")
+        page.add("<h1>mirror-calib live</h1>")
+        page.add(f'<p class="meta" id="status">{esc(state["text"]["status"])}</p>')
+        page.add('<p class="instruction" id="instruction">'
+                 f'{esc(state["text"]["instruction"])}</p>')
+        frame = page.figure("frame", state["figures"]["frame"], wrap=False)
+        bars = page.figure("sigma", state["figures"]["sigma"], wrap=False)
+        normals = page.figure("normals", state["figures"]["normals"], wrap=False)
+        page.add(f'<div class="row"><div>{frame}</div><div>{bars}'
+                 '<h3>accepted poses</h3><ol class="items" id="poses"></ol></div></div>')
+        page.add(f'<div class="row"><div>{normals}</div><div><h3>verdict reasons and notes'
+                 '</h3><ul class="note" id="notes"></ul></div></div>')
+        return page.render(live={"url": "state", "period": POLL_MS, "status": "status",
+                                 "ended": "the capture has ended", "lists": state["lists"]})
 
 
 class LiveServer:
     """The page's HTTP server on 127.0.0.1 in a daemon thread (port 0: any free port)."""
 
     def __init__(self, cap: Any, port: int) -> None:
+        shown = PageState(cap)
+
         class Handler(BaseHTTPRequestHandler):
             def do_GET(self) -> None:  # noqa: N802 (http.server's name)
                 path = self.path.split("?")[0]
                 if path == "/":
-                    self.send(PAGE.encode(), "text/html; charset=utf-8")
+                    self.send(shown.page().encode(), "text/html; charset=utf-8")
                 elif path == "/state":
-                    self.send(json.dumps(page_state(cap)).encode(), "application/json")
-                elif path == "/frame.jpg" and (jpeg := frame_jpeg(cap)) is not None:
+                    self.send(script_json(shown.state()).encode(), "application/json")
+                elif path == "/frame.jpg" and (jpeg := shown.frame_jpeg()) is not None:
                     self.send(jpeg, "image/jpeg")
+                elif path == "/favicon.ico":  # none: said so, not as an error
+                    self.send(b"", "image/x-icon")
                 else:
                     self.send_error(404)
 

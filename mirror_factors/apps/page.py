@@ -5,7 +5,10 @@ A :class:`Page` collects HTML blocks, plotly figure dicts (from
 fills with that row's figure); :meth:`Page.render` writes them into :data:`TEMPLATE` with
 plotly's JavaScript bundle inlined, so that the file opens with no network. The script in
 the template is generic (draw every ``data-figure`` div, sort tables, show a row's figure,
-copy a block's text): a page that updates live can reuse it by replacing ``DATA``.
+copy a block's text). A live page (:meth:`Page.render` with ``live``) adds
+:data:`LIVE_SCRIPT`: it polls a JSON state and redraws, in place (``Plotly.react``), each
+figure whose revision changed, from figure dicts the server built with the same functions,
+and sets the text of the elements the state names.
 """
 
 from __future__ import annotations
@@ -53,6 +56,9 @@ td.num, th.num { text-align: right; font-variant-numeric: tabular-nums; }
 .scroll { max-height: 560px; overflow-y: auto; border: 1px solid #e3e3e3; }
 .note { color: #555; font-size: 0.9em; }
 ul.weak li { margin-bottom: 4px; }
+.instruction { font-size: 1.25em; font-weight: 700; margin: 8px 0; min-height: 1.3em; }
+ol.items { max-height: 220px; overflow-y: auto; font-size: 0.9em; margin: 0;
+           background: white; border: 1px solid #e3e3e3; padding: 6px 6px 6px 36px; }
 """
 
 SCRIPT = """
@@ -125,6 +131,68 @@ function copyText(button) {
 }
 document.querySelectorAll(".code button").forEach(
   b => b.addEventListener("click", () => copyText(b)));
+"""
+
+LIVE_SCRIPT = """
+// a live page: DATA.live = {url, period, status, ended, lists}; the state at url has
+// figures {key: figure} with revisions {key: r} (a figure is redrawn when r changes; the
+// first state redraws all), text {element id: text} and lists {element id: [item text]}.
+// A figure's layout images that are not data: URIs are fetched first and drawn from a blob:
+// URL (the frame shown stays until the next one is in: no flicker)
+const LIVE = DATA.live;
+const DRAWN = {}, BLOBS = {};
+function liveText(id, text) {
+  const el = document.getElementById(id);
+  if (el && el.textContent !== text) { el.textContent = text; }
+}
+function liveList(id, items) {
+  const el = document.getElementById(id);
+  if (!el || el.dataset.items === JSON.stringify(items)) { return; }
+  el.dataset.items = JSON.stringify(items);
+  el.replaceChildren(...items.map(t => {
+    const li = document.createElement("li"); li.textContent = t; return li; }));
+}
+async function liveImages(key, fig) {
+  const urls = [];
+  for (const image of (fig.layout && fig.layout.images) || []) {
+    if (image.source && !image.source.startsWith("data:")) {
+      const reply = await fetch(image.source, {cache: "no-store"});
+      if (!reply.ok) { throw new Error(`${image.source}: ${reply.status}`); }
+      image.source = URL.createObjectURL(await reply.blob());
+      urls.push(image.source);
+    }
+  }
+  const old = BLOBS[key] || [];
+  BLOBS[key] = urls;
+  return () => old.forEach(u => URL.revokeObjectURL(u));
+}
+async function liveUpdate(state) {
+  Object.entries(state.text || {}).forEach(([id, text]) => liveText(id, text));
+  Object.entries(state.lists || {}).forEach(([id, items]) => liveList(id, items));
+  for (const [key, fig] of Object.entries(state.figures || {})) {
+    const rev = String(state.revisions[key]);
+    const div = document.querySelector(`[data-figure="${key}"]`);
+    if (div && DRAWN[key] !== rev) {
+      const release = await liveImages(key, fig);
+      await draw(div, fig);
+      release();
+      DRAWN[key] = div.dataset.revision = rev;
+    }
+  }
+}
+async function livePoll() {
+  try {
+    const reply = await fetch(LIVE.url, {cache: "no-store"});
+    if (!reply.ok) { throw new Error(reply.statusText); }
+    await liveUpdate(await reply.json());
+  } catch (e) {
+    liveText(LIVE.status, LIVE.ended);
+    return;
+  }
+  setTimeout(livePoll, LIVE.period);
+}
+Object.entries(LIVE.lists || {}).forEach(([id, items]) => liveList(id, items));
+livePoll();
 """
 
 TEMPLATE = """<!DOCTYPE html>
@@ -246,8 +314,15 @@ class Page:
                            "first": first if items else None}
         return f'<div class="plot" id="{esc(target)}"></div>'
 
-    def render(self) -> str:
-        data = {"figures": self.figures, "views": self.views}
+    def render(self, live: dict[str, Any] | None = None) -> str:
+        """The page's HTML. ``live``: poll a state (``url``, every ``period`` ms; on failure
+        the element ``status`` says ``ended``; ``lists`` to fill at load) with
+        :data:`LIVE_SCRIPT`."""
+        data: dict[str, Any] = {"figures": self.figures, "views": self.views}
+        script = SCRIPT
+        if live is not None:
+            data["live"] = live
+            script += LIVE_SCRIPT
         return TEMPLATE.format(title=esc(self.title), style=STYLE, plotly=plotly_bundle(),
                                body="\n".join(self.parts), data=script_json(data),
-                               script=SCRIPT)
+                               script=script)
