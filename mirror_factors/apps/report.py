@@ -9,7 +9,6 @@ observation file's.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,31 +16,18 @@ import numpy as np
 
 from mirror_factors.apps.figures import residual_gain
 from mirror_factors.apps.plotting import pyplot, save
-from mirror_factors.apps.report_html import CameraData, camera_page, rig_page
+from mirror_factors.apps.report_data import (  # noqa: F401 (pose_matrix, reprojections: API)
+    CameraData,
+    ImageReprojection,
+    camera_data,
+    pose_matrix,
+    reprojections,
+)
+from mirror_factors.apps.report_html import camera_page, rig_page
 from mirror_factors.calibration.observations import ObservationSet
-from mirror_factors.core.cameras import Camera
-from mirror_factors.core.geometry import plane_from_normal_distance
-from mirror_factors.core.projection import BatchProjector, reproject_images
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import is_number, read_json
 from mirror_factors.io.output import write_text_atomic
-
-
-def pose_matrix(entry: Any, where: str = "cam_from_base") -> np.ndarray:
-    """The 4x4 matrix of a result file's pose entry, validated."""
-    if not isinstance(entry, dict):
-        raise InputError(f"{where}: expected an object with rotation and translation")
-    try:
-        R = np.asarray(entry["rotation"], dtype=float).reshape(3, 3)
-        t = np.asarray(entry["translation"], dtype=float).reshape(3)
-    except (KeyError, TypeError, ValueError, OverflowError):
-        raise InputError(f"{where}: rotation must be 3x3 and translation 3 numbers") from None
-    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(t))
-            and np.allclose(R @ R.T, np.eye(3), atol=1e-6)):
-        raise InputError(f"{where}: not a finite rigid transform")
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T
 
 
 def _list(value: Any) -> list[Any]:
@@ -64,98 +50,6 @@ def existing_outputs(folder: Path) -> list[Path]:
         return []
     return [folder / n for n in REPORT_FILES if (folder / n).exists()] + sorted(
         folder.glob("overlay_*.png"))
-
-
-@dataclass(frozen=True)
-class ImageReprojection:
-    """One image of a result: point ``ids`` (k,), ``observed`` and ``predicted`` pixels
-    (k, 2) (NaN where not predictable), ``outlier`` flags (k,), whether it was ``used``."""
-
-    name: str
-    ids: list[str]
-    observed: np.ndarray
-    predicted: np.ndarray
-    outlier: np.ndarray
-    used: bool
-    path: str | None
-
-
-def result_camera(result: dict[str, Any], obs: ObservationSet) -> Camera:
-    """The camera of a result: its refined ``camera`` when it has one (the intrinsics the
-    pose was estimated with), else the observation file's."""
-    block = result.get("camera")
-    if block is None:
-        return obs.camera
-    return Camera.from_dict(block, "result: camera")
-
-
-def _labels(result: dict[str, Any], obs: ObservationSet) -> dict[str, int]:
-    """The result's ``initializer.labels`` (image -> index into the file's symmetries)."""
-    init = result.get("initializer")
-    labels = init.get("labels", {}) if isinstance(init, dict) else {}
-    if not (isinstance(labels, dict) and all(
-            type(k) is int and 0 <= k <= len(obs.symmetries) for k in labels.values())):
-        raise InputError("result: initializer.labels must map image names to 1.."
-                         f"{len(obs.symmetries)} (the observation file's symmetries)")
-    return labels
-
-
-def reprojections(result: dict[str, Any], obs: ObservationSet) -> list[ImageReprojection]:
-    """Per image, the observed and predicted pixels of a result file's solution, projected
-    with :func:`result_camera` (a symmetric target's images relabelled as the result's
-    initializer settled them)."""
-    from initializers.labels import relabelled  # the initializer: only when reprojecting
-
-    obs = relabelled(obs, _labels(result, obs))
-    project = BatchProjector(result_camera(result, obs).calibration())
-    T = pose_matrix(result["cam_from_base"])
-    raw = result.get("outliers") or []
-    if not (isinstance(raw, list) and all(isinstance(o, list) and len(o) == 2
-                                          and all(isinstance(x, str) for x in o) for o in raw)):
-        raise InputError("result: outliers must be a list of [image, point id] pairs")
-    outliers = {tuple(o) for o in raw}
-    points = {k: (np.asarray(v, dtype=float) if v is not None else None)
-              for k, v in obs.points_in_base.items()}
-    found = result.get("points") or {}
-    if not isinstance(found, dict):
-        raise InputError("result: points must be an object of id -> {position}")
-    for pid, entry in found.items():
-        try:
-            points[pid] = np.asarray(entry["position"], dtype=float).reshape(3)
-        except (KeyError, TypeError, ValueError, OverflowError):
-            raise InputError(f"result: points.{pid}: expected a position of 3 numbers") from None
-    mirrors = result.get("mirrors", [])
-    if not isinstance(mirrors, list) or not all(isinstance(m, dict) for m in mirrors):
-        raise InputError("result: mirrors must be a list of objects")
-    if len(mirrors) != len(obs.images):
-        raise InputError(f"the result has {len(mirrors)} mirrors, the observation file "
-                         f"{len(obs.images)} images: not the same calibration")
-    for img, mirror in zip(obs.images, mirrors, strict=True):
-        if mirror.get("image") != img.name:
-            raise InputError(f"result mirror '{mirror.get('image')}' does not match image "
-                             f"'{img.name}'")
-    shown = [j for j, m in enumerate(mirrors) if m.get("used") and m.get("normal") is not None]
-    rows = {j: [i for i, pid in enumerate(obs.images[j].point_ids)
-                if points.get(pid) is not None] for j in shown}
-    try:
-        planes = np.array([plane_from_normal_distance(
-            np.asarray(mirrors[j]["normal"], dtype=float).reshape(3),
-            float(mirrors[j]["distance"])).planeCoefficients() for j in shown]).reshape(-1, 4)
-    except (KeyError, TypeError, ValueError, OverflowError):
-        raise InputError("result: a used mirror needs a finite normal (3) and distance") from None
-    predicted = reproject_images(T, planes, [
-        np.array([points[obs.images[j].point_ids[i]] for i in rows[j]]).reshape(-1, 3)
-        for j in shown], project)
-    by_image = dict(zip(shown, predicted, strict=True))
-    out = []
-    for j, (img, mirror) in enumerate(zip(obs.images, mirrors, strict=True)):
-        pred = np.full((len(img.point_ids), 2), np.nan)
-        if j in by_image:
-            pred[rows[j]] = by_image[j]
-        flags = np.array([(img.name, pid) in outliers for pid in img.point_ids])
-        out.append(ImageReprojection(img.name, img.point_ids, img.pixels, pred, flags,
-                                     bool(mirror.get("used")), img.path))
-    return out
 
 
 def make_report(result_path: Path, obs: ObservationSet, obs_path: Path, folder: Path,
@@ -183,11 +77,16 @@ def make_rig_report(result_path: Path, sets: list[ObservationSet], obs_paths: li
     if len(cameras) != len(sets):
         raise InputError(f"{result_path}: the rig has {len(cameras)} cameras, "
                          f"{len(sets)} observation files were given (one per camera, in order)")
-    poses = [pose_matrix(c.get("cam_from_base"), f"cameras[{k}].cam_from_base")
-             for k, c in enumerate(cameras)]
     names = [str(c.get("name", f"camera{k}")) for k, c in enumerate(cameras)]
-    datas = [camera_data(entry, obs, path) for entry, obs, path in
-             zip(cameras, sets, obs_paths, strict=True)]
+    datas = []
+    for k, (entry, obs, path) in enumerate(zip(cameras, sets, obs_paths, strict=True)):
+        try:
+            datas.append(camera_data(entry, obs, path))
+        except InputError as e:
+            raise InputError(f"{result_path}: cameras[{k}]: {e}") from None
+    for data in datas:  # the PNG overlays' images read in full once, for the page too
+        data.images.keep(i for _, i in overlay_picks(data.reps, max_images))
+    poses = [d.cam_from_base for d in datas]
     page = rig_page(result, datas, names)
     written: list[Path] = []
     subs = []
@@ -237,18 +136,13 @@ def make_rig_report(result_path: Path, sets: list[ObservationSet], obs_paths: li
     return written
 
 
-def camera_data(result: dict[str, Any], obs: ObservationSet, obs_path: Path) -> CameraData:
-    """One camera's result with its reprojections, as the HTML page draws it."""
-    reps = reprojections(result, obs)
-    return CameraData(result, obs, obs_path.parent, pose_matrix(result["cam_from_base"]), reps,
-                      result_camera(result, obs))
-
-
 def report_from(data: CameraData, folder: Path, max_images: int = 12, html: bool = True
                 ) -> list[Path]:
     """:func:`make_report` for one camera's :func:`camera_data`; ``html``: write
     ``report.html`` too (a rig's page is its own)."""
-    result, obs, reps = data.result, data.obs, data.reps
+    reps = data.reps
+    picks = overlay_picks(reps, max_images)
+    data.images.keep(i for _, i in picks)  # read once, for the page and the overlays
     page = camera_page(data) if html else None  # before any file: a bad result writes none
     plt = pyplot()
     folder.mkdir(parents=True, exist_ok=True)
@@ -293,11 +187,11 @@ def report_from(data: CameraData, folder: Path, max_images: int = 12, html: bool
     ax.set_title("per-image RMS (inliers; grey: image not used)")
     written.append(save(fig, folder / "per_image_rms.png"))
 
-    written.append(_scene_3d(result, obs, folder / "scene_3d.png", plt))
+    written.append(_scene_3d(data, folder / "scene_3d.png", plt))
 
-    overlays = _overlays(reps, data.obs_folder, folder, max_images, plt)
+    overlays = _overlays(data, picks, folder, plt)
     written += overlays
-    md = _markdown(result, obs, reps, per_image, res_in, written, overlays)
+    md = _markdown(data, per_image, res_in, written, overlays)
     write_text_atomic(folder / "report.md", md, force=True)
     written.append(folder / "report.md")
     return written
@@ -306,18 +200,17 @@ def report_from(data: CameraData, folder: Path, max_images: int = 12, html: bool
 MAX_SCENE_MIRRORS = 12  # mirror planes drawn in the 3D scene; the rest are summarised
 
 
-def _scene_3d(result, obs, path: Path, plt) -> Path:
+def _scene_3d(data: CameraData, path: Path, plt) -> Path:
     """The scene in the camera frame: base points, camera axes, a sample of the mirror
     planes and every virtual camera centre (the camera reflected in each mirror); beside it
     the spread of the mirror normals (their tilt about the camera x and y axes), so that the
     figure reads at 1000 mirror poses as at 5."""
-    T = pose_matrix(result["cam_from_base"])
-    pts = [np.asarray(v, dtype=float) for v in obs.points_in_base.values() if v is not None]
-    pts += [np.asarray(e["position"], dtype=float) for e in (result.get("points") or {}).values()]
-    P = np.array(pts) @ T[:3, :3].T + T[:3, 3]  # in the camera frame
-    used = [m for m in result.get("mirrors", []) if m.get("used") and m.get("normal") is not None]
-    normals = np.array([np.asarray(m["normal"], dtype=float) for m in used]).reshape(-1, 3)
-    dists = np.array([float(m["distance"]) for m in used])
+    sol = data.solution
+    T = sol.cam_from_base
+    pts = [p for p in sol.points_in_base.values() if p is not None]
+    P = np.array(pts).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]  # in the camera frame
+    normals, dists = sol.normals, sol.distances
+    used = sol.used
     fig = plt.figure(figsize=(12, 5.5))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
     ax.scatter(P[:, 0], P[:, 2], -P[:, 1], c="k", s=8, label="base points")
@@ -363,20 +256,25 @@ def _scene_3d(result, obs, path: Path, plt) -> Path:
     return save(fig, path)
 
 
-def _overlays(reps, obs_folder: Path, folder: Path, max_images: int, plt) -> list[Path]:
-    import cv2
-
-    with_path = [r for r in reps if r.path]
+def overlay_picks(reps: list[ImageReprojection], max_images: int) -> list[tuple[int, int]]:
+    """The images given a PNG overlay: ``max_images`` spread evenly over those with a path,
+    as (k among those, index into ``reps``)."""
+    with_path = [i for i, r in enumerate(reps) if r.path]
     if not with_path or max_images <= 0:
         return []
     pick = np.unique(np.linspace(0, len(with_path) - 1, min(max_images, len(with_path)))
                      .round().astype(int))
+    return [(int(k), with_path[k]) for k in pick]
+
+
+def _overlays(data: CameraData, picks: list[tuple[int, int]], folder: Path, plt
+              ) -> list[Path]:
+    import cv2
+
     out = []
-    for k in pick:
-        r = with_path[k]
-        p = Path(r.path)
-        p = p if p.is_absolute() else obs_folder / p
-        img = cv2.imread(str(p))
+    for k, i in picks:
+        r = data.reps[i]
+        img = data.images.full(i)
         if img is None:
             continue
         fig, ax = plt.subplots(figsize=(8, 8 * img.shape[0] / img.shape[1]))
@@ -416,10 +314,10 @@ def _vec(values: Any, spec: str) -> str:
         else "-"
 
 
-def _markdown(result, obs, reps, per_image, res_in, written, overlays) -> str:
+def _markdown(data: CameraData, per_image, res_in, written, overlays) -> str:
     import gtsam
 
-    T = pose_matrix(result["cam_from_base"])
+    result, reps, T = data.result, data.reps, data.cam_from_base
     q = gtsam.Rot3(T[:3, :3]).toQuaternion()
     lines = ["# Mirror calibration report", ""]
     quality = result.get("quality")

@@ -13,16 +13,13 @@ transforms. Drawing is :mod:`mirror_factors.apps.figures`, the template
 from __future__ import annotations
 
 import base64
-import re
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from mirror_factors.apps import figures
 from mirror_factors.apps.page import Page, esc
-from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.apps.report_data import CameraData
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import reflect_points
 from mirror_factors.io.jsonio import is_number
@@ -61,27 +58,21 @@ def advice(reason: str) -> str:
     return "See the reason; the sections below show the data it is about."
 
 
-_NORMAL = re.compile(r"\(normal \[([-+0-9., ]+)\]\)")
-_TILT = re.compile(r"tilted by about (\d+) deg")
-
-
-def suggested_normals(weak: list[str]) -> list[tuple[np.ndarray, str]]:
-    """The mirror normals the weak-direction lines suggest (camera frame), with a label."""
+def suggested_normals(result: dict[str, Any]) -> list[tuple[np.ndarray, str]]:
+    """The mirror normals (camera frame) that the result's weak-direction records suggest,
+    with a label; none from a result file without the records (older versions)."""
+    records = result.get("weak_direction_records")
     out = []
-    for k, line in enumerate(weak):
-        m = _NORMAL.search(line)
-        if not m:
+    for k, rec in enumerate(records if isinstance(records, list) else []):
+        if not isinstance(rec, dict):
             continue
-        try:
-            n = np.array([float(v) for v in m.group(1).split(",")])
-        except ValueError:
+        n = three(rec.get("suggested_normal"))
+        if n is None or np.linalg.norm(n) < 0.5:
             continue
-        if n.shape != (3,) or not np.all(np.isfinite(n)) or np.linalg.norm(n) < 0.5:
-            continue
-        tilt = _TILT.search(line)
-        what = "attitude" if "attitude" in line else "position"
-        out.append((n / np.linalg.norm(n), f"for the weak {what}" + (
-            f", tilt ~{tilt.group(1)} deg" if tilt else "") + f" (line {k + 1})"))
+        kind = rec.get("kind") if rec.get("kind") in ("attitude", "position") else "direction"
+        tilt = rec.get("tilt_deg")
+        out.append((np.asarray(n) / np.linalg.norm(n), f"for the weak {kind}" + (
+            f", tilt ~{float(tilt):.0f} deg" if is_number(tilt) else "") + f" (line {k + 1})"))
     return out
 
 
@@ -111,47 +102,14 @@ def corner_rays(camera: Camera) -> np.ndarray:
     return rays
 
 
-def image_uri(path: Path, max_side: int = IMAGE_MAX_SIDE, full_side: int | None = None
-              ) -> str | None:
-    """The image at ``path`` as a JPEG data: URI, its longer side at most ``max_side`` px;
-    None when it cannot be read. ``full_side``: the image's longer side when known (it is
-    then decoded at 1/2, 1/4 or 1/8 size where that is still ``max_side``: 4x faster)."""
+def jpeg_uri(img: np.ndarray | None) -> str | None:
+    """An image (BGR) as a JPEG data: URI; None for none."""
     import cv2
 
-    flag = cv2.IMREAD_COLOR
-    if full_side:
-        for factor, reduced in ((8, cv2.IMREAD_REDUCED_COLOR_8), (4, cv2.IMREAD_REDUCED_COLOR_4),
-                                (2, cv2.IMREAD_REDUCED_COLOR_2)):
-            if full_side / factor >= max_side:
-                flag = reduced
-                break
-    img = cv2.imread(str(path), flag)
     if img is None:
         return None
-    scale = max_side / max(img.shape[:2])
-    if scale < 1.0:
-        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 80])
     return "data:image/jpeg;base64," + base64.b64encode(buf.tobytes()).decode() if ok else None
-
-
-@dataclass
-class CameraData:
-    """What one camera's sections show. ``cam_from_base`` 4x4; ``reps``: the per-image
-    reprojections (:func:`mirror_factors.apps.report.reprojections`) with the ``camera``
-    they were projected with."""
-
-    result: dict[str, Any]
-    obs: ObservationSet
-    obs_folder: Path
-    cam_from_base: np.ndarray
-    reps: list[Any]
-    camera: Camera
-
-    @property
-    def unit(self) -> str:
-        u = self.result.get("units")
-        return u if isinstance(u, str) else ""
 
 
 def residuals(reps: list[Any]) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
@@ -232,29 +190,26 @@ def pose_section(page: Page, data: CameraData, key: str) -> None:
 
 def scene_sections(page: Page, data: CameraData, key: str) -> None:
     """The weak directions, the 3-D scene and the normals sphere."""
-    result, obs, T = data.result, data.obs, data.cam_from_base
+    result, sol, T = data.result, data.solution, data.cam_from_base
     weak = strings(result.get("weak_directions"))
-    suggestions = suggested_normals(weak)
+    suggestions = suggested_normals(result)
     page.heading(2, "Weak directions")
     if weak:
         page.bullets(weak, "weak")
         if suggestions:
             page.paragraph("The suggested mirror poses are drawn in orange in the scene and "
                            "on the sphere below.", "note")
+        elif "weak_direction_records" not in result:
+            page.paragraph("This result file has no weak-direction records (an older "
+                           "version wrote it): the suggested mirror poses are not drawn; "
+                           "calibrate again to draw them.", "note")
     else:
         page.paragraph("None: every direction of the pose is about as well known as the "
                        "best-known one.", "note")
-    points = {k: np.asarray(v, float) for k, v in obs.points_in_base.items() if v is not None}
-    found = result.get("points")
-    for pid, entry in (found.items() if isinstance(found, dict) else []):
-        points[pid] = np.asarray(entry["position"], float).reshape(3)
-    ids = list(points)
-    P = np.array([points[i] for i in ids]).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
-    mirrors = result.get("mirrors", [])
-    used = [j for j, m in enumerate(mirrors) if m.get("used") and m.get("normal") is not None]
-    normals = np.array([mirrors[j]["normal"] for j in used], float).reshape(-1, 3)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
-    dists = np.array([float(mirrors[j]["distance"]) for j in used])
+    ids = [pid for pid, p in sol.points_in_base.items() if p is not None]
+    P = np.array([sol.points_in_base[i] for i in ids]).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+    used, normals, dists = sol.used, sol.normals, sol.distances
+    mirrors = sol.mirrors
     shown = np.unique(np.linspace(0, len(used) - 1, min(MAX_SCENE_MIRRORS, len(used)))
                       .round().astype(int)).tolist() if used else []
     virtual = np.array([reflect_points(P, normals[k], dists[k]) for k in shown]).reshape(
@@ -293,12 +248,9 @@ def images_section(page: Page, data: CameraData, key: str) -> None:
     with_path = sum(1 for r in reps if r.path)
     side = int(np.clip(IMAGE_MAX_SIDE * np.sqrt(16 / max(with_path, 1)), 400, IMAGE_MAX_SIDE))
     for i in order:  # the worst images first get their picture
-        r = reps[i]
-        if not r.path or budget <= 0:
+        if not reps[i].path or budget <= 0:
             continue
-        p = Path(r.path)
-        uri = image_uri(p if p.is_absolute() else data.obs_folder / p, side,
-                        max(cam.width, cam.height))
+        uri = jpeg_uri(data.images.reduced(i, side))
         if uri is not None and len(uri) <= budget:
             uris[i] = uri
             budget -= len(uri)

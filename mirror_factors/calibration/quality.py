@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -103,13 +104,46 @@ REASON_CODES = {
 
 
 @dataclass(frozen=True)
+class WeakDirection:
+    """A poorly constrained direction of cam_from_base and the mirror that would constrain
+    it (one weak-direction line, as data). ``kind``: ``attitude`` (a rotation about
+    ``direction``) or ``position`` (along it); ``direction`` (3,) unit, camera frame;
+    ``axis`` its name (:func:`axis_name`); ``sigma`` its 1-sigma (radians for an attitude,
+    the points' unit for a position); ``ratio`` over the best-known direction's 1-sigma;
+    ``normal`` the suggested mirror normal (3,; camera frame, camera towards mirror; None:
+    no candidate gave a valid view) and ``tilt_deg`` its angle from the mean mirror normal;
+    ``text`` the line."""
+
+    kind: str
+    direction: tuple[float, float, float]
+    axis: str
+    sigma: float
+    ratio: float
+    normal: tuple[float, float, float] | None
+    tilt_deg: float | None
+    text: str
+
+    def to_dict(self, units: str | None = None) -> dict[str, Any]:
+        """The result file's record: the 1-sigma in ``deg`` or the points' ``units``."""
+        attitude = self.kind == "attitude"
+        return {"kind": self.kind, "direction": list(self.direction), "axis": self.axis,
+                "sigma": math.degrees(self.sigma) if attitude else self.sigma,
+                "sigma_unit": "deg" if attitude else (units or ""),
+                "ratio": self.ratio,
+                "suggested_normal": None if self.normal is None else list(self.normal),
+                "tilt_deg": self.tilt_deg, "text": self.text}
+
+
+@dataclass(frozen=True)
 class Quality:
     """``verdict`` (``good`` / ``suspect``), its ``reasons`` (:class:`Reason`), and ``weak``
-    direction lines (advice; they do not make a calibration suspect)."""
+    direction lines (advice; they do not make a calibration suspect) with the same as
+    records in ``weak_records``."""
 
     verdict: str = "good"
     reasons: tuple[Reason, ...] = ()
     weak: tuple[str, ...] = ()
+    weak_records: tuple[WeakDirection, ...] = ()
 
     @property
     def codes(self) -> list[str]:
@@ -166,16 +200,17 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
             f"tilted) give cam_from_base {split_chi2[0]:.0f} apart in chi-square (6 dof, "
             f"above its 1e-4 tail {chi2_upper(6):.0f}): a model error the residuals do not "
             "show (lens model or intrinsics, mislabelled points, a mirror that is not flat)")))
-    weak: list[str] = []
+    weak: list[WeakDirection] = []
     if covariance is not None:
         obs = problem.obs
         used = [j for j in range(len(obs.images)) if problem.used[j]]
         planes = [normal_distance_from_plane(values.atOrientedPlane3(M(j))) for j in used]
         known = np.array([p for p in obs.points_in_base.values() if p is not None])
-        weak = weak_directions(covariance, values.atPose3(X(0)),
-                               np.array([n for n, _ in planes]),
-                               np.array([d for _, d in planes]), known, obs.units)
-    return Quality("suspect" if reasons else "good", tuple(reasons), tuple(weak))
+        weak = weak_direction_records(covariance, values.atPose3(X(0)),
+                                      np.array([n for n, _ in planes]),
+                                      np.array([d for _, d in planes]), known, obs.units)
+    return Quality("suspect" if reasons else "good", tuple(reasons),
+                   tuple(w.text for w in weak), tuple(weak))
 
 
 def _sigma_reasons(s: SigmaRecord) -> list[Reason]:
@@ -436,7 +471,15 @@ def weak_directions(covariance: FloatArray, cam_from_base: gtsam.Pose3, normals:
                     ) -> list[str]:
     """Lines naming the poorly constrained attitude axis / position direction, with advice;
     a position's 1-sigma in the points' ``units`` (named when stated)."""
-    lines = []
+    return [w.text for w in weak_direction_records(covariance, cam_from_base, normals,
+                                                   distances, points, units)]
+
+
+def weak_direction_records(covariance: FloatArray, cam_from_base: gtsam.Pose3,
+                           normals: FloatArray, distances: FloatArray, points: FloatArray,
+                           units: str | None = None) -> list[WeakDirection]:
+    """The weak directions of :func:`weak_directions` as records, each with its line."""
+    out = []
     scale = max(float(np.linalg.norm(cam_from_base.inverse().translation())), 1e-12)
     for rotation, block, floor in ((True, covariance[:3, :3], math.radians(0.1)),
                                    (False, covariance[3:, 3:], 0.01 * scale)):
@@ -448,9 +491,11 @@ def weak_directions(covariance: FloatArray, cam_from_base: gtsam.Pose3, normals:
         size = (f"{math.degrees(sd[-1]):.2g} deg" if rotation
                 else f"{sd[-1]:.3g}" + (f" {units}" if units else " (the points' unit)"))
         what = "attitude about" if rotation else "position along"
+        ratio = float(sd[-1] / max(sd[0], 1e-300))
         line = (f"weak direction: the {what} {axis_name(v)} is known to {size} (1 sigma), "
-                f"{sd[-1] / max(sd[0], 1e-300):.0f}x worse than the best-known one")
+                f"{ratio:.0f}x worse than the best-known one")
         best = _best_normal(v, rotation, cam_from_base, normals, distances, points)
+        tilt = None
         if best is not None:
             mean = normals.mean(axis=0)
             mean /= np.linalg.norm(mean)
@@ -462,5 +507,11 @@ def weak_directions(covariance: FloatArray, cam_from_base: gtsam.Pose3, normals:
                          f"about {axis_name(about)} (normal [{normal}])")
             else:
                 line += "; more mirror poses facing the camera would constrain it most"
-        lines.append(line)
-    return lines
+        out.append(WeakDirection(
+            "attitude" if rotation else "position", _three(v), axis_name(v), float(sd[-1]),
+            ratio, None if best is None else _three(best), tilt, line))
+    return out
+
+
+def _three(v: FloatArray) -> tuple[float, float, float]:
+    return float(v[0]), float(v[1]), float(v[2])

@@ -121,6 +121,8 @@ def result_dict(result: CalibrationResult) -> dict[str, Any]:
     out["quality"] = "initial_only" if q is None else q.verdict
     out["quality_reasons"] = [] if q is None else [r.text for r in q.reasons]
     out["weak_directions"] = [] if q is None else list(q.weak)
+    out["weak_direction_records"] = [] if q is None else [w.to_dict(data.units)
+                                                          for w in q.weak_records]
     out["cam_from_base"] = pose_entry(est.cam_from_base)
     if cov is not None:
         sd = np.sqrt(np.maximum(np.diag(cov), 0.0))

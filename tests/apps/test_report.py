@@ -1,6 +1,7 @@
 """``report``: the reprojections use the intrinsics the calibration ended with, and the
 HTML page is one self-contained file with every section."""
 
+import html
 import json
 import re
 from dataclasses import replace
@@ -135,16 +136,36 @@ def test_mirror_patches_lie_on_their_planes_and_hold_the_rays():
                                    atol=1e-12)
 
 
-def test_suggested_normals_are_read_from_the_weak_direction_lines(takahashi_detected):
+def test_suggested_normals_are_read_from_the_weak_direction_records(takahashi_detected):
     _, result = takahashi_detected
-    weak = result["weak_directions"]
-    got = suggested_normals(weak)
+    weak, records = result["weak_directions"], result["weak_direction_records"]
+    assert [r["text"] for r in records] == weak and len(weak) >= 1
+    got = suggested_normals(result)
+    # the records hold what the lines say: the normal (2 decimals there), the 1-sigma
     wanted = [[float(v) for v in re.search(r"normal \[([^\]]+)\]", w).group(1).split(",")]
               for w in weak if "normal [" in w]
-    assert len(got) == len(wanted) >= 1
-    for (normal, label), want in zip(got, wanted, strict=True):
-        np.testing.assert_allclose(normal, np.array(want) / np.linalg.norm(want))
-        assert "tilt ~" in label
+    assert len(got) == len(wanted) == len(records)
+    for (normal, label), want, rec in zip(got, wanted, records, strict=True):
+        np.testing.assert_allclose(normal, want, atol=0.006)
+        assert f"tilt ~{rec['tilt_deg']:.0f} deg" in label and rec["kind"] in label
+        size = f"{rec['sigma']:.2g} deg" if rec["sigma_unit"] == "deg" else \
+            f"{rec['sigma']:.3g} {rec['sigma_unit']}"
+        assert f"is known to {size} (1 sigma)" in rec["text"]
+        assert rec["axis"] in rec["text"] and np.linalg.norm(rec["direction"]) == \
+            pytest.approx(1.0)
     tilt, azimuth = sphere_coordinates(np.array([[0.0, 0, 1], [1.0, 0, 1], [0, 1.0, 1]]))
     np.testing.assert_allclose(tilt, [0, 45, 45])
     np.testing.assert_allclose(azimuth[1:], [0, 90])  # +x right, +y down (clockwise)
+
+
+def test_a_result_without_weak_direction_records_still_reports(tmp_path, takahashi_detected):
+    folder, result = takahashi_detected
+    old = {k: v for k, v in result.items() if k != "weak_direction_records"}
+    assert suggested_normals(old) == [] and old["weak_directions"]
+    (tmp_path / "res.json").write_text(json.dumps(old))
+    assert main(["report", str(tmp_path / "res.json"), str(folder / "obs.json"), "-o",
+                 str(tmp_path / "rep"), "--max-images", "0"]) == 0
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert "has no weak-direction records" in page
+    assert all(html.escape(w, quote=True) in page for w in old["weak_directions"])
+    assert "suggested mirror 1" not in page
