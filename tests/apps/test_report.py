@@ -169,3 +169,23 @@ def test_a_result_without_weak_direction_records_still_reports(tmp_path, takahas
     assert "has no weak-direction records" in page
     assert all(html.escape(w, quote=True) in page for w in old["weak_directions"])
     assert "suggested mirror 1" not in page
+
+
+def test_each_image_is_read_once_for_the_page_and_the_overlays(tmp_path, takahashi_detected,
+                                                               monkeypatch):
+    import cv2
+
+    from mirror_factors.apps.report import make_report
+
+    folder, _ = takahashi_detected
+    obs = load_observations(folder / "obs.json")
+    reads = []
+    real = cv2.imread
+    monkeypatch.setattr(cv2, "imread", lambda path, *a: reads.append(path) or real(path, *a))
+    files = make_report(folder / "res.json", obs, folder / "obs.json", tmp_path / "rep",
+                        max_images=2)
+    assert len([f for f in files if f.name.startswith("overlay_")]) == 2
+    page = (tmp_path / "rep" / "report.html").read_text()
+    assert page.count("data:image/jpeg;base64,") == 5  # every image on the page
+    # each image read once: the two overlays' in full (for the page too), the rest reduced
+    assert sorted(reads) == sorted(str(folder / img.path) for img in obs.images)
