@@ -232,6 +232,9 @@ def normals_figure(normals: np.ndarray, distances: np.ndarray | None, names: Seq
                            "size": 7, "color": numbers(distances), "colorscale": "Viridis",
                            "showscale": True, "colorbar": {"title": {"text": "distance" + (
                                f" ({unit})" if unit else "")}, "len": 0.7}}})
+    else:  # no normal yet (a live capture's start): the polar axes all the same
+        traces.append({"type": "scatterpolar", "mode": "markers", "r": [], "theta": [],
+                       "name": "no mirror normals yet", "hoverinfo": "skip"})
     for k, (normal, label) in enumerate(suggested):
         t, az = sphere_coordinates(np.asarray(normal, float)[None])
         traces.append({"type": "scatterpolar", "mode": "markers",
@@ -248,7 +251,7 @@ def normals_figure(normals: np.ndarray, distances: np.ndarray | None, names: Seq
               "legend": {"x": 0, "y": -0.05, "orientation": "h"},
               "polar": {"domain": {"x": [0.0, 0.84]},  # the colour bar beside, clear of it
                         "radialaxis": {"range": [0, max(10.0, 5 * np.ceil(top / 5 + 0.5))],
-                                       "ticksuffix": " deg", "angle": 90, "nticks": 5},
+                                       "ticksuffix": " deg", "angle": 45, "nticks": 5},
                         "angularaxis": {"rotation": 0, "direction": "clockwise",
                                         "tickvals": [0, 90, 180, 270],
                                         "ticktext": ["+x (right)", "+y (down)", "-x (left)",
