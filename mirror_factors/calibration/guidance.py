@@ -10,7 +10,9 @@ with the mirror's own three parameters eliminated (Schur complement). The one th
 shrinks the worst-known direction (the largest eigenvalue of the covariance scaled by the
 per-axis targets) is said as one instruction ("tilt the mirror's top towards the camera by
 about 30 deg"), with the axis it fixes; "done" once the 1-sigma of every direction (so of
-every axis) is within the targets and the verdict is good.
+every axis) is within the targets and the verdict is good, the 1-sigma judged with room for
+its own error (:func:`done_ratio`: it is computed at the estimate, not at the truth, and
+perhaps at an estimated pixel sigma), so that a capture does not stop just short.
 
 Frames and conventions: everything in the camera frame (x right, y down, z forward); the
 mirror normal points from the camera to the mirror (``n . x = d`` on the mirror, ``d > 0``);
@@ -31,10 +33,10 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from initializers.triplets import triplet_jacobians
 from mirror_factors.calibration.quality import MIN_IMAGES, axis_name
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import transform_points
+from mirror_factors.core.information import view_information
 
 FloatArray = NDArray[np.float64]
 TILTS_DEG = (15.0, 30.0, 45.0)  # candidate tilts from the current mirror
@@ -47,6 +49,11 @@ AXES = ("attitude about x", "attitude about y", "attitude about z",
 # The first poses, before any estimate: (top, side) in degrees relative to the first pose;
 # three normals not in one plane fix cam_from_base.
 OPENING_DEG = ((0.0, 0.0), (25.0, 0.0), (0.0, 25.0))
+# "done" needs the worst ratio plus this many of its own 1-sigma within the targets
+# (:func:`done_ratio`; one-sided: ~0.1 % of the estimates whose bound is just at the targets
+# would say done where the truth's is over them; 2 left some of 100 simulated guided
+# captures ending up to 1.03x a target)
+DONE_CONFIDENCE = 3.0
 
 
 @dataclass(frozen=True)
@@ -114,26 +121,15 @@ def mirror_information(cam_from_base: gtsam.Pose3, normals: FloatArray, distance
                        ) -> FloatArray:
     """Fisher information (C, 6, 6) about ``[d_theta; d_t]`` of one image per mirror
     (``normals`` (C, 3), ``distances`` (C,)), its mirror's three parameters eliminated by the
-    Schur complement, at ``pixel_sigma`` px (pinhole focal lengths). NaN where a point is
-    behind the camera or the mirror."""
-    normals = np.asarray(normals, dtype=float).reshape(-1, 3)
-    C = len(normals)
-    pts = np.asarray(points_in_base, dtype=float)
-    R = np.repeat(cam_from_base.rotation().matrix()[None], C, axis=0)
-    t = np.repeat(cam_from_base.translation()[None], C, axis=0)
-    r, Hp, Hm, _ = triplet_jacobians(R, t, normals[:, None, :],
-                                     np.asarray(distances, dtype=float).reshape(C, 1),
-                                     np.broadcast_to(pts, (C, 1) + pts.shape).copy())
+    Schur complement, at ``pixel_sigma`` px (pinhole focal lengths): the core's
+    :func:`~mirror_factors.core.information.view_information`, NaN where a point is behind
+    the camera or the mirror."""
     fx, fy = camera.focal_lengths
-    scale = np.tile([fx, fy], len(pts)) / pixel_sigma  # normalised -> pixel whitening
-    Hp = Hp[:, 0] * scale[None, :, None]
-    Hm = Hm[:, 0] * scale[None, :, None]
-    I_pp = np.einsum("cri,crk->cik", Hp, Hp)
-    I_pm = np.einsum("cri,crk->cik", Hp, Hm)
-    I_mm = np.einsum("cri,crk->cik", Hm, Hm)
-    info = I_pp - I_pm @ np.linalg.pinv(I_mm, hermitian=True) @ np.swapaxes(I_pm, -1, -2)
-    bad = ~np.isfinite(r).all(axis=(1, 2))
-    info[bad] = np.nan
+    info, ok = view_information(cam_from_base, np.asarray(normals, dtype=float).reshape(-1, 3),
+                                np.asarray(distances, dtype=float).ravel(),
+                                np.asarray(points_in_base, dtype=float),
+                                (fx / pixel_sigma, fy / pixel_sigma))
+    info[~ok] = np.nan
     return info
 
 
@@ -167,6 +163,47 @@ def targets_met(covariance: FloatArray, targets: Targets) -> bool:
     """Every direction's 1-sigma within the targets (so every axis' too): per-axis 1-sigma
     alone would let a direction between two axes stay up to sqrt(3)x a target."""
     return worst_ratio(covariance, targets) <= 1.0
+
+
+def done_ratio(covariance: FloatArray, targets: Targets, cam_from_base: gtsam.Pose3,
+               normals: FloatArray, distances: FloatArray, points_in_base: FloatArray,
+               camera: Camera, pixel_sigma: float, sigma_dof: int | None = None,
+               confidence: float = DONE_CONFIDENCE) -> float:
+    """:func:`worst_ratio` of ``covariance`` made an upper bound that allows for its own
+    error: the covariance is judged at the estimate ``cam_from_base``, not at the truth, and
+    its pixel sigma may be estimated. How much the worst ratio of the bound of these mirrors
+    (``normals`` (J, 3), ``distances`` (J,), camera frame) changes when cam_from_base moves
+    by 1-sigma along each principal direction of ``covariance`` gives, to first order, the
+    ratio's own 1-sigma from the pose's error (central differences, added in quadrature);
+    ``sigma_dof``: the degrees of freedom of an estimated pixel sigma (None: it was given),
+    whose relative 1-sigma ``1 / sqrt(2 dof)`` scales every 1-sigma alike. Returned: the
+    ratio plus ``confidence`` times its 1-sigma (1: at the targets)."""
+    ratio = worst_ratio(covariance, targets)
+    if not math.isfinite(ratio):
+        return math.inf
+    pts = np.asarray(points_in_base, dtype=float)
+
+    def bound_ratio(pose: gtsam.Pose3) -> float:
+        info = mirror_information(pose, normals, distances, pts, camera, pixel_sigma)
+        return worst_ratio(covariance_of(np.nansum(info, axis=0)), targets)
+
+    at = bound_ratio(cam_from_base)
+    if not math.isfinite(at) or at <= 0:
+        return math.inf
+    vals, vecs = np.linalg.eigh(0.5 * (covariance + covariance.T))
+    R, t = cam_from_base.rotation(), cam_from_base.translation()
+    slopes = []
+    for val, vec in zip(vals, vecs.T, strict=True):
+        e = math.sqrt(max(float(val), 0.0)) * vec
+        up, down = (bound_ratio(gtsam.Pose3(gtsam.Rot3.Expmap(k * e[:3]) * R, t + k * e[3:]))
+                    for k in (1.0, -1.0))
+        slopes.append(0.5 * (up - down))
+    relative = math.hypot(*slopes) / at  # the ratio's relative 1-sigma from the pose's error
+    if sigma_dof is not None:
+        relative = math.hypot(relative, 1.0 / math.sqrt(2.0 * max(sigma_dof, 1)))
+    if not math.isfinite(relative):
+        return math.inf
+    return ratio * (1.0 + confidence * relative)
 
 
 def candidates(normal: FloatArray, distance: float, mean_normal: FloatArray,
@@ -242,12 +279,14 @@ def _describe(sigma: FloatArray, units: str) -> str:
 def suggest(cam_from_base: gtsam.Pose3, normals: FloatArray, distances: FloatArray,
             points_in_base: FloatArray, camera: Camera, pixel_sigma: float, targets: Targets,
             verdict: str = "good", covariance: FloatArray | None = None, units: str = "",
-            reach_deg: float = MAX_FROM_MEAN_DEG) -> Suggestion:
+            reach_deg: float = MAX_FROM_MEAN_DEG, sigma_dof: int | None = None) -> Suggestion:
     """The next mirror pose (see the module docstring). ``normals`` (J, 3) and ``distances``
     (J,) are the mirrors of the poses taken so far, the last one the current; ``covariance``
     (6, 6): the calibration's (else the bound of these mirrors at ``pixel_sigma``);
     ``verdict``: the calibration's; ``units``: of the points (for the text); ``reach_deg``:
-    how far from the mean mirror so far a suggestion may go."""
+    how far from the mean mirror so far a suggestion may go; ``sigma_dof``: the degrees of
+    freedom of ``pixel_sigma`` where it was estimated (see :func:`done_ratio`, which
+    judges "done")."""
     normals = np.asarray(normals, dtype=float).reshape(-1, 3)
     distances = np.asarray(distances, dtype=float).ravel()
     pts = np.asarray(points_in_base, dtype=float)
@@ -260,13 +299,18 @@ def suggest(cam_from_base: gtsam.Pose3, normals: FloatArray, distances: FloatArr
         info_now = np.linalg.pinv(0.5 * (covariance + covariance.T), hermitian=True)
     sigma = per_axis_sigma(covariance)
     enough = len(normals) >= MIN_IMAGES
+    notes = []
     if targets_met(covariance, targets) and verdict == "good" and enough:
-        return Suggestion(True, "done: every direction is within the targets ("
-                          + _describe(sigma, units) + ")", sigma)
+        upper = done_ratio(covariance, targets, cam_from_base, normals, distances, pts,
+                           camera, pixel_sigma, sigma_dof)
+        if upper <= 1.0:
+            return Suggestion(True, "done: every direction is within the targets ("
+                              + _describe(sigma, units) + ")", sigma)
+        notes.append(f"the worst direction is at {worst_ratio(covariance, targets):.2f}x its "
+                     f"target, {upper:.2f}x allowing for the estimate's own error: not done")
     mean = normals.mean(axis=0)
     cand_n, cand_d, change = candidates(normals[-1], float(distances[-1]), mean, reach_deg)
     ok = visible(cam_from_base, cand_n, cand_d, pts, camera)
-    notes = []
     if verdict != "good":
         notes.append("the verdict is suspect: see the calibration's reasons")
     if not ok.any():

@@ -12,30 +12,41 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from mirror_factors.core.projection import normalized_projector, reflected_projection
+from mirror_factors.core.projection import (
+    BatchProjector,
+    normalized_projector,
+    reflected_projection,
+)
 
 FloatArray = NDArray[np.float64]
 _NORMALIZED = normalized_projector()
 
 
-def view_information(cam_from_base: gtsam.Pose3, normals: FloatArray, distance: float,
-                     points_in_base: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
+def view_information(cam_from_base: gtsam.Pose3, normals: FloatArray,
+                     distance: float | FloatArray, points_in_base: FloatArray,
+                     focal: tuple[float, float] | None = None
+                     ) -> tuple[FloatArray, NDArray[np.bool_]]:
     """The information (C, 6, 6) on cam_from_base, error ``[d_theta; d_t]`` on the left (the
     camera frame: ``R <- Exp(d_theta) R``, ``t <- t + d_t``), of the view of
     ``points_in_base`` (P, 3) through each mirror ``{x : n . x = distance}`` with the unit
-    normals (C, 3) (camera to mirror), in normalised coordinates at unit noise; and whether
-    every point is seen (C,) (the information is zero-filled where not)."""
+    normals (C, 3) (camera to mirror) and one distance or one per mirror (C,), in normalised
+    coordinates at unit noise (``focal``: ``(fx, fy) / sigma``, in pixels at ``sigma`` px
+    instead); and whether every point is seen (C,) (the information is zero-filled where
+    not)."""
     n = np.asarray(normals, dtype=float)
     C = len(n)
     T = np.repeat(cam_from_base.matrix()[None, None], C, axis=0)  # (C, 1, 4, 4)
-    planes = np.concatenate([-n, np.full((C, 1), float(distance))], axis=1)[:, None]
+    d = np.broadcast_to(np.asarray(distance, dtype=float).reshape(-1, 1), (C, 1))
+    planes = np.concatenate([-n, d], axis=1)[:, None]
     # a tangent basis of each plane normal -n: any orthonormal one (eliminated below)
     other = np.eye(3)[np.argmin(np.abs(n), axis=1)]
     b1 = np.cross(n, other)
     b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
     basis = -np.stack([b1, np.cross(n, b1)], axis=-1)[:, None]  # (C, 1, 3, 2)
     pts = np.broadcast_to(points_in_base, (C, 1) + np.shape(points_in_base))
-    _, valid, H = reflected_projection(T, planes, pts, _NORMALIZED, basis=basis)
+    project = _NORMALIZED if focal is None else BatchProjector(
+        gtsam.Cal3_S2(float(focal[0]), float(focal[1]), 0.0, 0.0, 0.0))
+    _, valid, H = reflected_projection(T, planes, pts, project, basis=basis)
     ok = valid.all(axis=(1, 2))
     Rt = cam_from_base.rotation().matrix().T
     Hp = np.concatenate([H["pose"][..., :3] @ Rt, H["pose"][..., 3:] @ Rt], axis=-1)

@@ -76,3 +76,80 @@ def test_done_only_when_targets_met_and_verdict_good():
     # three poses never say done, whatever the targets (a good verdict needs four)
     assert not guidance.suggest(sc.cam_from_base, N[:3], D[:3], _points(sc), sc.camera, 1.0,
                                 guidance.Targets(1.0, 1.0)).done
+
+
+def _robot_like(seed=2, images=40):
+    """3 fiducials beside a 640x480 camera, mirrors 1.3-1.7 m away: where the bound at an
+    estimate of cam_from_base is furthest from the truth's."""
+    import gtsam
+
+    from mirror_factors.core.cameras import Camera
+
+    cam = Camera("PINHOLE", 640, 480, (525.0, 525.0, 320.0, 240.0))
+    rng = np.random.default_rng(seed)
+    truth = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+    pts = np.array([truth.transformTo(p) for p in
+                    ([0.3, 0.1, -0.05], [-0.2, 0.3, -0.02], [0.1, -0.35, -0.08])])
+    N, D = [], []
+    while len(N) < images:
+        n, d = guidance.normal_from_angles(*rng.uniform(-0.35, 0.35, 2)), rng.uniform(1.3, 1.7)
+        if guidance.visible(truth, n[None], np.array([d]), pts, cam)[0]:
+            N.append(n)
+            D.append(d)
+    return cam, truth, pts, np.array(N), np.array(D)
+
+
+def test_done_is_judged_on_a_bound_that_allows_for_the_estimates_error():
+    import gtsam
+
+    cam, truth, pts, N, D = _robot_like()
+    targets = guidance.Targets(math.radians(1.0), 0.02)
+
+    def bound(pose):
+        info = guidance.mirror_information(pose, N, D, pts, cam, 1.0)
+        return guidance.covariance_of(np.nansum(info, axis=0))
+
+    true_ratio = guidance.worst_ratio(bound(truth), targets)
+    plain, upper = [], []
+    for k in range(20):  # estimates off by a draw from the bound, as a calibration's are
+        e = np.random.default_rng(k).multivariate_normal(np.zeros(6), bound(truth))
+        est = gtsam.Pose3(gtsam.Rot3.Expmap(e[:3]) * truth.rotation(), truth.translation() + e[3:])
+        plain.append(guidance.worst_ratio(bound(est), targets))
+        upper.append(guidance.done_ratio(bound(est), targets, est, N, D, pts, cam, 1.0))
+    assert sum(p < true_ratio for p in plain) >= 5  # the bound at the estimate: often under
+    assert all(u >= true_ratio for u in upper)  # allowing for its error: never here
+    assert max(u / p for u, p in zip(upper, plain, strict=True)) < 1.3  # by a margin only
+    # an estimated pixel sigma (few degrees of freedom) widens it further
+    cov = bound(truth)
+    given = guidance.done_ratio(cov, targets, truth, N, D, pts, cam, 1.0)
+    estimated = guidance.done_ratio(cov, targets, truth, N, D, pts, cam, 1.0, sigma_dof=50)
+    assert estimated > given  # its relative 1-sigma 1 / sqrt(100), in quadrature
+    assert estimated >= true_ratio * (1 + guidance.DONE_CONFIDENCE / math.sqrt(100))
+    # met at the estimate, but not with its error allowed for: not done, and said so
+    at = guidance.Targets(targets.rotation * true_ratio * 1.01, targets.position * true_ratio
+                          * 1.01)
+    assert guidance.targets_met(cov, at)
+    s = guidance.suggest(truth, N, D, pts, cam, 1.0, at)
+    assert not s.done and any("allowing for the estimate's own error" in n for n in s.notes)
+    assert s.normal is not None  # and the next pose is still suggested
+
+
+def test_the_information_is_the_schur_complement_of_the_triplet_jacobians():
+    from initializers.triplets import triplet_jacobians
+    from mirror_factors.core.cameras import Camera
+
+    cam = Camera("PINHOLE", 800, 600, (610.0, 590.0, 400.0, 300.0))  # fx != fy
+    sc = simulate(np.random.default_rng(4), n_images=6, camera=cam)
+    N, D = _mirrors(sc)
+    P = _points(sc)
+    C = len(N)
+    R = np.repeat(sc.cam_from_base.rotation().matrix()[None], C, axis=0)
+    t = np.repeat(sc.cam_from_base.translation()[None], C, axis=0)
+    _, Hp, Hm, _ = triplet_jacobians(R, t, N[:, None], D.reshape(C, 1),
+                                     np.broadcast_to(P, (C, 1) + P.shape).copy())
+    w = np.tile([610.0, 590.0], len(P)) / 0.8
+    Hp, Hm = Hp[:, 0] * w[None, :, None], Hm[:, 0] * w[None, :, None]
+    A, B, M = (np.swapaxes(X, 1, 2) @ Y for X, Y in ((Hp, Hp), (Hp, Hm), (Hm, Hm)))
+    expected = A - B @ np.linalg.inv(M) @ np.swapaxes(B, 1, 2)
+    got = guidance.mirror_information(sc.cam_from_base, N, D, P, cam, 0.8)
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
