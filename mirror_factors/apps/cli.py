@@ -526,7 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
     lv.add_argument("--chessboard", metavar="COLSxROWS", help="inner corners, e.g. 10x7")
     lv.add_argument("--charuco", metavar="COLSxROWS", help="squares, e.g. 7x5")
     lv.add_argument("--fiducials", metavar="FIDUCIALS.json", help="not supported by live")
-    lv.add_argument("--square", type=float, default=1.0, help="square size (point units)")
+    lv.add_argument("--square", type=float,
+                    help="square side, required (a length: in --units, else mm when 5 or "
+                         "more, m when under 0.5)")
     lv.add_argument("--marker", type=float, help="ChArUco marker size (point units)")
     lv.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary")
     lv.add_argument("--first-square", choices=["black", "white"], default="black")

@@ -17,11 +17,15 @@ look met run ``mirror_factors.calibrate`` (analytical solution, robust maximum l
 the verdict); the others maximum likelihood warm-started from the previous estimate (the
 public calibrate API has no warm start: this is GTSAM's Levenberg-Marquardt on the core's
 ``MirrorImageFactor``, the new mirror placed by ``initial_mirror``). "done" is said only on
-a full calibration. When the targets are met and the verdict is good, or on Ctrl-C, the
-accepted frames go to ``DIR/frames/`` (PNG, lossless), the
+a full calibration (and judged by :func:`~mirror_factors.calibration.guidance.done_ratio`,
+which allows for the covariance's own error). When the targets are met and the verdict is
+good, or on Ctrl-C, the accepted frames go to ``DIR/frames/`` (PNG, lossless), the
 observation file to ``DIR/observations.json`` (what ``detect`` gives on those frames) and
-``calibrate``'s result on it to ``DIR/result.json``, then the report to ``DIR/report/``;
-every file whole, none replaced without ``--force``.
+``calibrate``'s result on it to ``DIR/result.json`` (the worker's, when its calibration
+that said "done" had exactly these poses; else calibrated again), then the report to
+``DIR/report/``; every file whole, none replaced without ``--force``. The source is opened
+before the capture starts (a camera that cannot be opened fails at once); a bare camera
+matrix takes the image size from the first frame, as ``detect``.
 """
 
 from __future__ import annotations
@@ -91,28 +95,67 @@ def _is_device(spec: str) -> bool:
     return spec.isdigit() or spec.startswith("/dev/video")
 
 
-def open_source(spec: str, realtime: bool = False) -> Iterator[tuple[str, Gray | None]]:
+class Source:
+    """The frames of a source, ``(name, grey frame)``, and the warnings about it (files
+    skipped); opened when made, so that a camera that cannot be opened fails before the
+    capture starts. :meth:`image_size` looks at the first frame without taking it (a bare
+    camera matrix states no size)."""
+
+    def __init__(self, spec: str, frames: Iterator[tuple[str, Gray | None]],
+                 warnings: list[str]) -> None:
+        self.spec, self.warnings, self._frames = spec, warnings, frames
+        self._head: list[tuple[str, Gray | None]] = []
+
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) of the first frame, which stays the first one given."""
+        for item in self._head:
+            if item[1] is not None:
+                return item[1].shape[1], item[1].shape[0]
+        for name, gray in self._frames:
+            self._head.append((name, gray))
+            if gray is not None:
+                return gray.shape[1], gray.shape[0]
+        raise InputError(f"{self.spec}: ended before its first frame")
+
+    def __iter__(self) -> Iterator[tuple[str, Gray | None]]:
+        while self._head:
+            yield self._head.pop(0)
+        yield from self._frames
+
+    def close(self) -> None:
+        close = getattr(self._frames, "close", None)
+        if close is not None:
+            close()
+
+
+def open_source(spec: str, realtime: bool = False) -> Source:
     """``(name, grey frame)`` from a camera device (``0``, ``/dev/video0``), a video file
     (``realtime``: at its own frame rate) or a folder still being filled (files picked up as
-    they appear and are no longer growing; ``("", None)`` while nothing new has come).
-    Ends only for a video; a camera that cannot be opened or stops giving frames and a
-    folder that is removed are an :class:`InputError`."""
+    they appear and are no longer growing; ``("", None)`` while nothing new has come; a
+    file that is not a readable image skipped with a warning; a stem seen twice named by
+    its whole file name). Ends only for a video; a camera or video that cannot be opened
+    (now), a camera that stops giving frames and a folder that is removed (when it happens)
+    are an :class:`InputError`."""
     path = Path(spec)
+    warnings: list[str] = []
     if _is_device(spec):
-        return _device(spec)
+        cap = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
+        if not cap.isOpened():
+            raise InputError(f"camera {spec}: cannot be opened")
+        return Source(spec, _device(spec, cap), warnings)
     if path.is_dir():
-        return _folder(path)
+        return Source(spec, _folder(path, warnings), warnings)
     if path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES:
-        return _video(path, realtime)
+        cap = cv2.VideoCapture(str(path))
+        if not cap.isOpened():
+            raise InputError(f"{path}: cannot open the video")
+        return Source(spec, _video(path, cap, realtime), warnings)
     if path.exists():
         raise InputError(f"{spec}: not a camera device, video file or folder")
     raise InputError(f"{spec}: no such camera device, video file or folder")
 
 
-def _device(spec: str) -> Iterator[tuple[str, Gray]]:
-    cap = cv2.VideoCapture(int(spec) if spec.isdigit() else spec)
-    if not cap.isOpened():
-        raise InputError(f"camera {spec}: cannot be opened")
+def _device(spec: str, cap: cv2.VideoCapture) -> Iterator[tuple[str, Gray]]:
     k = 0
     try:
         while True:
@@ -125,10 +168,7 @@ def _device(spec: str) -> Iterator[tuple[str, Gray]]:
         cap.release()
 
 
-def _video(path: Path, realtime: bool) -> Iterator[tuple[str, Gray]]:
-    cap = cv2.VideoCapture(str(path))
-    if not cap.isOpened():
-        raise InputError(f"{path}: cannot open the video")
+def _video(path: Path, cap: cv2.VideoCapture, realtime: bool) -> Iterator[tuple[str, Gray]]:
     fps = cap.get(cv2.CAP_PROP_FPS)
     period = 1.0 / fps if realtime and fps and fps > 0 else 0.0
     start = time.perf_counter()
@@ -148,8 +188,9 @@ def _video(path: Path, realtime: bool) -> Iterator[tuple[str, Gray]]:
         cap.release()
 
 
-def _folder(folder: Path) -> Iterator[tuple[str, Gray | None]]:
-    done: set[str] = set()
+def _folder(folder: Path, warnings: list[str]) -> Iterator[tuple[str, Gray | None]]:
+    done: set[str] = set()  # file names taken or skipped
+    named: set[str] = set()  # the frames' names given so far
     sizes: dict[str, int] = {}
     while True:
         if not folder.is_dir():
@@ -168,12 +209,18 @@ def _folder(folder: Path) -> Iterator[tuple[str, Gray | None]]:
             if sizes.get(name) != size:  # new or still growing: look again next time
                 sizes[name] = size
                 continue
-            img = cv2.imread(str(folder / name), cv2.IMREAD_UNCHANGED)
-            if img is None:
-                continue
             done.add(name)
+            img = cv2.imread(str(folder / name), cv2.IMREAD_UNCHANGED)
+            if img is None:  # whole (no longer growing) yet not an image: once, skipped
+                warnings.append(f"{folder / name}: not a readable image, skipped")
+                continue
             fresh = True
-            yield Path(name).stem, to_gray(img)
+            stem = Path(name).stem  # a.png and a.jpg: the second is "a.jpg"
+            frame_name = stem if stem not in named else name
+            while frame_name in named:
+                frame_name += "_"
+            named.add(frame_name)
+            yield frame_name, to_gray(img)
         if not fresh:
             time.sleep(FOLDER_POLL_S)
             yield "", None  # a tick: the capture shows the guidance meanwhile
@@ -217,12 +264,13 @@ FULL_EVERY = 5  # poses between full calibrations (verdict, outlier test) in the
 _STATE: dict[str, Any] = {}
 
 
-def _warm_start(obs: Any) -> tuple[Any, list[Any], FloatArray, float] | None:
+def _warm_start(obs: Any) -> tuple[Any, list[Any], FloatArray, float, int | None] | None:
     """Maximum likelihood from the worker's last estimate (new images' mirrors in closed
     form from it, :func:`~mirror_factors.core.slam.initial_mirror`), every observation
     Gaussian at the pixel sigma: cam_from_base, the mirrors (None where not placed), its
     covariance (camera frame; at the a posteriori sigma where the file says "auto") and
-    the sigma. None when it does not converge (then a full calibration runs)."""
+    the sigma, and the degrees of freedom of that a posteriori sigma (None: the file's
+    sigma). None when it does not converge (then a full calibration runs)."""
     import gtsam
     from gtsam.symbol_shorthand import M, X
 
@@ -256,14 +304,15 @@ def _warm_start(obs: Any) -> tuple[Any, list[Any], FloatArray, float] | None:
         marginal = gtsam.Marginals(graph, step.values).marginalCovariance(X(0))
     except RuntimeError:
         return None
+    estimated = None
     if obs.pixel_sigma is None:  # "auto": the a posteriori sigma, as calibrate
         fitted = sigma * float(np.sqrt(2.0 * step.error / dof))
-        marginal, sigma = marginal * (fitted / sigma) ** 2, fitted
+        marginal, sigma, estimated = marginal * (fitted / sigma) ** 2, fitted, dof
     new_pose = step.values.atPose3(X(0))
     J = tangent_to_camera_frame(new_pose)
     mirrors = [step.values.atOrientedPlane3(M(j)) if plane is not None else None
                for j, plane in enumerate(placed)]
-    return new_pose, mirrors, J @ marginal @ J.T, sigma
+    return new_pose, mirrors, J @ marginal @ J.T, sigma, estimated
 
 
 def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict[str, Any]:
@@ -283,6 +332,17 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
     obs = parse_observations(data)
     goal = guidance.Targets(*targets)
     points = np.array([obs.points_in_base[k] for k in obs.known_ids])
+
+    def guide(pose: Any, mirrors: list[Any], cov: FloatArray, sigma: float,
+              dof: int | None) -> tuple[Any, FloatArray]:
+        nd = [normal_distance_from_plane(m) for m in mirrors if m is not None]
+        normals = np.array([n for n, _ in nd])
+        distances = np.array([d for _, d in nd])
+        return guidance.suggest(pose, normals, distances, points, obs.camera, sigma, goal,
+                                _STATE["verdict"], cov, data.get("units") or "",
+                                sigma_dof=dof), normals
+
+    result = None
     warm = None
     if _STATE and len(obs.images) - _STATE["poses"] < FULL_EVERY:
         warm = _warm_start(obs)
@@ -301,26 +361,29 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
         _STATE.update(verdict=quality.verdict if quality is not None else "suspect",
                       reasons=[str(r) for r in quality.reasons] if quality is not None else [],
                       poses=len(obs.images), odd=odd)
-        pose, mirrors, cov, sigma = (result.cam_from_base, result.estimate.mirrors,
-                                     result.covariance, result.sigmas.used)
-    else:
-        pose, mirrors, cov, sigma = warm
-    _STATE.update(pose=pose, sigma=sigma, mirrors={
+        sig = result.sigmas
+        dof = sig.dof if sig.stated is None or sig.replaced else None  # sigma estimated
+        warm_or_full = (result.cam_from_base, result.estimate.mirrors, result.covariance,
+                        sig.used, dof)
+    else:  # never done: its targets are not met (else the full calibration ran)
+        warm_or_full = warm
+    s, normals = guide(*warm_or_full)
+    pose, mirrors = warm_or_full[:2]
+    _STATE.update(pose=pose, sigma=warm_or_full[3], mirrors={
         img.name: m for img, m in zip(obs.images, mirrors, strict=True) if m is not None})
-    nd = [normal_distance_from_plane(m) for m in mirrors if m is not None]
-    normals = np.array([n for n, _ in nd])
-    distances = np.array([d for _, d in nd])
-    verdict = _STATE["verdict"]
-    # a warm start never meets the targets here (that ran a full calibration): not done
-    s = guidance.suggest(pose, normals, distances, points, obs.camera, sigma, goal, verdict,
-                         cov, data.get("units") or "")
-    return {"sigma": s.sigma.tolist(), "verdict": verdict, "verdict_poses": _STATE["poses"],
-            "reasons": _STATE["reasons"], "odd": _STATE["odd"], "done": s.done,
-            "instruction": s.instruction,
-            "fixes": s.fixes, "notes": s.notes, "normals": normals.tolist(),
-            "suggested": None if s.normal is None else s.normal.tolist(),
-            "poses": len(obs.images), "used": len(nd), "full": warm is None,
-            "seconds": time.perf_counter() - start}
+    out = {"sigma": s.sigma.tolist(), "verdict": _STATE["verdict"],
+           "verdict_poses": _STATE["poses"], "reasons": _STATE["reasons"],
+           "odd": _STATE["odd"], "done": s.done, "instruction": s.instruction,
+           "fixes": s.fixes, "notes": s.notes, "normals": normals.tolist(),
+           "suggested": None if s.normal is None else s.normal.tolist(),
+           "poses": len(obs.images), "used": len(normals), "full": result is not None}
+    if s.done and result is not None:  # the result file, as calibrate writes it: reused
+        from mirror_factors.calibration.results import result_dict, summary
+
+        out.update(result=result_dict(result), summary=summary(result),
+                   good=result.quality is not None and result.quality.verdict == "good")
+    out["seconds"] = time.perf_counter() - start
+    return out
 
 
 # ---------------------------------------------------------------- the capture
@@ -353,6 +416,9 @@ class Capture:
     shown: tuple[Gray, FloatArray | None] | None = None  # the latest frame and its corners
     frame_times: list[float] = field(default_factory=list)  # when each frame was done
     busy: list[tuple[float, float]] = field(default_factory=list)  # solves: submitted, taken
+    warnings: list[str] = field(default_factory=list)  # about the source (files skipped)
+    warned: int = 0  # of them written off a terminal
+    solved_data: dict[str, Any] | None = None  # the observation data of the latest solve
 
     def frames_dir(self) -> Path:
         return self.options.out / "frames"
@@ -384,11 +450,17 @@ def _full_view(name: str, path: str, gray: Gray, o: LiveOptions) -> Any:
     return found[0] if found else None
 
 
-def _status(cap: Capture) -> list[str]:
+def _status(cap: Capture, warnings: bool = False) -> list[str]:
+    """The status lines; ``warnings``: the latest three about the source among them."""
     o = cap.options
     fps = cap.frames / max(time.perf_counter() - cap.started, 1e-9)
     unit = o.units or "units"
     lines = [f"frames {cap.frames} ({fps:.1f} fps), poses accepted {len(cap.accepted)}"]
+    if warnings and cap.warnings:
+        more = len(cap.warnings) - 3
+        lines += [f"warning: {w}" for w in cap.warnings[-3:]]
+        if more > 0:
+            lines.append(f"({more} earlier warning(s))")
     r = cap.latest
     if r is None or "sigma" not in r:
         from mirror_factors.calibration.guidance import opening
@@ -412,17 +484,23 @@ def _status(cap: Capture) -> list[str]:
 
 
 def _show(cap: Capture, stream: Any, tty: bool, final: bool = False) -> None:
-    lines = _status(cap)
+    """The status: on a terminal a block redrawn in place (the latest warnings in it), off
+    one a line per update (``final``: none) and each warning once on stderr, as detect's."""
     if tty:
         import shutil
 
+        lines = _status(cap, warnings=True)
         width = max(shutil.get_terminal_size().columns - 1, 20)  # no wrapped lines
         if cap.lines:
             stream.write(f"\x1b[{cap.lines}F\x1b[J")
         stream.write("\n".join(ln[:width] for ln in lines) + "\n")
         cap.lines = len(lines)
-    elif not final:
-        stream.write(" | ".join(lines) + "\n")
+    else:
+        for w in cap.warnings[cap.warned:]:
+            sys.stderr.write(f"warning: {w}\n")
+        if not final:
+            stream.write(" | ".join(_status(cap)) + "\n")
+    cap.warned = len(cap.warnings)
     stream.flush()
 
 
@@ -461,7 +539,7 @@ class _Loop:
         self.pool.submit(_warm)
         self.detector = ThreadPoolExecutor(max_workers=1)
         self.pending: list[tuple[str, Gray, FloatArray, float, Future]] = []
-        self.running: tuple[Future, int, float] | None = None
+        self.running: tuple[Future, int, float, dict[str, Any]] | None = None
         self.solved = 0  # poses in the latest guidance
         self.recent: list[FloatArray | None] = []  # the last frames' quick corners
 
@@ -497,7 +575,7 @@ class _Loop:
                 cap.accepted.append(Accepted(name, gray, view, quick, seen,
                                              time.perf_counter()))
         if self.running is not None and (wait or self.running[0].done()):
-            future, n, submitted = self.running
+            future, n, submitted, cap.solved_data = self.running
             cap.latest = future.result()
             cap.solves.append(cap.latest)
             self.solved, self.running = n, None
@@ -512,9 +590,9 @@ class _Loop:
             self.solved = len(cap.accepted)
             self.show()
         elif self.running is None:
-            self.running = (self.pool.submit(solve, cap.observation_data(), self.targets,
-                                             cap.options.seed), len(cap.accepted),
-                            time.perf_counter())
+            data = cap.observation_data()
+            self.running = (self.pool.submit(solve, data, self.targets, cap.options.seed),
+                            len(cap.accepted), time.perf_counter(), data)
             if wait:
                 return self.service(wait=True)
         return False
@@ -527,15 +605,17 @@ class _Loop:
         self.detector.shutdown(wait=True, cancel_futures=True)
 
 
-def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None,
+def run(source: str | Source, o: LiveOptions, stream: Any = None, tty: bool | None = None,
         keep: list[Capture] | None = None) -> int:
-    """Capture from ``source`` until done (or Ctrl-C), write the outputs; exit status.
-    ``keep``: the :class:`Capture` is appended to it (its figures, for benchmarks)."""
+    """Capture from ``source`` (a spec for :func:`open_source`, or what it opened) until
+    done (or Ctrl-C), write the outputs; exit status. ``keep``: the :class:`Capture` is
+    appended to it (its figures, for benchmarks)."""
     stream = stream or sys.stdout
     tty = stream.isatty() if tty is None else tty
     check_outputs(o.out, o.force, o.report)
-    frames = open_source(source, o.realtime)
-    cap = Capture(o)
+    frames = source if isinstance(source, Source) else open_source(source, o.realtime)
+    source = frames.spec
+    cap = Capture(o, warnings=frames.warnings)
     if keep is not None:
         keep.append(cap)
     server = None
@@ -556,6 +636,8 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
                                      f"is {o.camera.width}x{o.camera.height}: intrinsics of "
                                      "another resolution")
                 loop.frame(name, gray)
+            if len(cap.warnings) > cap.warned:  # a file skipped: said at once
+                loop.show()
             if loop.service():
                 done = True
                 break
@@ -568,6 +650,7 @@ def run(source: str, o: LiveOptions, stream: Any = None, tty: bool | None = None
         interrupted = True
     finally:
         loop.close()
+        frames.close()
         if server is not None:
             server.close()
     if len(cap.accepted) < 3:
@@ -585,7 +668,13 @@ def _finish(cap: Capture, stream: Any, tty: bool, interrupted: bool) -> int:
     o = cap.options
     data = cap.observation_data()
     obs = parse_observations(data, str(o.out / "observations.json"))
-    result = calibrate(obs, seed=o.seed)
+    r = cap.latest or {}
+    if "result" in r and cap.solved_data == data:  # the worker's "done" on exactly these
+        content, text, good = r["result"], r["summary"], r["good"]
+    else:  # interrupted, or poses came after the last full calibration
+        result = calibrate(obs, seed=o.seed)
+        content, text = result_dict(result), summary(result)
+        good = result.quality is not None and result.quality.verdict == "good"
     o.out.mkdir(parents=True, exist_ok=True)
     check_outputs(o.out, o.force, report=False)
     tmp = Path(tempfile.mkdtemp(prefix=".frames.", dir=o.out))
@@ -607,7 +696,7 @@ def _finish(cap: Capture, stream: Any, tty: bool, interrupted: bool) -> int:
                 f.unlink()
             tmp.rmdir()
     write_json_atomic(o.out / "observations.json", data, force=o.force)
-    write_json_atomic(o.out / "result.json", result_dict(result), force=o.force)
+    write_json_atomic(o.out / "result.json", content, force=o.force)
     written = ["frames/", "observations.json", "result.json"]
     if o.report:
         from mirror_factors.apps.report import existing_outputs, make_report
@@ -619,13 +708,12 @@ def _finish(cap: Capture, stream: Any, tty: bool, interrupted: bool) -> int:
         else:  # made meanwhile by something else: not replaced
             written.append("not the report (report/ exists; --force replaces it)")
     _show(cap, stream, tty, final=True)
-    stream.write(summary(result) + "\n")
+    stream.write(text + "\n")
     how = "interrupted: what it has so far" if interrupted else "done"
     stream.write(f"{how}: {len(cap.accepted)} poses from {cap.frames} frames; "
                  f"{', '.join(written)} written to {o.out}\n")
     stream.flush()
-    verdict = result.quality.verdict if result.quality is not None else "suspect"
-    return 0 if verdict == "good" else 3
+    return 0 if good else 3
 
 
 def _quiet_worker() -> None:
@@ -650,6 +738,10 @@ def command(args: Any) -> int:
         raise InputError("live does not track --fiducials: record a video and use detect")
     if (args.chessboard is None) == (args.charuco is None):
         raise InputError("give exactly one target: --chessboard or --charuco")
+    if args.square is None:  # detect may count in squares; live's --target-mm needs a length
+        raise InputError(f"{'--chessboard' if args.chessboard else '--charuco'} needs "
+                         "--square, the side of a square (e.g. --square 27.5 --units mm): "
+                         "the targets and the result are lengths")
     for flag, value in (("--square", args.square), ("--target-deg", args.target_deg),
                         ("--target-mm", args.target_mm), ("--steady-px", args.steady_px)):
         if not (value > 0 and math.isfinite(value)):
@@ -658,7 +750,6 @@ def command(args: Any) -> int:
         raise InputError(f"--new-px must be positive, got {args.new_px}")
     if args.serve is not None and not 0 <= args.serve <= 65535:
         raise InputError(f"--serve takes a port from 0 to 65535, got {args.serve}")
-    camera = read_camera(args.camera)
     board = args.chessboard or args.charuco
     cols, rows = _parse_grid(board, "--chessboard" if args.chessboard else "--charuco")
     if args.chessboard is not None:
@@ -672,9 +763,16 @@ def command(args: Any) -> int:
     if units is None:
         raise InputError(f"--square {args.square:g} could be cm or in: pass --units")
     per_mm = 1e-3 / UNITS[units]  # the points' unit per millimetre
-    o = LiveOptions(camera, target, Path(args.output), args.target_deg,
-                    args.target_mm * per_mm, units, args.pixel_sigma, args.steady_px,
-                    args.new_px, args.realtime, args.force, args.seed, not args.no_report,
-                    args.serve)
-    return run(args.source, o)
+    out = Path(args.output)
+    check_outputs(out, args.force, not args.no_report)
+    source = open_source(args.source, args.realtime)  # a camera that cannot open: now
+    try:  # a bare camera matrix: the image size of the first frame, as detect takes it
+        camera = read_camera(args.camera, source.image_size)
+    except BaseException:
+        source.close()
+        raise
+    o = LiveOptions(camera, target, out, args.target_deg, args.target_mm * per_mm, units,
+                    args.pixel_sigma, args.steady_px, args.new_px, args.realtime, args.force,
+                    args.seed, not args.no_report, args.serve)
+    return run(source, o)
 

@@ -44,6 +44,8 @@ def replay(tmp_path_factory):
     write_video(root / "capture.avi", capture_frames(6))
     write_video(root / "short.avi", capture_frames(3))
     (root / "cam.json").write_text(json.dumps(SMALL.to_dict()))
+    fx, fy, cx, cy = SMALL.params  # the same camera as a bare matrix K: no image size
+    (root / "K.txt").write_text(f"{fx} 0 {cx}\n0 {fy} {cy}\n0 0 1\n")
     return root
 
 
@@ -53,11 +55,17 @@ def live_args(root, out, *extra):
             "--pixel-sigma", "0.5", "--no-report", "-o", str(out), *extra]
 
 
-def test_live_result_equals_detect_and_calibrate_of_its_frames(replay, capsys):
+def test_live_result_equals_detect_and_calibrate_of_its_frames(replay, capsys, monkeypatch):
+    import mirror_factors
+
     out = replay / "done"
     args = live_args(replay, out, "--target-deg", "3", "--target-mm", "50")
     args.remove("--no-report")
+    again = []  # calibrate in this process: the worker's "done" result is written instead
+    monkeypatch.setattr(mirror_factors, "calibrate", lambda *a, **k: again.append(a))
     assert main(args) == 0
+    assert again == []
+    monkeypatch.undo()
     text = capsys.readouterr().out
     assert "done:" in text and "next:" in text
     assert "frames/, observations.json, result.json, report/ written" in text
@@ -91,6 +99,7 @@ def test_a_video_ending_before_the_targets_is_an_error_and_writes_nothing(replay
     out = replay / "short"
     args = live_args(replay, out)
     args[1] = str(replay / "short.avi")
+    args[3] = str(replay / "K.txt")  # a bare camera matrix: the size from the first frame
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "ended after 15 frame" in err[0]
@@ -107,9 +116,40 @@ def test_bad_sources_are_one_line_errors(replay, tmp_path, capsys):
         args = live_args(replay, tmp_path / "out", "--no-report")
         args[1] = source
         assert main(args) == 2
-        err = capsys.readouterr().err.strip().splitlines()
+        cap = capsys.readouterr()
+        err = cap.err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and what in err[0], err
         assert not (tmp_path / "out").exists()
+        if source.startswith("/dev/"):  # refused at once: no status, no page, no worker
+            assert cap.out == ""
+    # a board without its square: live's targets and result are lengths
+    args = live_args(replay, tmp_path / "out")
+    del args[args.index("--square"):args.index("--square") + 2]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: --chessboard needs --square"), err
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_folder_names_frames_of_one_stem_apart_and_skips_unreadable_files(tmp_path):
+    from mirror_factors.apps.live import open_source
+
+    grey = np.full((48, 64), 128, np.uint8)
+    cv2.imwrite(str(tmp_path / "a.png"), grey)
+    cv2.imwrite(str(tmp_path / "a.jpg"), 255 - grey)
+    (tmp_path / "b.png").write_bytes(b"not an image at all")
+    source = open_source(str(tmp_path))
+    seen, ticks = [], 0
+    for name, gray in source:
+        if gray is None:
+            ticks += 1
+            if ticks == 3:  # every file looked at, and looked at again: no retries
+                break
+        else:
+            seen.append((name, int(gray[0, 0])))
+    source.close()
+    assert seen == [("a", 127), ("a.png", 128)]  # frames/a.png and frames/a.png.png
+    assert source.warnings == [f"{tmp_path / 'b.png'}: not a readable image, skipped"]
 
 
 def _start_on_folder(replay, folder, out, *extra):
@@ -200,6 +240,27 @@ def test_the_status_block_is_redrawn_in_place_on_a_terminal(tmp_path):
     lines = pipe.getvalue().splitlines()  # off a terminal: one line each, no escapes
     assert len(lines) == 2 and "\x1b" not in pipe.getvalue()
     assert "next: Move the mirror closer" in lines[1]
+
+
+def test_warnings_show_in_the_block_on_a_terminal_and_once_on_stderr_off_one(tmp_path,
+                                                                            capsys):
+    import io
+
+    from mirror_factors.apps.live import Capture, LiveOptions, _show
+    from mirror_factors.frontend.targets import ChessboardTarget
+
+    for tty in (True, False):
+        cap = Capture(LiveOptions(SMALL, ChessboardTarget(COLS, ROWS, SQUARE), tmp_path),
+                      warnings=["in/b.png: not a readable image, skipped"])
+        stream = io.StringIO()
+        _show(cap, stream, tty)
+        _show(cap, stream, tty)
+        err = capsys.readouterr().err
+        if tty:
+            assert stream.getvalue().count("warning: in/b.png: not a readable") == 2 and not err
+        else:
+            assert err == "warning: in/b.png: not a readable image, skipped\n"
+            assert "warning" not in stream.getvalue()
 
 
 def test_the_warm_start_agrees_with_calibrate_and_odd_poses_are_named():
