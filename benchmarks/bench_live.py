@@ -4,16 +4,19 @@ an accepted pose to its updated guidance.
     python benchmarks/bench_live.py
 
 A rendered video per size (640x480, 1280x720, 1920x1080; a 7x6 chessboard of 4 cm squares
-seen in a mirror 0.6 m away, rendered as the detection tests do): ``--poses`` mirror poses,
-each held for ``--hold`` frames, with ``--moves`` frames of the mirror moving between them
-(the board visible, at poses in between). ``live`` replays it as fast as it can (no
+seen in a mirror 0.6 m away, rendered as the detection tests do, the scene drawn for that
+camera): ``--poses`` mirror poses, each showing the whole board (its white border too) and
+at least 8 deg from every other (distinct poses, as the guidance's 15-45 deg tilts give:
+not repeats), each held for ``--hold`` frames, with ``--moves`` frames of the mirror moving
+between them (the board visible, at poses in between). ``live`` replays it as fast as it can (no
 ``--realtime``) with targets it cannot meet (it never stops early; the worker calibrates
 after each new pose, a few tenths of a second each). Printed: frames per second of the
 frame loop (quick detection, steadiness and repeat checks, full detection of candidate
 frames; no drawing: the terminal status only) from its first frame to the video's end and
 within the worker's solves, and the time from each accepted pose to the guidance that
 includes it (median, max), the worker's solve time being part of it, and from the pose's
-frame (its full detection, in a thread, added).
+frame (its full detection, in a thread, added); and the poses accepted (the rendered poses
+not accepted named by their index).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,6 +41,8 @@ from mirror_factors.core.cameras import Camera  # noqa: E402
 from mirror_factors.core.geometry import (  # noqa: E402
     normal_distance_from_plane,
     plane_from_normal_distance,
+    reflect_points,
+    transform_points,
 )
 from mirror_factors.errors import InputError  # noqa: E402
 from mirror_factors.frontend.targets import ChessboardTarget  # noqa: E402
@@ -45,11 +51,36 @@ SIZES = ((640, 480), (1280, 720), (1920, 1080))
 COLS, ROWS, SQUARE = 7, 6, 0.04
 
 
-def video(path: Path, camera: Camera, poses: int, hold: int, moves: int, seed: int) -> int:
+MIN_APART_DEG = 8.0  # the rendered poses' mirrors differ by at least this much
+
+
+def distinct_poses(camera: Camera, poses: int, seed: int) -> tuple[Any, list[int]]:
+    """A scene for ``camera`` and ``poses`` of its mirrors (indices) that show the whole
+    board, its white border too, and whose normals lie at least :data:`MIN_APART_DEG`
+    apart: distinct poses, as a person following the instructions (tilts of 15-45 deg)
+    takes them, not repeats."""
     target = ChessboardTarget(COLS, ROWS, SQUARE)
-    sc = facing_scene(target.points(), poses + 1, seed)
-    held = len(sc.mirrors)
-    for j in range(poses):  # the mirror on its way from pose j to pose j + 1
+    sc = facing_scene(target.points(), 20 * poses, seed, camera=camera)
+    x, y = np.array([-1.0, COLS + 1.0]) * SQUARE, np.array([-1.0, ROWS + 1.0]) * SQUARE
+    outline = np.array([[a, b, 0.0] for a in x for b in y])
+    p_cam = transform_points(sc.cam_from_base, outline)
+    chosen: list[int] = []
+    for j, plane in enumerate(sc.mirrors):
+        n, d = normal_distance_from_plane(plane)
+        uv = camera.pixels_from_points(reflect_points(p_cam, n, d))
+        apart = all(np.degrees(np.arccos(min(1.0, float(n @ normal_distance_from_plane(
+            sc.mirrors[k])[0])))) >= MIN_APART_DEG for k in chosen)
+        if camera.in_image(uv, -2.0).all() and apart:
+            chosen.append(j)
+            if len(chosen) == poses:
+                return sc, chosen
+    raise RuntimeError(f"only {len(chosen)} distinct mirror poses show the whole board")
+
+
+def video(path: Path, camera: Camera, poses: int, hold: int, moves: int, seed: int) -> int:
+    sc, chosen = distinct_poses(camera, poses, seed)
+    sc.mirrors = [sc.mirrors[j] for j in chosen]
+    for j in range(poses - 1):  # the mirror on its way from pose j to pose j + 1
         (n0, d0), (n1, d1) = (normal_distance_from_plane(sc.mirrors[k]) for k in (j, j + 1))
         for a in np.linspace(0.0, 1.0, moves + 2)[1:-1]:
             n = (1 - a) * n0 + a * n1
@@ -65,9 +96,9 @@ def video(path: Path, camera: Camera, poses: int, hold: int, moves: int, seed: i
         for _ in range(hold):
             out.write(still)
             n += 1
-        for k in range(moves):
+        for k in range(moves if j < poses - 1 else 0):
             out.write(render_plane(tex, px / SQUARE, np.array([SQUARE, SQUARE]), sc,
-                                   held + j * moves + k, camera))
+                                   poses + j * moves + k, camera))
             n += 1
     out.release()
     return n
@@ -105,9 +136,13 @@ def main() -> None:
             inside = sum(int(np.sum((times > a) & (times <= b))) for a, b in spans)
             span = sum(b - a for a, b in spans)
             solve = [r["seconds"] for r in cap.solves]
+            taken = {int(a.name.rsplit("_", 1)[1]) // (args.hold + args.moves)
+                     for a in cap.accepted}
+            missed = sorted(set(range(args.poses)) - taken)
             print(f"{w}x{h}: {cap.frames}/{frames} frames, {loop:.1f} fps overall, "
                   f"{inside / max(span, 1e-9):.1f} fps during the solves ({span:.1f} s); "
-                  f"{len(cap.accepted)} poses accepted, accepted -> guidance median "
+                  f"{len(cap.accepted)} of {args.poses} poses accepted"
+                  f"{f' (not: {missed})' if missed else ''}, accepted -> guidance median "
                   f"{statistics.median(lat):.2f} s, max {max(lat):.2f} s over {len(lat)} "
                   f"updates (solve median {statistics.median(solve):.2f} s; from the pose's "
                   f"frame, with its full detection: median "

@@ -46,8 +46,9 @@ def chessboard_texture(cols, rows, px):
     return np.pad(tex, px, constant_values=255)
 
 
-def facing_scene(pts, n_images, seed, rotation_deg=20.0):
-    """A board just behind the camera, its front facing the mirror (a display on a robot).
+def facing_scene(pts, n_images, seed, rotation_deg=20.0, camera=CAM):
+    """A board just behind the camera, its front facing the mirror (a display on a robot),
+    every point seen through each mirror by ``camera``.
 
     The front is the board's -z side (P1 -> P2 right, P1 -> P(cols+1) down, seen from the
     front), so the camera-from-board rotation takes z_B to about -z_C.
@@ -59,7 +60,7 @@ def facing_scene(pts, n_images, seed, rotation_deg=20.0):
     centre = pts.mean(axis=0)
     t = np.array([rng.uniform(-0.05, 0.05), rng.uniform(-0.05, 0.05), -0.05])
     cam_from_base = gtsam.Pose3(R, t - R.matrix() @ centre)
-    return simulate(rng, n_images=n_images, pixel_sigma=0.0, camera=CAM, points_in_base=pts,
+    return simulate(rng, n_images=n_images, pixel_sigma=0.0, camera=camera, points_in_base=pts,
                     rotation_deg=rotation_deg, mirror_distance=0.6, cam_from_base=cam_from_base)
 
 
