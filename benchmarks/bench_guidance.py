@@ -12,23 +12,30 @@ Two simulated operators per trial, on the same scene:
   suggestion is computed at an estimate of cam_from_base drawn from the current Cramer-Rao
   bound (as a calibration of these poses would be off), capped at 5 deg and 5 cm;
   it stops when the suggestion says "done" (every direction within the targets at the
-  estimate, at least 4 poses: the calibration's minimum for a good verdict);
+  estimate with room for the estimate's own error, :func:`guidance.done_ratio`; at least 4
+  poses: the calibration's minimum for a good verdict); each pose's estimate is a fresh
+  draw, so a capture gets a new chance to stop early at every pose (harder on the rule
+  than a calibration's estimates, which change little from one pose to the next);
 * random: the mirror waved uniformly within the geometry's tilt range about both axes
   (the distance within its range), poses leaving the image redrawn; it stops when the
-  Cramer-Rao bound meets the targets in every direction (at least 4 poses).
+  Cramer-Rao bound *at the truth* meets the targets in every direction (at least 4 poses):
+  an oracle, which needs no room for an estimate's error, so the guided/random ratio is, if
+  anything, unfavourable to the guidance.
 
-Both are judged by the Cramer-Rao bound at the truth (the data are simulated without
-outliers: the verdict would be good). Geometries: the standard one (the paper's triangle,
+Both ends are judged by the Cramer-Rao bound at the truth, at the known 1 px (the data are
+simulated without outliers: the verdict would be good; live's rule for an estimated pixel
+sigma is not exercised here). Geometries: the standard one (the paper's triangle,
 or a 9x6 board of 3 cm squares, mirror 0.45-0.55 m, +-30 deg, 1024x768 f=600) and the
 robot-like one (3 fiducials 0.25-0.45 m beside the camera, mirror 1.3-1.7 m, +-20 deg,
 640x480 f=525), 1 px. Printed per case: the median and mean poses of each operator, their
 ratio, trials where an operator hit the pose cap, guided "done" claims the true bound does
 not support (any axis over 1.2x its target), final poses with a weak direction
 (quality's rule: the largest attitude or position 1-sigma over 3x the smallest and over its
-floor: a direction far better known than the others counts too), and guided ends with a
+floor: a direction far better known than the others counts too), guided ends with a
 direction (any, in target units) worse than the targets where the random operator's end
-has it within them. ``--same-range`` also runs the guided operator held to the random
-one's tilt range.
+has it within them, and guided ends with any direction over the targets at the truth
+(whatever the random operator reached; the random one never ends so unless at the cap).
+``--same-range`` also runs the guided operator held to the random one's tilt range.
 """
 
 from __future__ import annotations
