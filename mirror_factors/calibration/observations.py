@@ -25,11 +25,11 @@ from numpy.typing import NDArray
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.observations import (
     INTRINSIC_GROUPS,
-    MAX_COORDINATE,
     PIXEL_SIGMA_RANGE,
     UNITS,
     ImageObservations,
     ObservationSet,
+    checked_point,
     parse_symmetries,
 )
 from mirror_factors.errors import InputError
@@ -52,19 +52,14 @@ def parse_points(data: Any, where: str) -> dict[str, NDArray[np.float64] | None]
     """A ``points`` object: id -> base-frame [x, y, z], or null for a point to reconstruct."""
     if not isinstance(data, dict) or not data:
         raise InputError(f"{where}: expected a non-empty object of id -> [x, y, z]")
-    points = {pid: None if xyz is None else vector(xyz, 3, f"{where}.{pid}")
-              for pid, xyz in data.items()}
-    for pid, p in points.items():
-        if p is not None and np.abs(p).max() > MAX_COORDINATE:
-            raise InputError(f"{where}.{pid}: coordinates beyond {MAX_COORDINATE:g} in "
-                             "magnitude are not a point in any unit")
-    return points
+    return {pid: None if xyz is None else checked_point(vector(xyz, 3, f"{where}.{pid}"),
+                                                        f"{where}.{pid}")
+            for pid, xyz in data.items()}
 
 
-def _well_formed_pixels(obs: dict[str, Any], points: dict[str, Any]
-                        ) -> NDArray[np.float64] | None:
+def _well_formed_pixels(obs: dict[str, Any]) -> NDArray[np.float64] | None:
     """The pixels (n, 2) of one image's ``observations`` when each is two finite JSON
-    numbers of a known point, else None. Plain comparisons and one array per image: the
+    numbers, else None. Plain comparisons and one array per image: the
     per-observation checks of :func:`vector` cost 3 us apiece (0.1 s at 10 000 images)."""
     uvs = list(obs.values())
     for uv in uvs:
@@ -76,8 +71,6 @@ def _well_formed_pixels(obs: dict[str, Any], points: dict[str, Any]
         if (type(u) not in _JSON_NUMBERS or type(v) not in _JSON_NUMBERS
                 or not (-math.inf < u < math.inf and -math.inf < v < math.inf)):
             return None  # the caller checks each value and names what is wrong
-    if not obs.keys() <= points.keys():
-        return None
     try:
         return np.array(uvs, dtype=float).reshape(-1, 2)
     except OverflowError:  # an integer beyond the float range
@@ -90,7 +83,9 @@ _JSON_NUMBERS = (int, float)
 def parse_observations(data: Any, source: str = "observations", consume: bool = False
                        ) -> ObservationSet:
     """Validate a decoded observation file; raises :class:`InputError` naming the place.
-    ``consume``: empty ``data["images"]`` while reading it (less peak memory)."""
+    ``consume``: empty ``data["images"]`` while reading it (less peak memory). The JSON
+    types are checked here, the content (ids, names, ranges) by
+    :meth:`~mirror_factors.core.observations.ObservationSet.from_arrays`."""
     if not isinstance(data, dict):
         raise InputError(f"{source}: the top level must be a JSON object")
     _known_keys(data, ("camera", "points", "pixel_sigma", "images", "refine_intrinsics",
@@ -109,7 +104,6 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
     if not isinstance(data["images"], list):
         raise InputError(f"{source}: images: expected a list")
     images: list[ImageObservations] = []
-    seen: set[str] = set()
     decoded = data["images"]
     for j, img in enumerate(decoded):
         if consume:  # the decoded image is freed as its observations are built
@@ -120,26 +114,17 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
         name = img["name"]
         where = f"{source}: image '{name}'"
         _known_keys(img, ("name", "observations", "path"), where)
-        if name in seen:
-            raise InputError(f"{where}: duplicate image name")
-        seen.add(name)
         obs = img.get("observations")
         if not isinstance(obs, dict):
             raise InputError(f"{where}: observations: expected an object of id -> [u, v]")
-        pixels = _well_formed_pixels(obs, points)
+        pixels = _well_formed_pixels(obs)
         if pixels is None:  # something is wrong or unusual: each value checked, in order
-            rows = []
-            for pid, uv in obs.items():
-                if pid not in points:
-                    raise InputError(f"{where}: observes unknown point id '{pid}'")
-                rows.append(vector(uv, 2, f"{where}: observations.{pid}"))
-            pixels = np.array(rows).reshape(-1, 2)
+            pixels = np.array([vector(uv, 2, f"{where}: observations.{pid}")
+                               for pid, uv in obs.items()]).reshape(-1, 2)
         path = img.get("path")
         if path is not None and not isinstance(path, str):
             raise InputError(f"{where}: path must be a string")
         images.append(ImageObservations(name, list(obs), pixels, path))
-    if not images:
-        raise InputError(f"{source}: images: the list is empty")
     refine = data.get("refine_intrinsics", [])
     if not (isinstance(refine, list) and all(g in INTRINSIC_GROUPS for g in refine)):
         raise InputError(f"{source}: refine_intrinsics: expected a list of focal, principal, "
@@ -149,8 +134,12 @@ def parse_observations(data: Any, source: str = "observations", consume: bool = 
         raise InputError(f"{source}: units must be one of {', '.join(UNITS)}, got "
                          f"{json.dumps(units)[:20]}")
     symmetries = parse_symmetries(data.get("symmetries", []), points, f"{source}: symmetries")
-    return ObservationSet(camera, points, None if sigma is None else float(sigma), images,
-                          tuple(refine), units, symmetries)
+    try:
+        return ObservationSet.from_arrays(camera, points, images,
+                                          None if sigma is None else float(sigma), refine,
+                                          units, symmetries)
+    except InputError as e:  # its messages name the place within the file
+        raise InputError(f"{source}: {e}") from None
 
 
 def load_observations(path: str | Path) -> ObservationSet:

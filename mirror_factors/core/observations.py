@@ -76,7 +76,7 @@ class ObservationSet:
         """
         if not isinstance(camera, Camera):
             raise InputError(f"camera: expected a Camera, got {type(camera).__name__}")
-        points = {str(pid): _point(p, f"points.{pid}") for pid, p in points_in_base.items()}
+        points = {str(pid): checked_point(p, f"points.{pid}") for pid, p in points_in_base.items()}
         if not points:
             raise InputError("points: expected at least one point")
         if pixel_sigma is not None:
@@ -120,7 +120,9 @@ class ObservationSet:
         return out
 
 
-def _point(p: ArrayLike | None, where: str) -> NDArray[np.float64] | None:
+def checked_point(p: ArrayLike | None, where: str) -> NDArray[np.float64] | None:
+    """A base-frame point (3,) checked: finite and within :data:`MAX_COORDINATE` (None stays
+    None: a point unknown in the base frame); an :class:`InputError` naming ``where``."""
     if p is None:
         return None
     a = np.asarray(p, dtype=float)
@@ -147,7 +149,7 @@ def _image(img: tuple[str, Sequence[str], ArrayLike] | ImageObservations,
     if px.ndim != 2 or px.shape[1] != 2 or len(px) != len(ids):
         raise InputError(f"image '{name}': expected pixels of shape ({len(ids)}, 2) for its "
                          f"{len(ids)} point ids, got {px.shape}")
-    if not np.all(np.isfinite(px)):
+    if not np.isfinite(px).all():  # the method: np.all's dispatch costs 4 us an image
         raise InputError(f"image '{name}': pixels must be finite")
     unknown = [pid for pid in ids if pid not in points]
     if unknown:
