@@ -99,7 +99,8 @@ def drop_weak_images(problem: Problem, values: gtsam.Values,
 
 
 def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel | None,
-                  gate: float) -> tuple[Problem, gtsam.Values, int]:
+                  gate: float, residuals: list[FloatArray] | None = None
+                  ) -> tuple[Problem, gtsam.Values, int]:
     """Mirrors of suspicious images re-chosen robustly given the current cam_from_base.
 
     An image's analytical mirror comes from its own P3P, which an outlier among its few
@@ -107,11 +108,13 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
     with a residual norm above ``gate`` (px), :func:`robust_mirror` also tries the mirror
     of every pair of its points. Images the initializer could not use (2 known points) get a
     mirror here too. Returns the problem (those images used), the values with the new
-    mirrors (a copy) and the number of mirrors changed or added.
+    mirrors (a copy) and the number of mirrors changed or added. ``residuals``: the
+    :func:`~mirror_factors.calibration.problem.image_residuals` at ``values``, where made.
     """
     obs = problem.obs
+    if residuals is None:
+        residuals = image_residuals(problem, values)
     values = gtsam.Values(values)
-    residuals = image_residuals(problem, values)
     changed = 0
     pose = values.atPose3(X(0))
     focal = 0.5 * sum(problem.camera.focal_lengths)
@@ -152,13 +155,16 @@ def refit_mirrors(problem: Problem, values: gtsam.Values, kernel: VectorKernel |
     return problem, values, changed
 
 
-def reject_outliers(problem: Problem, values: gtsam.Values, gate: float
+def reject_outliers(problem: Problem, values: gtsam.Values, gate: float,
+                    residuals: list[FloatArray] | None = None
                     ) -> tuple[Problem, list[tuple[str, str]]]:
     """The problem without the observations whose residual norm is above ``gate`` (px), and
-    those (image name, point id)."""
+    those (image name, point id); ``residuals`` as :func:`refit_mirrors`'."""
+    if residuals is None:
+        residuals = image_residuals(problem, values)
     outliers = []
     active = []
-    for j, r in enumerate(image_residuals(problem, values)):
+    for j, r in enumerate(residuals):
         img = problem.obs.images[j]
         with np.errstate(invalid="ignore"):
             bad = np.isinf(r) | (np.isfinite(r) & (r > gate))
@@ -228,18 +234,21 @@ def reinstate(problem: Problem, values: gtsam.Values, outliers: list[tuple[str, 
     return replace(problem, active=tuple(active)), [o for o in outliers if o not in back]
 
 
-def _active_norms(problem: Problem, values: gtsam.Values) -> FloatArray:
+def _active_norms(problem: Problem, residuals: list[FloatArray]) -> FloatArray:
     """The finite residual norms (px) of the active observations of the used images."""
-    residuals = image_residuals(problem, values)
     return np.concatenate([r[a & np.isfinite(r)] for j, (r, a) in
                            enumerate(zip(residuals, problem.active, strict=True))
                            if problem.used[j]])
 
 
-def robust_sigma(problem: Problem, values: gtsam.Values) -> float | None:
+def robust_sigma(problem: Problem, values: gtsam.Values,
+                 residuals: list[FloatArray] | None = None) -> float | None:
     """Per-axis pixel sigma from the median residual norm of the active observations
-    (:func:`~mirror_factors.calibration.statistics.sigma_from_norms`)."""
-    return sigma_from_norms(_active_norms(problem, values), values.dim())
+    (:func:`~mirror_factors.calibration.statistics.sigma_from_norms`); ``residuals`` as
+    :func:`refit_mirrors`'."""
+    if residuals is None:
+        residuals = image_residuals(problem, values)
+    return sigma_from_norms(_active_norms(problem, residuals), values.dim())
 
 
 def _mirror_leverages(problem: Problem, values: gtsam.Values, j: int) -> FloatArray:
@@ -270,11 +279,15 @@ def _mirror_leverages(problem: Problem, values: gtsam.Values, j: int) -> FloatAr
     return h
 
 
-def standardized_norms(problem: Problem, values: gtsam.Values) -> tuple[FloatArray, float]:
+def standardized_norms(problem: Problem, values: gtsam.Values,
+                       residuals: list[FloatArray] | None = None
+                       ) -> tuple[FloatArray, float]:
     """The finite residual norms (px) of the active observations of the used images, each
     divided by ``sqrt(1 - h)`` of its leverage ``h`` on its mirror (residuals of very
-    different variances would look heavy-tailed together), and the mean leverage."""
-    residuals = image_residuals(problem, values)
+    different variances would look heavy-tailed together), and the mean leverage;
+    ``residuals`` as :func:`refit_mirrors`'."""
+    if residuals is None:
+        residuals = image_residuals(problem, values)
     out, lev = [], []
     for j, (r, a) in enumerate(zip(residuals, problem.active, strict=True)):
         if problem.used[j]:
@@ -287,7 +300,8 @@ def standardized_norms(problem: Problem, values: gtsam.Values) -> tuple[FloatArr
     return np.concatenate(out), float(np.mean(np.concatenate(lev)))
 
 
-def outlier_gate(problem: Problem, values: gtsam.Values, stated_kept: bool) -> OutlierGate:
+def outlier_gate(problem: Problem, values: gtsam.Values, stated_kept: bool,
+                 residuals: list[FloatArray] | None = None) -> OutlierGate:
     """The gate of the outlier test from the active residual norms standardized by their
     leverage (:func:`standardized_norms`; the degrees of freedom of the shared variables
     corrected as :func:`~mirror_factors.calibration.statistics.sigma_from_norms` does), by
@@ -297,9 +311,10 @@ def outlier_gate(problem: Problem, values: gtsam.Values, stated_kept: bool) -> O
     passes a mirror through the good points of an image with a gross error, and the
     residuals' shape says little about the errors' tail), the 99.9 % chi-square gate at
     the sigma in use. Where that sigma is a stated one the residuals agree with
-    (``stated_kept``), never below that chi-square gate: the user's word on the noise."""
+    (``stated_kept``), never below that chi-square gate: the user's word on the noise.
+    ``residuals`` as :func:`refit_mirrors`'."""
     cam = problem.camera
-    norms, leverage = standardized_norms(problem, values)
+    norms, leverage = standardized_norms(problem, values, residuals)
     if leverage > MAX_MEAN_LEVERAGE:
         return chi2_gate(problem.pixel_sigma)
     shared = values.dim() - 3 * sum(1 for j in range(len(problem.used))

@@ -243,7 +243,7 @@ def initial_solution(obs: ObservationSet, seed: int = 0) -> CalibrationResult:
     placed = stages.place_points(stages.start(obs, seed))
     p = placed.problem
     sigmas = SigmaRecord(obs.pixel_sigma, None, False, p.pixel_sigma, float("nan"),
-                         p.measurement_count() - placed.values.dim(), p.pixel_sigma)
+                         p.residual_dof(placed.values), p.pixel_sigma)
     return _result(placed, p, placed.values, sigmas, began, 0, [], list(placed.notes), (),
                    None, None)
 

@@ -116,6 +116,11 @@ class Problem:
         """Scalar measurements (2 per active observation) of the used images."""
         return 2 * sum(int(a.sum()) for j, a in enumerate(self.active) if self.used[j])
 
+    def residual_dof(self, values: gtsam.Values) -> int:
+        """The residual degrees of freedom of a fit of this problem at ``values``: the
+        scalar measurements less the parameters estimated."""
+        return self.measurement_count() - values.dim()
+
 
 def build_graph(problem: Problem, kernel: Kernel | VectorKernel | None,
                 values: gtsam.Values) -> gtsam.NonlinearFactorGraph:

@@ -53,7 +53,7 @@ from mirror_factors.calibration.problem import Problem, build_batched
 from mirror_factors.calibration.statistics import OutlierGate, chi2_upper, median
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import normal_distance_from_plane
-from mirror_factors.core.information import view_information
+from mirror_factors.core.information import mean_normal, normals_around, view_information
 from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 from mirror_factors.core.observations import UNITS
 
@@ -406,19 +406,7 @@ def _best_normal(direction: FloatArray, rotation: bool, cam_from_base: gtsam.Pos
     """Among normals within 45 deg of the mean mirror normal, the one whose image (at the
     median distance) adds the most information along ``direction`` (camera frame, [d_theta;
     d_t]), its own mirror marginalised; None when no candidate gives a valid view."""
-    mean = normals.mean(axis=0)
-    mean /= np.linalg.norm(mean)
-    helper = np.array([1.0, 0, 0]) if abs(mean[0]) < 0.9 else np.array([0, 1.0, 0])
-    u = np.cross(mean, helper)
-    u /= np.linalg.norm(u)
-    w = np.cross(mean, u)
-    cands = [mean]
-    for tilt in (15.0, 30.0, 45.0):
-        for phi in np.linspace(0, 2 * math.pi, 12, endpoint=False):
-            t = math.radians(tilt)
-            cands.append(math.cos(t) * mean + math.sin(t) * (math.cos(phi) * u
-                                                              + math.sin(phi) * w))
-    n = np.array(cands)
+    n = normals_around(mean_normal(normals))
     info, ok = view_information(cam_from_base, n, median(distances), points)
     if not ok.any():
         return None

@@ -30,7 +30,7 @@ from initializers import AnalyticSolution, analytic_solution
 from initializers.analytic import SIGMA_UNDERSTATED
 from initializers.labels import relabelled
 from mirror_factors.calibration import _robust
-from mirror_factors.calibration.problem import Problem, build_batched, restrict
+from mirror_factors.calibration.problem import Problem, build_batched, image_residuals, restrict
 from mirror_factors.calibration.quality import (
     SigmaRecord,
     observation_count,
@@ -40,6 +40,7 @@ from mirror_factors.calibration.reconstruction import mirror_rays_in_base, trian
 from mirror_factors.calibration.statistics import OUTLIER_TAIL, OutlierGate, chi2_upper
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.geometry import pose_error, tangent_to_camera_frame
+from mirror_factors.core.information import mean_normal, tangent_basis
 from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 from mirror_factors.core.kernels import VectorKernel
 from mirror_factors.core.observations import ObservationSet
@@ -236,9 +237,11 @@ def updated_camera(problem: Problem, values: gtsam.Values) -> Problem:
 class RobustFit:
     """After the robust stage: ``problem`` at the settled pixel sigma, ``values``, LM
     ``iterations``, the residuals' ``robust_sigma`` (None: too few), whether it
-    ``replaced`` a stated sigma far below it, and the outlier ``gate`` fitted to the
+    ``replaced`` a stated sigma far below it, the outlier ``gate`` fitted to the
     residuals (:class:`~mirror_factors.calibration.statistics.OutlierGate`; None without a
-    robust stage)."""
+    robust stage) and those ``residuals`` (per image, as
+    :func:`~mirror_factors.calibration.problem.image_residuals` at ``values``; None without
+    a robust stage)."""
 
     problem: Problem
     values: gtsam.Values
@@ -246,6 +249,7 @@ class RobustFit:
     robust_sigma: float | None = None
     replaced: bool = False
     gate: OutlierGate | None = None
+    residuals: list[FloatArray] | None = None
 
 
 def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None) -> RobustFit:
@@ -259,11 +263,12 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
     stated = problem.obs.pixel_sigma
     iterations, robust, replaced = 0, None, False
     for _ in range(8):  # from a sigma far too small the estimate grows over a few rounds
-        graph = build_batched(problem, kernel)
+        graph, built = build_batched(problem, kernel), problem
         step = solve(graph, values, 1e-4, progress, "robust stage")
         values, iterations = step.values, iterations + step.iterations
         problem = updated_camera(problem, values)
-        robust = _robust.robust_sigma(problem, values)
+        residuals = image_residuals(problem, values)
+        robust = _robust.robust_sigma(problem, values, residuals)
         if robust is None:
             break
         if stated is not None and robust <= SIGMA_UNDERSTATED * stated:
@@ -272,17 +277,20 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
             break
         problem, replaced = replace(problem, pixel_sigma=robust), stated is not None
     stated_kept = stated is not None and not replaced
-    gate = _robust.outlier_gate(problem, values, stated_kept)
-    used_before = sum(problem.used)
-    problem, values, changed = _robust.refit_mirrors(problem, values, kernel, gate.gate)
+    gate = _robust.outlier_gate(problem, values, stated_kept, residuals)
+    problem, values, changed = _robust.refit_mirrors(problem, values, kernel, gate.gate,
+                                                     residuals)
     if changed:
-        if sum(problem.used) != used_before:  # images given a mirror: their factors
+        # images given a mirror have factors to add; after 8 rounds without agreement the
+        # sigma is newer than the graph's
+        if problem.used != built.used or problem.pixel_sigma != built.pixel_sigma:
             graph = build_batched(problem, kernel)
         step = solve(graph, values, 1e-4)
         values, iterations = step.values, iterations + step.iterations
         problem = updated_camera(problem, values)
-        gate = _robust.outlier_gate(problem, values, stated_kept)
-    return RobustFit(problem, values, iterations, robust, replaced, gate)
+        residuals = image_residuals(problem, values)
+        gate = _robust.outlier_gate(problem, values, stated_kept, residuals)
+    return RobustFit(problem, values, iterations, robust, replaced, gate, residuals)
 
 
 @dataclass(frozen=True)
@@ -309,7 +317,7 @@ def inliers(fit: RobustFit, repeats: Mapping[int, int], tested: bool,
     if progress is not None:
         progress("outlier test")
     gate = fit.gate.gate
-    problem, flagged = _robust.reject_outliers(fit.problem, fit.values, gate)
+    problem, flagged = _robust.reject_outliers(fit.problem, fit.values, gate, fit.residuals)
     problem, outliers = _robust.reinstate(problem, fit.values, flagged, gate)
     problem, notes = _robust.drop_weak_images(problem, fit.values, outliers)
     if sum(problem.used) < 3:  # the fewest mirror poses that fix cam_from_base
@@ -369,7 +377,7 @@ class IntrinsicsHold:
 def a_posteriori_sigma(fit: Fit) -> float:
     """The fit's a posteriori pixel sigma: its chi-square over its degrees of freedom (NaN
     without any)."""
-    dof = fit.problem.measurement_count() - fit.result.values.dim()
+    dof = fit.problem.residual_dof(fit.result.values)
     return fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof)) if dof > 0 else np.nan
 
 
@@ -504,11 +512,8 @@ def split_half(fit: Fit) -> SplitHalf | None:
     if not np.isfinite(sigma):
         return None
     normals = np.array([values.atOrientedPlane3(M(j)).normal().point3() for j in used])
-    mean = normals.mean(axis=0)
-    mean /= np.linalg.norm(mean)
-    u = np.cross(mean, [1.0, 0.0, 0.0] if abs(mean[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    azimuth = np.arctan2(normals @ np.cross(mean, u), normals @ u)
+    u, w = tangent_basis(mean_normal(normals))
+    azimuth = np.arctan2(normals @ w, normals @ u)
     order = [used[k] for k in np.argsort(azimuth)]
     halves = (order[: len(order) // 2], order[len(order) // 2:])
     poses, covariances = [], []
@@ -557,7 +562,7 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
     problem, values = fit.problem, fit.result.values
     stated, robust = problem.obs.pixel_sigma, inl.fit
     notes = []
-    dof = problem.measurement_count() - values.dim()
+    dof = problem.residual_dof(values)
     sigma_hat = a_posteriori_sigma(fit)
     if dof > 0:
         if stated is None:

@@ -3,10 +3,13 @@
 The design question behind a weak direction (which mirror pose to add) is answered by the
 information a view would add: the Jacobians of :func:`~mirror_factors.core.projection.
 reflected_projection` in normalised image coordinates at unit noise, the mirror's three
-parameters eliminated (Schur complement, so the mirror's parametrisation does not matter).
+parameters eliminated (Schur complement, so the mirror's parametrisation does not matter);
+the candidate normals such advice chooses among (:func:`normals_around` the mean normal).
 """
 
 from __future__ import annotations
+
+import math
 
 import gtsam
 import numpy as np
@@ -46,3 +49,37 @@ def view_information(cam_from_base: gtsam.Pose3, normals: FloatArray, distance: 
     I_mm = np.einsum("cri,crk->cik", Hm, Hm)
     info = I_pp - I_pm @ np.linalg.pinv(I_mm, hermitian=True) @ np.swapaxes(I_pm, -1, -2)
     return np.where(ok[:, None, None], info, 0.0), ok
+
+
+def mean_normal(normals: FloatArray) -> FloatArray:
+    """The unit mean (3,) of unit normals (C, 3)."""
+    mean = np.asarray(normals, dtype=float).mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    return mean
+
+
+def tangent_basis(normal: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Unit vectors ``u``, ``w`` (3,) that complete the unit ``normal`` (3,) to an orthonormal
+    frame: ``u = normal x e_x`` normalised (``e_y`` where the normal is within 26 deg of
+    ``e_x``), ``w = normal x u``; azimuths about the normal are measured from ``u`` towards
+    ``w``."""
+    helper = np.array([1.0, 0, 0]) if abs(normal[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = np.cross(normal, helper)
+    u /= np.linalg.norm(u)
+    return u, np.cross(normal, u)
+
+
+def normals_around(center: FloatArray, tilts_deg: tuple[float, ...] = (15.0, 30.0, 45.0),
+                   directions: int = 12) -> FloatArray:
+    """Candidate mirror normals about a unit ``center`` (3,): the center itself, then for each
+    tilt of ``tilts_deg`` the normals tilted from it by that angle at ``directions`` equally
+    spaced azimuths (:func:`tangent_basis`, from ``u``); (1 + len(tilts_deg) * directions, 3),
+    unit."""
+    u, w = tangent_basis(center)
+    out = [center]
+    for tilt in tilts_deg:
+        for phi in np.linspace(0, 2 * math.pi, directions, endpoint=False):
+            t = math.radians(tilt)
+            out.append(math.cos(t) * center + math.sin(t) * (math.cos(phi) * u
+                                                               + math.sin(phi) * w))
+    return np.array(out)
