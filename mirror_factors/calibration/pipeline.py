@@ -224,12 +224,12 @@ def _refined(chosen: stages.Start, model: IntrinsicsModel | None, robust: str, b
     inliers = stages.inliers(robust_fit, placed.repeats, kernel is not None, progress)
     fit = stages.final_fit(inliers, progress)
     fit, hold = stages.determine_intrinsics(fit, progress)
-    unc = stages.uncertainty(fit, inliers)
+    unc = stages.uncertainty(fit, inliers, hold)
     fit = replace(fit, graph=None)  # free the evaluator before the self-check builds others
     split = stages.split_half(fit)
     quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
                      list(inliers.outliers), placed.repeats, unc.camera,
-                     None if split is None else (split.chi2, split.images))
+                     None if split is None else (split.chi2, split.images), hold)
     return _result(placed, unc.problem, fit.result.values, unc.sigmas, began, fit.iterations,
                    list(inliers.outliers), [*notes, *placed.notes, *inliers.notes,
                                           *(() if hold is None else hold.notes)],

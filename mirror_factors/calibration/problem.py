@@ -118,8 +118,10 @@ class Problem:
 
     def residual_dof(self, values: gtsam.Values) -> int:
         """The residual degrees of freedom of a fit of this problem at ``values``: the
-        scalar measurements less the parameters estimated."""
-        return self.measurement_count() - values.dim()
+        scalar measurements less the parameters estimated, intrinsics held at their input
+        values counted as estimated (the covariance frees them: they are not known)."""
+        held = 0 if self.intrinsics is None else len(self.intrinsics.held)
+        return self.measurement_count() - values.dim() - held
 
 
 def build_graph(problem: Problem, kernel: Kernel | VectorKernel | None,

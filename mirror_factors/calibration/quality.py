@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
@@ -54,8 +55,11 @@ from mirror_factors.calibration.statistics import OutlierGate, chi2_upper, media
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import normal_distance_from_plane
 from mirror_factors.core.information import mean_normal, normals_around, view_information
-from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
+from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.observations import UNITS
+
+if TYPE_CHECKING:
+    from mirror_factors.calibration.stages import IntrinsicsHold
 
 FloatArray = NDArray[np.float64]
 MAX_AUTO_SIGMA_PX = 2.0
@@ -138,14 +142,17 @@ class SigmaRecord:
 def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None,
            sigmas: SigmaRecord, outliers: list[tuple[str, str]], repeats: Mapping[int, int],
            camera_covariance: FloatArray | None = None,
-           split_chi2: tuple[float, tuple[int, int]] | None = None) -> Quality:
+           split_chi2: tuple[float, tuple[int, int]] | None = None,
+           hold: IntrinsicsHold | None = None) -> Quality:
     """The verdict on a finished calibration: every rule of the module docstring.
 
     ``problem`` and ``values`` are the final fit's (the covariance's sigma in
     ``problem.pixel_sigma``), ``covariance`` the (6, 6) of cam_from_base in the camera frame
     (None: no weak directions), ``repeats`` the images set aside as repeats,
     ``camera_covariance`` the (P, P) of refined intrinsics, ``split_chi2`` the split-half
-    check's statistic and the halves' sizes (None: not made)."""
+    check's statistic and the halves' sizes (None: not made), ``hold`` how well the refined
+    camera is determined (:class:`~mirror_factors.calibration.stages.IntrinsicsHold`, the
+    record its terms were held by; None: intrinsics not refined)."""
     reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats)]
     units = units_reason(problem, values)
     if units is not None:
@@ -156,7 +163,7 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
         focal = undistorted_focal_reason(problem, camera_covariance)
     if focal is not None:
         reasons.append(focal)
-    undetermined = undetermined_camera_reason(problem, camera_covariance)
+    undetermined = undetermined_camera_reason(problem, hold)
     if undetermined is not None:
         reasons.append(undetermined)
     if split_chi2 is not None and split_chi2[0] > chi2_upper(6):
@@ -291,33 +298,31 @@ def spread_threshold(camera: Camera) -> float:
     return SPREAD_FRACTION * math.hypot(camera.width, camera.height)
 
 
-def undetermined_camera_reason(problem: Problem, camera_covariance: FloatArray | None
+def undetermined_camera_reason(problem: Problem, hold: IntrinsicsHold | None
                                ) -> Reason | None:
     """Refined intrinsics that moved the given camera's projection where the data cannot
-    tell: over a grid spanning the whole image (unprojected by the given camera), the
-    refined camera's 3-sigma is above :func:`spread_threshold`, and it moves the given
-    camera's rays by more than a few pixels (:data:`FEW_PX`) but by no more than that
-    3-sigma. A move the data determine (beyond its 3-sigma), or a camera left within a few
-    pixels of the given one, is not a reason. None otherwise."""
-    if problem.intrinsics is None or camera_covariance is None:
+    tell: by the covariance reported (``hold``, the record the distortion terms were held
+    by: every requested term free at the estimate), the refined camera's whole-image 3-sigma
+    (over a grid spanning the image, unprojected by the given camera) is above its
+    ``threshold`` (:func:`spread_threshold`), and it moves the given camera's rays by more
+    than a few pixels (:data:`FEW_PX`) but by no more than that 3-sigma. A move the data
+    determine (beyond its 3-sigma), or a camera left within a few pixels of the given one,
+    is not a reason. None otherwise."""
+    if problem.intrinsics is None or hold is None:
         return None
-    # every requested term, held ones too: the covariance keeps their uncertainty
-    model = IntrinsicsModel(problem.intrinsics.camera, problem.intrinsics.groups)
-    theta = np.asarray(problem.camera.params, dtype=float)[model.free]
-    if np.isinf(np.diag(camera_covariance)).any():
+    names = ", ".join(IntrinsicsModel(problem.intrinsics.camera, problem.intrinsics.groups).names)
+    if hold.marginals is None:
         return Reason("intrinsics_undetermined", (
-            f"the refined camera ({', '.join(model.names)}) is not determined: with the terms "
+            f"the refined camera ({names}) is not determined: with the terms "
             f"held at their given values ({', '.join(problem.intrinsics.held)}) free, the "
             "information is singular, so not even their effect on the pose and the other "
             "intrinsics is known, and the covariance leaves it out: use more mirror poses "
             "covering the image's edges, refine fewer terms, or fix the intrinsics"))
-    spread, deviation = projection_spread(
-        model, theta, camera_covariance[np.ix_(model.free, model.free)], problem.obs.camera)
-    limit = spread_threshold(problem.obs.camera)
+    spread, deviation, limit = hold.spread, hold.deviation, hold.threshold
     if spread <= limit or deviation <= FEW_PX or deviation > spread:
         return None
     return Reason("intrinsics_undetermined", (
-        f"the refined camera ({', '.join(model.names)}) is not determined over the whole "
+        f"the refined camera ({names}) is not determined over the whole "
         f"image: it moves the given camera's rays by up to {deviation:.3g} px, within its "
         f"own 3-sigma of {spread:.3g} px (above {limit:.3g} px, 1 % of the image diagonal), "
         "so the data do not tell that move; the extrinsic's covariance includes this "

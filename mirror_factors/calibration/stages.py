@@ -32,6 +32,7 @@ from initializers.labels import relabelled
 from mirror_factors.calibration import _robust
 from mirror_factors.calibration.problem import Problem, build_batched, image_residuals, restrict
 from mirror_factors.calibration.quality import (
+    FEW_PX,
     SigmaRecord,
     observation_count,
     spread_threshold,
@@ -355,22 +356,19 @@ def final_fit(inl: Inliers, progress: Progress = None) -> Fit:
 
 @dataclass(frozen=True)
 class IntrinsicsHold:
-    """How well the refined camera is determined over the whole image
-    (:func:`~mirror_factors.core.intrinsics.projection_spread`) and the distortion terms
-    held at their input values to determine it: ``held`` (COLMAP names, in the order held),
-    ``spread_free`` the largest 3-sigma (px) of the projection with every asked term free,
-    ``spread`` and ``deviation`` (px, from the input camera) of the camera written,
-    ``threshold`` (px), ``chi2`` the likelihood-ratio statistic of the holds against the
-    free fit (at the sigma used; 0 with none held) and ``kept`` the term the data would not
-    let go (None: none refused), and the ``notes``."""
+    """How well the refined camera is determined over the whole image, by the covariance
+    reported: every requested term free at the estimate, the held ones too (their values are
+    the input's, not known). ``spread`` the largest 3-sigma (px) of the whole-image
+    projection (:func:`~mirror_factors.core.intrinsics.projection_spread`; inf where that
+    information is singular), ``deviation`` (px) how far the camera written moves the input
+    camera's rays, ``threshold`` the spread allowed (px), ``marginals`` that model's
+    covariances of :func:`_wanted` (at the fit's sigma, unscaled; None where singular) and
+    the ``notes`` (what was held and why)."""
 
-    held: tuple[str, ...]
-    spread_free: float
     spread: float
     deviation: float
     threshold: float
-    chi2: float
-    kept: str | None
+    marginals: Mapping[int, FloatArray] | None
     notes: tuple[str, ...] = ()
 
 
@@ -389,14 +387,37 @@ def _covariance_sigma(fit: Fit) -> float:
     return a_posteriori_sigma(fit)
 
 
-def _intrinsics_spread(fit: Fit, sigma: float) -> tuple[float, float]:
-    """(whole-image 3-sigma, deviation from the input camera), px, of the fit's camera."""
+def _wanted(problem: Problem) -> list[int]:
+    """The keys whose marginal covariances are reported: cam_from_base, the unknown points
+    and the free intrinsics."""
+    return [X(0), *(L(i) for i in problem.unknown_index.values()),
+            *([K(0)] if problem.intrinsics is not None else [])]
+
+
+def _reported_camera(fit: Fit, free_graph: BatchedGraph
+                     ) -> tuple[Mapping[int, FloatArray] | None, float, float]:
+    """The covariance reported for the fit's camera: the marginals (:func:`_wanted`, at the
+    fit's sigma) with every requested intrinsic free at the fit's estimate (``free_graph``:
+    the graph of that model), and at the covariance's sigma the camera's whole-image 3-sigma
+    and its deviation from the input camera (px); (None, inf, deviation) where singular."""
     model, values = fit.problem.intrinsics, fit.result.values
+    free = IntrinsicsModel(model.camera, model.groups)
+    theta = model.params(values.atVector(K(0)))[free.free]
+    if model.held:
+        values = gtsam.Values(values)
+        values.erase(K(0))
+        values.insert(K(0), theta)
     try:
-        cov = fit.graph.marginal_covariances(values, [K(0)])[K(0)] * (sigma / fit.sigma) ** 2
+        marginals = free_graph.marginal_covariances(values, _wanted(fit.problem))
     except RuntimeError:
-        return float("inf"), float("inf")
-    return projection_spread(model, values.atVector(K(0)), cov, fit.problem.obs.camera)
+        marginals = None
+    sigma = _covariance_sigma(fit)
+    if not np.isfinite(sigma):  # no degrees of freedom: the covariance keeps the sigma used
+        sigma = fit.problem.pixel_sigma
+    cov = (np.zeros((free.dim, free.dim)) if marginals is None
+           else marginals[K(0)] * (sigma / fit.sigma) ** 2)
+    spread, deviation = projection_spread(free, theta, cov, fit.problem.obs.camera)
+    return marginals, (float("inf") if marginals is None else spread), deviation
 
 
 def _held_fit(fit: Fit, model: IntrinsicsModel) -> Fit | None:
@@ -430,26 +451,46 @@ def _held_fit(fit: Fit, model: IntrinsicsModel) -> Fit | None:
     return best
 
 
+def _free_graph(fit: Fit) -> BatchedGraph:
+    """The graph of ``fit``'s problem with every requested intrinsic free (its own where
+    none is held)."""
+    model = fit.problem.intrinsics
+    if not model.held:
+        return fit.graph
+    return build_batched(replace(fit.problem, intrinsics=IntrinsicsModel(model.camera,
+                                                                         model.groups)), None)
+
+
+def _camera_record(fit: Fit, free_graph: BatchedGraph, notes: tuple[str, ...] = ()
+                   ) -> IntrinsicsHold:
+    """:class:`IntrinsicsHold` of the fit's camera as it is (no term held here)."""
+    marginals, spread, deviation = _reported_camera(fit, free_graph)
+    return IntrinsicsHold(spread, deviation, spread_threshold(fit.problem.obs.camera),
+                          marginals, notes)
+
+
 def determine_intrinsics(fit: Fit, progress: Progress = None
                          ) -> tuple[Fit, IntrinsicsHold | None]:
-    """Refine only what the views determine. While the refined camera's projection over the
-    whole image is uncertain beyond :func:`~mirror_factors.calibration.quality.
-    spread_threshold` (3-sigma), hold its highest-order free distortion term at the input
-    value, as long as the holds together do not make the fit significantly worse (the
-    likelihood ratio at the covariance's sigma within the 1e-3 tail of chi-square with as
-    many dof as terms held: else the data want that term and it stays free). Returns the
-    fit of the camera to write and the record (None: intrinsics held)."""
+    """Refine only what the views determine. While the camera's projection over the whole
+    image is uncertain beyond :func:`~mirror_factors.calibration.quality.spread_threshold`
+    (3-sigma, by the covariance reported: :class:`IntrinsicsHold`) and the camera moves the
+    input camera's rays by more than :data:`~mirror_factors.calibration.quality.FEW_PX`,
+    hold its highest-order free distortion term at the input value, as long as the holds
+    together do not make the fit significantly worse (the likelihood ratio at the
+    covariance's sigma within the 1e-3 tail of chi-square with as many dof as terms held:
+    else the data want that term and it stays free). The verdict judges the camera by the
+    same record. Returns the fit of the camera to write and the record (None: intrinsics
+    held)."""
     model = fit.problem.intrinsics
     if model is None:
         return fit, None
-    sigma = _covariance_sigma(fit)
+    free_graph = _free_graph(fit)
     threshold = spread_threshold(fit.problem.obs.camera)
-    if not np.isfinite(sigma):
-        return fit, IntrinsicsHold((), np.inf, np.inf, np.inf, threshold, 0.0, None)
-    spread_free, deviation = _intrinsics_spread(fit, sigma)
-    spread, best, held, chi2, kept = spread_free, fit, (), 0.0, None
+    marginals, spread, deviation = _reported_camera(fit, free_graph)
+    spread_free, best, held, chi2, kept = spread, fit, (), 0.0, None
+    sigma = _covariance_sigma(fit)
     weight = (fit.sigma / sigma) ** 2
-    while spread > threshold:
+    while np.isfinite(sigma) and spread > threshold and deviation > FEW_PX:
         current = best.problem.intrinsics
         names = current.distortion_names()
         if not names or current.dim <= 1:
@@ -464,22 +505,25 @@ def determine_intrinsics(fit: Fit, progress: Progress = None
             kept = names[0]
             break
         best, held, chi2 = trial, (*held, names[0]), statistic
-        spread, deviation = _intrinsics_spread(best, sigma)
+        marginals, spread, deviation = _reported_camera(best, free_graph)
     notes = []
     if held:
         free = (f"uncertain to {spread_free:.3g} px 3-sigma" if np.isfinite(spread_free)
                 else "not determined (singular information)")
+        now = (f"{spread:.3g} px 3-sigma over the whole image, {deviation:.3g} px from the "
+               "input camera" if np.isfinite(spread) else
+               "not determined even in their effect (singular information)")
         notes.append(
             f"intrinsics held at their input values: {', '.join(held)} (refined, the "
             f"camera's projection over the whole image was {free}, above the "
             f"{threshold:.3g} px allowed, and holding them does not worsen the fit: "
             f"likelihood ratio {chi2:.3g} within the 1e-3 tail "
-            f"{chi2_upper(len(held), OUTLIER_TAIL):.3g}); now {spread:.3g} px")
+            f"{chi2_upper(len(held), OUTLIER_TAIL):.3g}); with their uncertainty kept in the "
+            f"covariance, the camera written is {now}")
     if kept is not None:
         notes.append(f"intrinsics: {kept} stays free: the data reject its input value "
                      "(holding it worsens the fit beyond the 1e-3 tail)")
-    return best, IntrinsicsHold(held, spread_free, spread, deviation, threshold, chi2, kept,
-                                tuple(notes))
+    return best, IntrinsicsHold(spread, deviation, threshold, marginals, tuple(notes))
 
 
 SPLIT_HALF_IMAGES = 8  # the fewest usable images for the split-half check
@@ -555,10 +599,12 @@ class Uncertainty:
     notes: tuple[str, ...] = ()
 
 
-def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
+def uncertainty(fit: Fit, inl: Inliers, hold: IntrinsicsHold | None = None) -> Uncertainty:
     """The a posteriori sigma, the sigma for the covariance ("auto": the a posteriori one),
     and the marginal covariances at it; a :class:`DegenerateGeometryError` for a singular
-    information matrix."""
+    information matrix. With refined intrinsics, the covariance of every requested term
+    free at the estimate, held ones too (``hold``: :func:`determine_intrinsics`' record,
+    which holds it; made here where not given)."""
     problem, values = fit.problem, fit.result.values
     stated, robust = problem.obs.pixel_sigma, inl.fit
     notes = []
@@ -577,29 +623,24 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
     sigmas = SigmaRecord(stated, robust.robust_sigma, robust.replaced, problem.pixel_sigma,
                          sigma_hat, dof, fit.sigma, robust.gate)
     model = problem.intrinsics
-    wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
-    wanted += [K(0)] if model is not None else []
     # every factor has the one pixel sigma: the covariance scales with its square
     scale = (problem.pixel_sigma / fit.sigma) ** 2
     marginal, singular = None, False
-    if model is not None and model.held:
-        # the held terms' values are the input's, not known: the covariance is that of every
-        # requested term free, at the held estimate, so it keeps what they do to the pose
-        full = IntrinsicsModel(model.camera, model.groups)
-        free = gtsam.Values(values)
-        free.erase(K(0))
-        free.insert(K(0), model.params(values.atVector(K(0)))[full.free])
-        try:
-            marginal = {k: scale * c for k, c in build_batched(
-                replace(problem, intrinsics=full), None).marginal_covariances(
-                free, wanted).items()}
-            model = full
-        except RuntimeError:  # not even their effect is determined: said by the verdict
+    if model is not None:
+        if hold is None:
+            hold = _camera_record(fit, _free_graph(fit))
+        if hold.marginals is not None:
+            # the held terms' values are the input's, not known: the covariance is that of
+            # every requested term free, at the held estimate, so it keeps what they do to
+            # the pose
+            marginal = {k: scale * c for k, c in hold.marginals.items()}
+            model = IntrinsicsModel(model.camera, model.groups)
+        elif model.held:  # not even their effect is determined: said by the verdict
             singular = True
     try:
         if marginal is None:
             marginal = {k: scale * c for k, c in fit.graph.marginal_covariances(
-                values, wanted).items()}
+                values, _wanted(problem)).items()}
     except RuntimeError as e:
         raise DegenerateGeometryError(f"the calibration is not determined by the data "
                                       f"(singular information matrix: {first_line(e)})"

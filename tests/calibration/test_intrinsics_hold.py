@@ -1,6 +1,7 @@
 """Refined intrinsics: only what the views determine over the whole image, the rest held."""
 
 import dataclasses
+import re
 
 import numpy as np
 
@@ -62,3 +63,28 @@ def test_a_term_the_data_reject_is_not_held():
     assert "k1" not in res.uncertainty.held_parameters
     assert abs(res.estimate.camera.params[4] + 0.1) < 0.03
     assert any("k1 stays free" in w for w in res.data.warnings)
+
+
+def test_the_hold_note_the_verdict_and_the_reported_covariance_agree():
+    # the holds stop, the warning says and the verdict judges by one figure: the whole-image
+    # 3-sigma of the covariance reported (every requested term free at the held estimate)
+    obs = _capture("OPENCV", 3, 8, 0.0)
+    res = calibrate(obs, refine_intrinsics=ALL)
+    held = res.uncertainty.held_parameters
+    assert held and "intrinsics_undetermined" in res.quality.codes
+    note = next(w for w in res.data.warnings if "held at their input values" in w)
+    said = re.search(r"camera written is ([\d.]+) px 3-sigma over the whole image, ([\d.]+) px",
+                     note).groups()
+    reason = str(next(r for r in res.quality.reasons if r.code == "intrinsics_undetermined"))
+    judged = re.search(r"by up to ([\d.]+) px, within its own 3-sigma of ([\d.]+) px",
+                       reason).groups()
+    assert said == judged[::-1]
+    model = IntrinsicsModel(obs.camera, ALL)
+    cov = res.uncertainty.camera[np.ix_(model.free, model.free)]
+    spread, deviation = projection_spread(
+        model, np.asarray(res.estimate.camera.params)[model.free], cov, obs.camera)
+    assert f"{spread:.3g}" == said[0] and f"{deviation:.3g}" == said[1]
+    # the a posteriori sigma's dof counts the held terms as estimated, as the covariance does
+    inliers = sum(len(img.point_ids) for img, u in zip(obs.images, res.data.used, strict=True)
+                  if u) - len(res.data.outliers)
+    assert res.sigmas.dof == 2 * inliers - 6 - 3 * sum(res.data.used) - len(model.names)
