@@ -461,12 +461,11 @@ def _free_graph(fit: Fit) -> BatchedGraph:
                                                                          model.groups)), None)
 
 
-def _camera_record(fit: Fit, free_graph: BatchedGraph, notes: tuple[str, ...] = ()
-                   ) -> IntrinsicsHold:
+def _camera_record(fit: Fit, free_graph: BatchedGraph) -> IntrinsicsHold:
     """:class:`IntrinsicsHold` of the fit's camera as it is (no term held here)."""
     marginals, spread, deviation = _reported_camera(fit, free_graph)
     return IntrinsicsHold(spread, deviation, spread_threshold(fit.problem.obs.camera),
-                          marginals, notes)
+                          marginals)
 
 
 def determine_intrinsics(fit: Fit, progress: Progress = None
