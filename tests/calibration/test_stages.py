@@ -136,3 +136,29 @@ def test_a_suspect_start_with_many_images_tries_the_other_hypotheses(monkeypatch
     assert res.quality.verdict == "good" and np.degrees(np.linalg.norm(e[:3])) < 5
     assert res.initializer.hypothesis_chosen == 1
     assert any("start ended suspect" in w for w in res.data.warnings)
+
+
+def test_the_mirror_refit_after_eight_sigma_rounds_is_solved_at_the_newest_sigma(monkeypatch):
+    # from a stated sigma far too small (1e-6 px for 1 px noise) the robust stage's 8 rounds
+    # end without agreement; a mirror is then refitted, and its solve must use a graph at the
+    # sigma the stage settled on, not the one of the round before (0.46 px, where 0.53 is kept)
+    sc = simulate(np.random.default_rng(7), n_images=10, pixel_sigma=1.0)
+    obs = dataclasses.replace(sc.observation_set(), pixel_sigma=1e-6)
+    s = stages.place_points(stages.start(obs, seed=0))
+    graphs, solved = {}, []
+    build, solve = stages.build_batched, stages.solve
+
+    def spy_build(problem, kernel):
+        graph = build(problem, kernel)
+        graphs[id(graph)] = (graph, problem.pixel_sigma)
+        return graph
+
+    def spy_solve(graph, *args, **kwargs):
+        solved.append(graphs[id(graph)][1])
+        return solve(graph, *args, **kwargs)
+
+    monkeypatch.setattr(stages, "build_batched", spy_build)
+    monkeypatch.setattr(stages, "solve", spy_solve)
+    fit = stages.robust_fit(s, _robust.robust_kernel("auto"))
+    assert len(solved) == 9  # the 8 rounds and the refit's solve
+    assert len(set(solved[:8])) == 8 and solved[-1] == fit.problem.pixel_sigma
