@@ -116,6 +116,13 @@ class Problem:
         """Scalar measurements (2 per active observation) of the used images."""
         return 2 * sum(int(a.sum()) for j, a in enumerate(self.active) if self.used[j])
 
+    def residual_dof(self, values: gtsam.Values) -> int:
+        """The residual degrees of freedom of a fit of this problem at ``values``: the
+        scalar measurements less the parameters estimated, intrinsics held at their input
+        values counted as estimated (the covariance frees them: they are not known)."""
+        held = 0 if self.intrinsics is None else len(self.intrinsics.held)
+        return self.measurement_count() - values.dim() - held
+
 
 def build_graph(problem: Problem, kernel: Kernel | VectorKernel | None,
                 values: gtsam.Values) -> gtsam.NonlinearFactorGraph:

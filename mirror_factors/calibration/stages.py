@@ -30,8 +30,9 @@ from initializers import AnalyticSolution, analytic_solution
 from initializers.analytic import SIGMA_UNDERSTATED
 from initializers.labels import relabelled
 from mirror_factors.calibration import _robust
-from mirror_factors.calibration.problem import Problem, build_batched, restrict
+from mirror_factors.calibration.problem import Problem, build_batched, image_residuals, restrict
 from mirror_factors.calibration.quality import (
+    FEW_PX,
     SigmaRecord,
     observation_count,
     spread_threshold,
@@ -40,6 +41,7 @@ from mirror_factors.calibration.reconstruction import mirror_rays_in_base, trian
 from mirror_factors.calibration.statistics import OUTLIER_TAIL, OutlierGate, chi2_upper
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.geometry import pose_error, tangent_to_camera_frame
+from mirror_factors.core.information import mean_normal, tangent_basis
 from mirror_factors.core.intrinsics import IntrinsicsModel, projection_spread
 from mirror_factors.core.kernels import VectorKernel
 from mirror_factors.core.observations import ObservationSet
@@ -236,9 +238,11 @@ def updated_camera(problem: Problem, values: gtsam.Values) -> Problem:
 class RobustFit:
     """After the robust stage: ``problem`` at the settled pixel sigma, ``values``, LM
     ``iterations``, the residuals' ``robust_sigma`` (None: too few), whether it
-    ``replaced`` a stated sigma far below it, and the outlier ``gate`` fitted to the
+    ``replaced`` a stated sigma far below it, the outlier ``gate`` fitted to the
     residuals (:class:`~mirror_factors.calibration.statistics.OutlierGate`; None without a
-    robust stage)."""
+    robust stage) and those ``residuals`` (per image, as
+    :func:`~mirror_factors.calibration.problem.image_residuals` at ``values``; None without
+    a robust stage)."""
 
     problem: Problem
     values: gtsam.Values
@@ -246,6 +250,7 @@ class RobustFit:
     robust_sigma: float | None = None
     replaced: bool = False
     gate: OutlierGate | None = None
+    residuals: list[FloatArray] | None = None
 
 
 def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None) -> RobustFit:
@@ -259,11 +264,12 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
     stated = problem.obs.pixel_sigma
     iterations, robust, replaced = 0, None, False
     for _ in range(8):  # from a sigma far too small the estimate grows over a few rounds
-        graph = build_batched(problem, kernel)
+        graph, built = build_batched(problem, kernel), problem
         step = solve(graph, values, 1e-4, progress, "robust stage")
         values, iterations = step.values, iterations + step.iterations
         problem = updated_camera(problem, values)
-        robust = _robust.robust_sigma(problem, values)
+        residuals = image_residuals(problem, values)
+        robust = _robust.robust_sigma(problem, values, residuals)
         if robust is None:
             break
         if stated is not None and robust <= SIGMA_UNDERSTATED * stated:
@@ -272,17 +278,20 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
             break
         problem, replaced = replace(problem, pixel_sigma=robust), stated is not None
     stated_kept = stated is not None and not replaced
-    gate = _robust.outlier_gate(problem, values, stated_kept)
-    used_before = sum(problem.used)
-    problem, values, changed = _robust.refit_mirrors(problem, values, kernel, gate.gate)
+    gate = _robust.outlier_gate(problem, values, stated_kept, residuals)
+    problem, values, changed = _robust.refit_mirrors(problem, values, kernel, gate.gate,
+                                                     residuals)
     if changed:
-        if sum(problem.used) != used_before:  # images given a mirror: their factors
+        # images given a mirror have factors to add; after 8 rounds without agreement the
+        # sigma is newer than the graph's
+        if problem.used != built.used or problem.pixel_sigma != built.pixel_sigma:
             graph = build_batched(problem, kernel)
         step = solve(graph, values, 1e-4)
         values, iterations = step.values, iterations + step.iterations
         problem = updated_camera(problem, values)
-        gate = _robust.outlier_gate(problem, values, stated_kept)
-    return RobustFit(problem, values, iterations, robust, replaced, gate)
+        residuals = image_residuals(problem, values)
+        gate = _robust.outlier_gate(problem, values, stated_kept, residuals)
+    return RobustFit(problem, values, iterations, robust, replaced, gate, residuals)
 
 
 @dataclass(frozen=True)
@@ -309,7 +318,7 @@ def inliers(fit: RobustFit, repeats: Mapping[int, int], tested: bool,
     if progress is not None:
         progress("outlier test")
     gate = fit.gate.gate
-    problem, flagged = _robust.reject_outliers(fit.problem, fit.values, gate)
+    problem, flagged = _robust.reject_outliers(fit.problem, fit.values, gate, fit.residuals)
     problem, outliers = _robust.reinstate(problem, fit.values, flagged, gate)
     problem, notes = _robust.drop_weak_images(problem, fit.values, outliers)
     if sum(problem.used) < 3:  # the fewest mirror poses that fix cam_from_base
@@ -347,29 +356,26 @@ def final_fit(inl: Inliers, progress: Progress = None) -> Fit:
 
 @dataclass(frozen=True)
 class IntrinsicsHold:
-    """How well the refined camera is determined over the whole image
-    (:func:`~mirror_factors.core.intrinsics.projection_spread`) and the distortion terms
-    held at their input values to determine it: ``held`` (COLMAP names, in the order held),
-    ``spread_free`` the largest 3-sigma (px) of the projection with every asked term free,
-    ``spread`` and ``deviation`` (px, from the input camera) of the camera written,
-    ``threshold`` (px), ``chi2`` the likelihood-ratio statistic of the holds against the
-    free fit (at the sigma used; 0 with none held) and ``kept`` the term the data would not
-    let go (None: none refused), and the ``notes``."""
+    """How well the refined camera is determined over the whole image, by the covariance
+    reported: every requested term free at the estimate, the held ones too (their values are
+    the input's, not known). ``spread`` the largest 3-sigma (px) of the whole-image
+    projection (:func:`~mirror_factors.core.intrinsics.projection_spread`; inf where that
+    information is singular), ``deviation`` (px) how far the camera written moves the input
+    camera's rays, ``threshold`` the spread allowed (px), ``marginals`` that model's
+    covariances of :func:`_wanted` (at the fit's sigma, unscaled; None where singular) and
+    the ``notes`` (what was held and why)."""
 
-    held: tuple[str, ...]
-    spread_free: float
     spread: float
     deviation: float
     threshold: float
-    chi2: float
-    kept: str | None
+    marginals: Mapping[int, FloatArray] | None
     notes: tuple[str, ...] = ()
 
 
 def a_posteriori_sigma(fit: Fit) -> float:
     """The fit's a posteriori pixel sigma: its chi-square over its degrees of freedom (NaN
     without any)."""
-    dof = fit.problem.measurement_count() - fit.result.values.dim()
+    dof = fit.problem.residual_dof(fit.result.values)
     return fit.sigma * float(np.sqrt(2.0 * fit.result.error / dof)) if dof > 0 else np.nan
 
 
@@ -381,14 +387,37 @@ def _covariance_sigma(fit: Fit) -> float:
     return a_posteriori_sigma(fit)
 
 
-def _intrinsics_spread(fit: Fit, sigma: float) -> tuple[float, float]:
-    """(whole-image 3-sigma, deviation from the input camera), px, of the fit's camera."""
+def _wanted(problem: Problem) -> list[int]:
+    """The keys whose marginal covariances are reported: cam_from_base, the unknown points
+    and the free intrinsics."""
+    return [X(0), *(L(i) for i in problem.unknown_index.values()),
+            *([K(0)] if problem.intrinsics is not None else [])]
+
+
+def _reported_camera(fit: Fit, free_graph: BatchedGraph
+                     ) -> tuple[Mapping[int, FloatArray] | None, float, float]:
+    """The covariance reported for the fit's camera: the marginals (:func:`_wanted`, at the
+    fit's sigma) with every requested intrinsic free at the fit's estimate (``free_graph``:
+    the graph of that model), and at the covariance's sigma the camera's whole-image 3-sigma
+    and its deviation from the input camera (px); (None, inf, deviation) where singular."""
     model, values = fit.problem.intrinsics, fit.result.values
+    free = IntrinsicsModel(model.camera, model.groups)
+    theta = model.params(values.atVector(K(0)))[free.free]
+    if model.held:
+        values = gtsam.Values(values)
+        values.erase(K(0))
+        values.insert(K(0), theta)
     try:
-        cov = fit.graph.marginal_covariances(values, [K(0)])[K(0)] * (sigma / fit.sigma) ** 2
+        marginals = free_graph.marginal_covariances(values, _wanted(fit.problem))
     except RuntimeError:
-        return float("inf"), float("inf")
-    return projection_spread(model, values.atVector(K(0)), cov, fit.problem.obs.camera)
+        marginals = None
+    sigma = _covariance_sigma(fit)
+    if not np.isfinite(sigma):  # no degrees of freedom: the covariance keeps the sigma used
+        sigma = fit.problem.pixel_sigma
+    cov = (np.zeros((free.dim, free.dim)) if marginals is None
+           else marginals[K(0)] * (sigma / fit.sigma) ** 2)
+    spread, deviation = projection_spread(free, theta, cov, fit.problem.obs.camera)
+    return marginals, (float("inf") if marginals is None else spread), deviation
 
 
 def _held_fit(fit: Fit, model: IntrinsicsModel) -> Fit | None:
@@ -422,26 +451,45 @@ def _held_fit(fit: Fit, model: IntrinsicsModel) -> Fit | None:
     return best
 
 
+def _free_graph(fit: Fit) -> BatchedGraph:
+    """The graph of ``fit``'s problem with every requested intrinsic free (its own where
+    none is held)."""
+    model = fit.problem.intrinsics
+    if not model.held:
+        return fit.graph
+    return build_batched(replace(fit.problem, intrinsics=IntrinsicsModel(model.camera,
+                                                                         model.groups)), None)
+
+
+def _camera_record(fit: Fit, free_graph: BatchedGraph) -> IntrinsicsHold:
+    """:class:`IntrinsicsHold` of the fit's camera as it is (no term held here)."""
+    marginals, spread, deviation = _reported_camera(fit, free_graph)
+    return IntrinsicsHold(spread, deviation, spread_threshold(fit.problem.obs.camera),
+                          marginals)
+
+
 def determine_intrinsics(fit: Fit, progress: Progress = None
                          ) -> tuple[Fit, IntrinsicsHold | None]:
-    """Refine only what the views determine. While the refined camera's projection over the
-    whole image is uncertain beyond :func:`~mirror_factors.calibration.quality.
-    spread_threshold` (3-sigma), hold its highest-order free distortion term at the input
-    value, as long as the holds together do not make the fit significantly worse (the
-    likelihood ratio at the covariance's sigma within the 1e-3 tail of chi-square with as
-    many dof as terms held: else the data want that term and it stays free). Returns the
-    fit of the camera to write and the record (None: intrinsics held)."""
+    """Refine only what the views determine. While the camera's projection over the whole
+    image is uncertain beyond :func:`~mirror_factors.calibration.quality.spread_threshold`
+    (3-sigma, by the covariance reported: :class:`IntrinsicsHold`) and the camera moves the
+    input camera's rays by more than :data:`~mirror_factors.calibration.quality.FEW_PX`,
+    hold its highest-order free distortion term at the input value, as long as the holds
+    together do not make the fit significantly worse (the likelihood ratio at the
+    covariance's sigma within the 1e-3 tail of chi-square with as many dof as terms held:
+    else the data want that term and it stays free). The verdict judges the camera by the
+    same record. Returns the fit of the camera to write and the record (None: intrinsics
+    held)."""
     model = fit.problem.intrinsics
     if model is None:
         return fit, None
-    sigma = _covariance_sigma(fit)
+    free_graph = _free_graph(fit)
     threshold = spread_threshold(fit.problem.obs.camera)
-    if not np.isfinite(sigma):
-        return fit, IntrinsicsHold((), np.inf, np.inf, np.inf, threshold, 0.0, None)
-    spread_free, deviation = _intrinsics_spread(fit, sigma)
-    spread, best, held, chi2, kept = spread_free, fit, (), 0.0, None
+    marginals, spread, deviation = _reported_camera(fit, free_graph)
+    spread_free, best, held, chi2, kept = spread, fit, (), 0.0, None
+    sigma = _covariance_sigma(fit)
     weight = (fit.sigma / sigma) ** 2
-    while spread > threshold:
+    while np.isfinite(sigma) and spread > threshold and deviation > FEW_PX:
         current = best.problem.intrinsics
         names = current.distortion_names()
         if not names or current.dim <= 1:
@@ -456,22 +504,25 @@ def determine_intrinsics(fit: Fit, progress: Progress = None
             kept = names[0]
             break
         best, held, chi2 = trial, (*held, names[0]), statistic
-        spread, deviation = _intrinsics_spread(best, sigma)
+        marginals, spread, deviation = _reported_camera(best, free_graph)
     notes = []
     if held:
         free = (f"uncertain to {spread_free:.3g} px 3-sigma" if np.isfinite(spread_free)
                 else "not determined (singular information)")
+        now = (f"{spread:.3g} px 3-sigma over the whole image, {deviation:.3g} px from the "
+               "input camera" if np.isfinite(spread) else
+               "not determined even in their effect (singular information)")
         notes.append(
             f"intrinsics held at their input values: {', '.join(held)} (refined, the "
             f"camera's projection over the whole image was {free}, above the "
             f"{threshold:.3g} px allowed, and holding them does not worsen the fit: "
             f"likelihood ratio {chi2:.3g} within the 1e-3 tail "
-            f"{chi2_upper(len(held), OUTLIER_TAIL):.3g}); now {spread:.3g} px")
+            f"{chi2_upper(len(held), OUTLIER_TAIL):.3g}); with their uncertainty kept in the "
+            f"covariance, the camera written is {now}")
     if kept is not None:
         notes.append(f"intrinsics: {kept} stays free: the data reject its input value "
                      "(holding it worsens the fit beyond the 1e-3 tail)")
-    return best, IntrinsicsHold(held, spread_free, spread, deviation, threshold, chi2, kept,
-                                tuple(notes))
+    return best, IntrinsicsHold(spread, deviation, threshold, marginals, tuple(notes))
 
 
 SPLIT_HALF_IMAGES = 8  # the fewest usable images for the split-half check
@@ -504,11 +555,8 @@ def split_half(fit: Fit) -> SplitHalf | None:
     if not np.isfinite(sigma):
         return None
     normals = np.array([values.atOrientedPlane3(M(j)).normal().point3() for j in used])
-    mean = normals.mean(axis=0)
-    mean /= np.linalg.norm(mean)
-    u = np.cross(mean, [1.0, 0.0, 0.0] if abs(mean[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    azimuth = np.arctan2(normals @ np.cross(mean, u), normals @ u)
+    u, w = tangent_basis(mean_normal(normals))
+    azimuth = np.arctan2(normals @ w, normals @ u)
     order = [used[k] for k in np.argsort(azimuth)]
     halves = (order[: len(order) // 2], order[len(order) // 2:])
     poses, covariances = [], []
@@ -550,14 +598,16 @@ class Uncertainty:
     notes: tuple[str, ...] = ()
 
 
-def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
+def uncertainty(fit: Fit, inl: Inliers, hold: IntrinsicsHold | None = None) -> Uncertainty:
     """The a posteriori sigma, the sigma for the covariance ("auto": the a posteriori one),
     and the marginal covariances at it; a :class:`DegenerateGeometryError` for a singular
-    information matrix."""
+    information matrix. With refined intrinsics, the covariance of every requested term
+    free at the estimate, held ones too (``hold``: :func:`determine_intrinsics`' record,
+    which holds it; made here where not given)."""
     problem, values = fit.problem, fit.result.values
     stated, robust = problem.obs.pixel_sigma, inl.fit
     notes = []
-    dof = problem.measurement_count() - values.dim()
+    dof = problem.residual_dof(values)
     sigma_hat = a_posteriori_sigma(fit)
     if dof > 0:
         if stated is None:
@@ -572,29 +622,24 @@ def uncertainty(fit: Fit, inl: Inliers) -> Uncertainty:
     sigmas = SigmaRecord(stated, robust.robust_sigma, robust.replaced, problem.pixel_sigma,
                          sigma_hat, dof, fit.sigma, robust.gate)
     model = problem.intrinsics
-    wanted = [X(0), *(L(i) for i in problem.unknown_index.values())]
-    wanted += [K(0)] if model is not None else []
     # every factor has the one pixel sigma: the covariance scales with its square
     scale = (problem.pixel_sigma / fit.sigma) ** 2
     marginal, singular = None, False
-    if model is not None and model.held:
-        # the held terms' values are the input's, not known: the covariance is that of every
-        # requested term free, at the held estimate, so it keeps what they do to the pose
-        full = IntrinsicsModel(model.camera, model.groups)
-        free = gtsam.Values(values)
-        free.erase(K(0))
-        free.insert(K(0), model.params(values.atVector(K(0)))[full.free])
-        try:
-            marginal = {k: scale * c for k, c in build_batched(
-                replace(problem, intrinsics=full), None).marginal_covariances(
-                free, wanted).items()}
-            model = full
-        except RuntimeError:  # not even their effect is determined: said by the verdict
+    if model is not None:
+        if hold is None:
+            hold = _camera_record(fit, _free_graph(fit))
+        if hold.marginals is not None:
+            # the held terms' values are the input's, not known: the covariance is that of
+            # every requested term free, at the held estimate, so it keeps what they do to
+            # the pose
+            marginal = {k: scale * c for k, c in hold.marginals.items()}
+            model = IntrinsicsModel(model.camera, model.groups)
+        elif model.held:  # not even their effect is determined: said by the verdict
             singular = True
     try:
         if marginal is None:
             marginal = {k: scale * c for k, c in fit.graph.marginal_covariances(
-                values, wanted).items()}
+                values, _wanted(problem)).items()}
     except RuntimeError as e:
         raise DegenerateGeometryError(f"the calibration is not determined by the data "
                                       f"(singular information matrix: {first_line(e)})"
