@@ -122,17 +122,23 @@ def residuals(reps: list[Any]) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]
 
 
 def fitted_fraction(data: CameraData) -> float:
-    """Parameters over measurements of the fit: the pose (6), each used mirror (3), each
-    reconstructed point (3) and each refined intrinsic, over two per inlier observation of
-    the used images."""
+    """Parameters over measurements of the fit: one less calibrate's ``residual_dof`` over
+    two per inlier observation of the used images; for older result files, counted: the
+    pose (6), each used mirror (3), each reconstructed point (3) and each refined or held
+    intrinsic."""
     used = [r for r in data.reps if r.used]
     measurements = 2 * sum(int(np.sum(np.isfinite(r.predicted).all(axis=1) & ~r.outlier))
                            for r in used)
+    dof = data.result.get("residual_dof")  # calibrate's own count, where the file has it
+    if isinstance(dof, int) and not isinstance(dof, bool) and 0 <= dof <= measurements > 0:
+        return 1.0 - dof / measurements
     found = data.result.get("points")
     camera = data.result.get("camera")
-    refined = strings(camera.get("refined")) if isinstance(camera, dict) else []
+    # held intrinsics count as fitted, as calibrate's dof and covariance count them
+    terms = (strings(camera.get("refined")) + strings(camera.get("held"))
+             if isinstance(camera, dict) else [])
     params = 6 + 3 * len(used) + 3 * (len(found) if isinstance(found, dict) else 0) + len(
-        refined)
+        terms)
     return min(params / measurements, 1.0) if measurements else 0.0
 
 

@@ -153,6 +153,7 @@ def result_dict(result: CalibrationResult) -> dict[str, Any]:
     out["pixel_sigma_used"] = sig.used
     out["pixel_sigma_robust"] = sig.robust
     out["pixel_sigma_estimated"] = sig.a_posteriori
+    out["residual_dof"] = sig.dof
     out["outlier_gate"] = None if sig.gate is None else sig.gate.to_dict()
     out["iterations"] = result.timing.iterations
     out["seconds"] = result.timing.seconds

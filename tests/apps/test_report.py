@@ -189,3 +189,16 @@ def test_each_image_is_read_once_for_the_page_and_the_overlays(tmp_path, takahas
     assert page.count("data:image/jpeg;base64,") == 5  # every image on the page
     # each image read once: the two overlays' in full (for the page too), the rest reduced
     assert sorted(reads) == sorted(str(folder / img.path) for img in obs.images)
+
+
+def test_fitted_fraction_is_calibrates_own_dof_and_the_count_agrees(takahashi_detected):
+    from mirror_factors.apps.report_data import camera_data
+    from mirror_factors.apps.report_html import fitted_fraction
+
+    folder, result = takahashi_detected
+    data = camera_data(result, load_observations(folder / "obs.json"), folder / "obs.json")
+    assert isinstance(result["residual_dof"], int) and result["residual_dof"] > 0
+    from_dof = fitted_fraction(data)
+    without = replace(data, result={k: v for k, v in result.items() if k != "residual_dof"})
+    assert 0 < from_dof < 0.2
+    assert fitted_fraction(without) == pytest.approx(from_dof, abs=1e-12)
