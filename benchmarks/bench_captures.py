@@ -4,20 +4,22 @@ them, scored against the truth.
     python benchmarks/bench_captures.py                # every scenario, 1 trial (~3 min)
     python benchmarks/bench_captures.py --trials 5 --only fisheye,video
 
-Each scenario renders a capture set (``mirror_factors.frontend.rendering``: a chessboard in
-the base frame seen through a planar mirror, exact inverse mapping through the lens,
-blur, shot and read noise, vignetting, JPEG), writes its frames (PNG of the decoded JPEG,
-or an MJPG video) and the camera file, and runs ``mirror-calib detect ... --camera CAM``
-(or without a camera file) then ``mirror-calib calibrate`` on what detect wrote, in-process
-through the CLI's ``main``. Per scenario it prints: refusals (with the message), frames
-detected, corner errors against the rendered truth (mean, 99th percentile and worst, px;
-their RMS per axis, the sigma an honest estimate would find, beside the one calibrate used),
-corners flagged as outliers (%), the pose error (deg, mm) against its stated 3-sigma (the
-largest of the six ratios), NEES (6 degrees of freedom: 6 expected, 22.5 the 99.9 %
-quantile), and the verdicts with their reasons. Views labelled onto the wrong corners (any
-corner over 5 px from its truth) are counted apart, not as corner errors. A symmetric
-(display) board's base frame is defined up to its 180 deg turn: the truth is turned to the
-labelling detect chose in the first image.
+Each scenario renders a capture set (``mirror_factors.frontend.rendering``: a chessboard, a
+ChArUco board or a plate of ArUco fiducials in the base frame seen through a planar mirror,
+exact inverse mapping through the lens, blur, shot and read noise, vignetting, JPEG), writes
+its frames (PNG of the decoded JPEG, or an MJPG video) and the camera file, and runs
+``mirror-calib detect ... --camera CAM`` (``--chessboard``, ``--charuco`` or ``--fiducials``
+with the plate's file; or without a camera file) then ``mirror-calib calibrate`` on what detect
+wrote, in-process through the CLI's ``main``. Per scenario it prints: refusals (with the
+message), frames detected, corner errors against the rendered truth (mean, 99th percentile and
+worst, px; their RMS per axis, the sigma an honest estimate would find, beside the one
+calibrate used), corners flagged as outliers (%), the pose error (deg, mm) against its stated
+3-sigma (the largest of the six ratios), NEES (6 degrees of freedom: 6 expected, 22.5 the 99.9
+% quantile), and the verdicts with their reasons. Views labelled onto the wrong corners (any
+corner over 5 px from its truth) are counted apart, not as corner errors; a ChArUco board's or
+a plate's corner errors are over the points found. A symmetric (display) board's base frame is
+defined up to its 180 deg turn: the truth is turned to the labelling detect chose in the first
+image.
 """
 
 from __future__ import annotations
@@ -40,10 +42,23 @@ import numpy as np
 from mirror_factors.apps.cli import main as cli
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import pose_error
-from mirror_factors.frontend.rendering import Board, Defects, RenderedCapture, Scene, render_capture
+from mirror_factors.frontend.rendering import (
+    AnyBoard,
+    Board,
+    Defects,
+    RenderedCapture,
+    Scene,
+    aruco_plate,
+    charuco_board,
+    render_capture,
+)
 
 PRINTED = Board(10, 7, 0.025)  # 11 x 8 squares: the colours break the 180 deg symmetry
 DISPLAY = Board(5, 3, 0.05, kind="display", margin=0.5)  # 6 x 4 squares: symmetric
+CHARUCO = charuco_board(7, 5, 0.04, 0.028)  # 7 x 5 squares, 5x5-bit markers: 24 corners
+PLATE = aruco_plate((3, 7, 11, 19, 24, 30), np.array([[0.05, 0.05], [0.2, 0.06], [0.35, 0.05],
+                                                     [0.06, 0.25], [0.2, 0.24], [0.34, 0.25]]),
+                    0.06, (0.4, 0.3))  # 6 ArUco fiducials (4x4 bits) on a plate
 WEBCAM = Camera("OPENCV", 640, 480, (560.0, 560.0, 322.0, 238.0, -0.08, 0.06, 0.0004,
                                      -0.0002))
 PIN_VGA = Camera("PINHOLE", 640, 480, (540.0, 540.0, 319.5, 239.5))
@@ -59,7 +74,7 @@ CHI2_6_999 = 22.458  # the 99.9 % quantile of chi-square with 6 degrees of freed
 @dataclass(frozen=True)
 class Case:
     camera: Camera
-    board: Board = PRINTED
+    board: AnyBoard = PRINTED
     views: int = 8
     defects: Defects = Defects()
     scene: Scene = Scene()
@@ -84,6 +99,9 @@ SCENARIOS: dict[str, Case] = {
     "640x480 OPENCV video 40 frames": Case(
         WEBCAM, views=40, defects=Defects(jpeg=0), scene=Scene(video=True, tilt_deg=15.0)),
     "1280x720 OPENCV no camera file": Case(HD, views=10, give_camera=False),
+    "1280x720 OPENCV ChArUco 7x5": Case(HD, board=CHARUCO),
+    "1280x720 OPENCV ArUco fiducials (6 markers)": Case(HD, board=PLATE, views=10,
+                                                        scene=Scene(board_fraction=0.5)),
 }
 
 
@@ -126,6 +144,22 @@ def write_capture(cap: RenderedCapture, folder: Path, video: bool) -> list[str]:
     return names
 
 
+def symmetric(board: AnyBoard) -> bool:
+    """Whether the board's labels are known only up to a 180 deg turn (a chessboard whose
+    colours do not break it; markers do)."""
+    return isinstance(board, Board) and not board.target.colour_breaks_symmetry
+
+
+def detect_argv(board: AnyBoard, folder: Path) -> list[str]:
+    """What ``detect`` is told of the target (a fiducials file written into ``folder``)."""
+    if isinstance(board, Board):
+        return ["--chessboard", f"{board.cols}x{board.rows}", "--square", str(board.square)]
+    if board.fiducials is not None:
+        (folder / "fiducials.json").write_text(json.dumps(board.fiducials))
+        return ["--fiducials", str(folder / "fiducials.json")]
+    return list(board.detect_args)
+
+
 def turned(board: Board) -> tuple[np.ndarray, gtsam.Pose3]:
     """The labelling of a board turned 180 deg (P_k -> P_(N+1-k)) and the base change
     ``old_from_new`` it implies."""
@@ -152,9 +186,8 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
         folder.mkdir(parents=True, exist_ok=True)
         names = write_capture(cap, folder, case.scene.video)
         argv = ["detect", str(folder / ("run.avi" if case.scene.video else "")),
-                "--chessboard", f"{case.board.cols}x{case.board.rows}", "--square",
-                str(case.board.square), "--units", "m", "-o", str(folder / "obs.json"),
-                "--force"]
+                *detect_argv(case.board, folder), "--units", "m", "-o",
+                str(folder / "obs.json"), "--force"]
         if case.give_camera:
             (folder / "camera.json").write_text(json.dumps({"camera": cap.camera.to_dict()}))
             argv += ["--camera", str(folder / "camera.json")]
@@ -167,17 +200,20 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
         by_name = {n: v for n, v in zip(names, cap.views, strict=True)}
         res.partial = sum(not v.seen.all() for v in cap.views)
         cam_from_base = gtsam.Pose3(cap.cam_from_base)
-        flip, old_from_new = turned(case.board)
-        ids = case.board.target.ids
+        ids = case.board.ids
+        flip = np.arange(len(ids))
+        if symmetric(case.board):
+            flip, old_from_new = turned(case.board)
         use_flip = None
         for img in obs["images"]:
             view = by_name[img["name"]]
-            got = np.array([img["observations"][p] for p in ids])
+            # a ChArUco board's or a plate's images hold the points found (NaN: not found)
+            got = np.array([img["observations"].get(p, [np.nan, np.nan]) for p in ids])
             truth = view.corners_px
             err = np.linalg.norm(got - truth, axis=1)
             err_turned = np.linalg.norm(got - truth[flip], axis=1)
             if use_flip is None:  # the first image fixes a symmetric board's base frame
-                use_flip = (not case.board.target.colour_breaks_symmetry
+                use_flip = (symmetric(case.board)
                             and np.nanmean(err_turned) < np.nanmean(err))
                 if use_flip:
                     cam_from_base = cam_from_base.compose(old_from_new)

@@ -1,5 +1,6 @@
-"""Realistic mirror captures of known truth: a chessboard in the base frame seen through a
-planar mirror, rendered through a COLMAP lens model, with the defects of real photos.
+"""Realistic mirror captures of known truth: a chessboard, a ChArUco board or a plate of ArUco
+fiducials in the base frame (:class:`Board`, :func:`charuco_board`, :func:`aruco_plate`) seen
+through a planar mirror, rendered through a COLMAP lens model, with the defects of real photos.
 
 Rendering is exact inverse mapping: every pixel's rays are unprojected through the lens
 (``Camera.normalized_from_pixels``, pycolmap), hit the mirror plane (inside its frame or
@@ -15,7 +16,10 @@ Then, in linear light: the lens's blur (Gaussian), defocus (a disk), motion (a l
 vignetting, shot and read noise; gamma, 8-bit quantisation and JPEG. Frames and units:
 ``cam_from_base`` is a 4x4 matrix ``p_C = R p_B + t`` (metres), each mirror is the paper's
 ``{x : normal . x = distance}`` in the camera frame {C}; board points are ``P1..`` of
-:class:`~mirror_factors.frontend.targets.ChessboardTarget` (z = 0, row-major).
+:class:`~mirror_factors.frontend.targets.ChessboardTarget` (z = 0, row-major), a ChArUco
+board's ``C0..`` of :class:`~mirror_factors.frontend.targets.CharucoTarget`, a plate's
+marker centres ``F1..``. Markers are drawn by ``cv2.aruco`` onto texels of the board plane
+and go through the same mapping and defects.
 """
 
 from __future__ import annotations
@@ -60,16 +64,134 @@ class Board:
         return ChessboardTarget(self.cols, self.rows, self.square, self.first_square)
 
     @property
+    def ids(self) -> list[str]:
+        """The point ids ``detect`` writes, in the order of :meth:`points`."""
+        return self.target.ids
+
+    def points(self) -> FloatArray:
+        """Board-frame points (N, 3), metres: the inner corners ``P1..``."""
+        return self.target.points()
+
+    @property
     def levels(self) -> tuple[float, float, float]:
         """Linear (black, white, surround) values: the surround is the backing of a printed
         board or a display's bezel."""
-        return (0.04, 0.8, 0.25) if self.kind == "printed" else (0.03, 0.9, 0.02)
+        return _levels(self.kind)
 
     @property
     def extent(self) -> tuple[float, float, float, float]:
         """Board-frame (x0, x1, y0, y1) of the white margin's outer edge (m)."""
         s, m = self.square, self.margin * self.square
         return (-s - m, self.cols * s + m, -s - m, self.rows * s + m)
+
+
+def _levels(kind: str) -> tuple[float, float, float]:
+    return (0.04, 0.8, 0.25) if kind == "printed" else (0.03, 0.9, 0.02)
+
+
+@dataclass(frozen=True)
+class TexturedBoard:
+    """A printed plane whose reflectance is a black and white ``texture`` (H, W) bool (True:
+    white), texel (i, j) covering board-frame x in [j, j+1) * ``texel``, y in [i, i+1) *
+    ``texel`` (metres; the texture's rows run along +y), with the ``ids`` and board-frame
+    ``corners`` (N, 3) of its points and a white ``margin`` (m) around it. Made by
+    :func:`charuco_board` or :func:`aruco_plate`; ``detect_args``: what ``detect`` is told
+    of it (the fiducials file's content for a plate)."""
+
+    texture: NDArray[np.bool_]
+    texel: float
+    point_ids: tuple[str, ...]
+    corners: FloatArray
+    margin: float
+    detect_args: tuple[str, ...] = ()
+    fiducials: dict | None = None
+    kind: str = "printed"
+
+    @property
+    def ids(self) -> list[str]:
+        return list(self.point_ids)
+
+    def points(self) -> FloatArray:
+        return np.asarray(self.corners, dtype=float)
+
+    @property
+    def levels(self) -> tuple[float, float, float]:
+        return _levels(self.kind)
+
+    @property
+    def square(self) -> float:
+        """The feature scale (m: the ChArUco square, the marker side) the staging keeps the
+        points' margin to the image border in."""
+        return self.margin
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        h, w = self.texture.shape
+        m = self.margin
+        return (-m, w * self.texel + m, -m, h * self.texel + m)
+
+
+def _marker_texels(dictionary: str) -> int:
+    """Modules across one marker of ``dictionary`` (its bits and a one-module black border)."""
+    from mirror_factors.frontend.targets import aruco_dictionary
+
+    return int(aruco_dictionary(dictionary).markerSize) + 2
+
+
+def charuco_board(cols: int, rows: int, square: float, marker: float,
+                  dictionary: str = "DICT_5X5_100", per_module: int = 4) -> TexturedBoard:
+    """A ChArUco board as ``detect --charuco COLSxROWS --square S --marker M`` knows it
+    (OpenCV's layout, :class:`~mirror_factors.frontend.targets.CharucoTarget`), drawn by
+    ``cv2.aruco`` at ``per_module`` texels per marker module; ``marker / square`` must make
+    the marker a whole number of modules of the square's texels (e.g. 0.7 for 7-module
+    markers: 10 modules a square)."""
+    from mirror_factors.frontend.targets import CharucoTarget
+
+    target = CharucoTarget(cols, rows, square, marker, dictionary)
+    modules = _marker_texels(dictionary)
+    texel = marker / (modules * per_module)
+    sq = square / texel
+    if abs(sq - round(sq)) > 1e-6 or (round(sq) - modules * per_module) % 2:
+        raise ValueError(f"marker {marker} / square {square} does not put the markers on "
+                         "whole texels")
+    sq = int(round(sq))
+    image = target.board().generateImage((cols * sq, rows * sq), marginSize=0, borderBits=1)
+    args = ("--charuco", f"{cols}x{rows}", "--square", f"{square:g}", "--marker",
+            f"{marker:g}", "--dictionary", dictionary)
+    return TexturedBoard(image > 127, texel, tuple(target.ids), target.points(), square,
+                         args)
+
+
+def aruco_plate(marker_ids: tuple[int, ...], centres: FloatArray, marker: float,
+                size: tuple[float, float], dictionary: str = "DICT_4X4_50",
+                per_module: int = 4) -> TexturedBoard:
+    """A white plate of ``size`` (m) with ArUco markers of side ``marker`` centred at the
+    board-frame ``centres`` (k, 2) (snapped to the texel grid): the fiducials ``F1..`` of
+    ``detect --fiducials`` (``fiducials``: that file's content, the markers' centres)."""
+    from mirror_factors.frontend.targets import aruco_dictionary
+
+    modules = _marker_texels(dictionary)
+    texel = marker / (modules * per_module)
+    side = modules * per_module
+    h, w = int(round(size[1] / texel)), int(round(size[0] / texel))
+    texture = np.ones((h, w), bool)
+    d = aruco_dictionary(dictionary)
+    points = []
+    for mid, (cx, cy) in zip(marker_ids, np.asarray(centres, dtype=float), strict=True):
+        c0, r0 = int(round(cx / texel - side / 2)), int(round(cy / texel - side / 2))
+        if not (0 <= c0 and c0 + side <= w and 0 <= r0 and r0 + side <= h):
+            raise ValueError(f"marker {mid} at {cx, cy} is off the plate")
+        texture[r0:r0 + side, c0:c0 + side] = cv2.aruco.generateImageMarker(
+            d, int(mid), side, borderBits=1) > 127
+        points.append([(c0 + side / 2) * texel, (r0 + side / 2) * texel, 0.0])
+    ids = tuple(f"F{k + 1}" for k in range(len(points)))
+    fid = {"points": {pid: p for pid, p in zip(ids, points, strict=True)},
+           "aruco": {"dictionary": dictionary,
+                     "markers": {pid: int(m) for pid, m in zip(ids, marker_ids, strict=True)}}}
+    return TexturedBoard(texture, texel, ids, np.array(points), marker, (), fid)
+
+
+AnyBoard = Board | TexturedBoard
 
 
 @dataclass(frozen=True)
@@ -114,7 +236,7 @@ class RenderedCapture:
     (4, 4), the views, and the defects used."""
 
     camera: Camera
-    board: Board
+    board: AnyBoard
     cam_from_base: FloatArray
     views: list[RenderedView]
     defects: Defects
@@ -122,14 +244,14 @@ class RenderedCapture:
 
     @property
     def points_in_base(self) -> FloatArray:
-        return self.board.target.points()
+        return self.board.points()
 
 
 class Renderer:
     """Renders views of one board through one camera; the rays of the pixel corners are
     unprojected once and cached."""
 
-    def __init__(self, camera: Camera, board: Board, cam_from_base: FloatArray,
+    def __init__(self, camera: Camera, board: AnyBoard, cam_from_base: FloatArray,
                  supersample: int = 8, seed: int = 0) -> None:
         self.camera, self.board = camera, board
         self.T = np.asarray(cam_from_base, dtype=float)
@@ -205,12 +327,22 @@ class Renderer:
         """Codes (with the square's index) and linear values on the board plane."""
         b = self.board
         black, white, surround = b.levels
-        s = b.square
         x0, x1, y0, y1 = b.extent
         margin = (x >= x0) & (x < x1) & (y >= y0) & (y < y1)
-        i, j = np.floor(x / s).astype(np.int64) + 1, np.floor(y / s).astype(np.int64) + 1
-        squares = (i >= 0) & (i <= b.cols) & (j >= 0) & (j <= b.rows)
-        dark = ((i + j) % 2 == 0) == (b.first_square == "black")
+        if isinstance(b, TexturedBoard):
+            h, w = b.texture.shape
+            j, i = np.floor(x / b.texel).astype(np.int64), np.floor(y / b.texel).astype(np.int64)
+            squares = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+            light = b.texture[np.clip(i, 0, h - 1), np.clip(j, 0, w - 1)]
+            # a region code per colour: the texture's features span pixels, so a pixel whose
+            # corners see one colour is taken as uniform
+            i, j = light.astype(np.int64), np.zeros_like(i)
+            dark = ~light
+        else:
+            s = b.square
+            i, j = np.floor(x / s).astype(np.int64) + 1, np.floor(y / s).astype(np.int64) + 1
+            squares = (i >= 0) & (i <= b.cols) & (j >= 0) & (j <= b.rows)
+            dark = ((i + j) % 2 == 0) == (b.first_square == "black")
         value = np.where(squares, np.where(dark, black, white), white)
         if b.kind == "printed":
             w = x1 - x0
@@ -311,7 +443,7 @@ def _rot(axis: FloatArray) -> FloatArray:
     return R
 
 
-def facing_board_pose(rng: np.random.Generator, board: Board) -> FloatArray:
+def facing_board_pose(rng: np.random.Generator, board: AnyBoard) -> FloatArray:
     """``cam_from_base`` (4, 4) of a board beside and just behind the camera, its front (the
     -z side) towards the mirror, turned up to 10 deg from facing the camera's axis."""
     R = _rot(np.radians(10.0) * rng.uniform(-1, 1, 3)) @ _rot([np.pi, 0.0, 0.0])
@@ -443,7 +575,7 @@ def _still_views(camera: Camera, p_cam: FloatArray, renderer: Renderer, defects:
     return views
 
 
-def render_capture(camera: Camera, board: Board, n_views: int, seed: int,
+def render_capture(camera: Camera, board: AnyBoard, n_views: int, seed: int,
                    defects: Defects = Defects(), scene: Scene = Scene(),
                    supersample: int = 8, max_tries: int = 4000) -> RenderedCapture:
     """A capture set of ``n_views`` frames (a video: consecutive frames), seeded.
@@ -456,7 +588,7 @@ def render_capture(camera: Camera, board: Board, n_views: int, seed: int,
     """
     rng = np.random.default_rng(seed)
     T = facing_board_pose(rng, board)
-    pts = board.target.points()
+    pts = board.points()
     p_cam = pts @ T[:3, :3].T + T[:3, 3]
     x0, x1, _, _ = board.extent
     f = camera.focal_lengths[0]

@@ -3,7 +3,20 @@
 import numpy as np
 
 from mirror_factors.core.cameras import Camera
-from mirror_factors.frontend.rendering import Board, Defects, Scene, render_capture
+from mirror_factors.frontend.rendering import (
+    Board,
+    Defects,
+    Scene,
+    aruco_plate,
+    charuco_board,
+    render_capture,
+)
+from mirror_factors.frontend.targets import (
+    CharucoTarget,
+    aruco_detector,
+    find_aruco_centres_mirrored,
+    find_charuco_mirrored,
+)
 
 CAM = Camera("OPENCV", 640, 480, (560.0, 560.0, 322.0, 238.0, -0.08, 0.06, 0.0004, -0.0002))
 
@@ -34,3 +47,29 @@ def test_a_cut_view_sees_only_part_of_the_board():
     assert whole.seen.all() and np.isfinite(whole.corners_px).all()
     assert 0.2 <= cut.seen.mean() <= 0.8
     assert np.isnan(cut.corners_px[~cut.seen]).all() and np.isfinite(cut.corners_px[cut.seen]).all()
+
+
+def test_a_rendered_charuco_board_is_found_where_its_corners_are():
+    board = charuco_board(5, 4, 0.04, 0.028)  # 12 inner corners, markers DICT_5X5_100
+    target = CharucoTarget(5, 4, 0.04, 0.028)
+    assert np.allclose(board.points(), target.points()) and board.ids == target.ids
+    cap = render_capture(CAM, board, 1, seed=4, scene=Scene(board_fraction=0.5))
+    found = find_charuco_mirrored(cap.views[0].image, target)
+    assert found is not None
+    ids, px = found
+    assert len(ids) == 12
+    # every corner id decoded in the mirror view lies on its rendered truth
+    assert np.linalg.norm(px - cap.views[0].corners_px[ids], axis=1).max() < 0.5
+
+
+def test_rendered_aruco_fiducials_are_found_at_their_centres():
+    plate = aruco_plate((3, 7, 11, 19), np.array([[0.05, 0.05], [0.25, 0.05], [0.05, 0.2],
+                                                  [0.25, 0.2]]), 0.06, (0.3, 0.25))
+    assert plate.fiducials["aruco"]["markers"] == {"F1": 3, "F2": 7, "F3": 11, "F4": 19}
+    cap = render_capture(CAM, plate, 1, seed=6, scene=Scene(board_fraction=0.5))
+    view = cap.views[0]
+    got = find_aruco_centres_mirrored(view.image, aruco_detector("DICT_4X4_50"),
+                                      plate.fiducials["aruco"]["markers"])
+    assert sorted(got) == ["F1", "F2", "F3", "F4"]
+    for pid, uv in got.items():
+        assert np.linalg.norm(uv - view.corners_px[plate.ids.index(pid)]) < 0.5
