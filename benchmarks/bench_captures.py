@@ -18,8 +18,10 @@ calibrate used), corners flagged as outliers (%), the pose error (deg, mm) again
 % quantile), and the verdicts with their reasons. Views labelled onto the wrong corners (any
 corner over 5 px from its truth) are counted apart, not as corner errors; a ChArUco board's or
 a plate's corner errors are over the points found. A symmetric (display) board's base frame is
-defined up to its 180 deg turn: the truth is turned to the labelling detect chose in the first
-image.
+defined up to its 180 deg turn and each image's labels up to that turn, settled by calibrate
+(the result's ``initializer.labels``): the truth is turned to the labelling most of the images
+calibrate kept have after its relabelling, and the images kept whose settled labels disagree
+with it are the mislabelled ones.
 """
 
 from __future__ import annotations
@@ -115,7 +117,8 @@ class Trial:
     corner_errors: list[float] = field(default_factory=list)
     corner_xy: list[list[float]] = field(default_factory=list)  # signed (du, dv), px
     sigma_used: float = float("nan")
-    mislabelled: int = 0
+    mislabelled: int = 0  # a symmetric board's: images kept with labels calibrate turned wrong
+    relabelled: int = 0  # a symmetric board's images whose labels calibrate turned
     observations: int = 0
     flagged: int = 0
     rot_deg: float = float("nan")
@@ -204,7 +207,7 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
         flip = np.arange(len(ids))
         if symmetric(case.board):
             flip, old_from_new = turned(case.board)
-        use_flip = None
+        turned_as_written = {}  # image name -> whether detect wrote its labels turned
         for img in obs["images"]:
             view = by_name[img["name"]]
             # a ChArUco board's or a plate's images hold the points found (NaN: not found)
@@ -212,19 +215,16 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
             truth = view.corners_px
             err = np.linalg.norm(got - truth, axis=1)
             err_turned = np.linalg.norm(got - truth[flip], axis=1)
-            if use_flip is None:  # the first image fixes a symmetric board's base frame
-                use_flip = (symmetric(case.board)
-                            and np.nanmean(err_turned) < np.nanmean(err))
-                if use_flip:
-                    cam_from_base = cam_from_base.compose(old_from_new)
-            e = err_turned if use_flip else err
+            turn = symmetric(case.board) and np.nanmean(err_turned) < np.nanmean(err)
+            turned_as_written[img["name"]] = bool(turn)
+            e = err_turned if turn else err
             if not view.seen.all():
                 res.partial_detected += 1
             if np.nanmax(e) > 5.0:  # labelled onto the wrong corners: not a corner error
                 res.mislabelled += 1
                 continue
             res.corner_errors += e[np.isfinite(e)].tolist()
-            d = got - (truth[flip] if use_flip else truth)
+            d = got - (truth[flip] if turn else truth)
             res.corner_xy += d[np.isfinite(d).all(axis=1)].tolist()
         res.detected = len(obs["images"])
         rc, msg = run_cli(["calibrate", str(folder / "obs.json"), "-o",
@@ -234,6 +234,17 @@ def trial(case: Case, seed: int, keep: Path | None) -> Trial:
             res.seconds = time.perf_counter() - t0
             return res
         out = json.loads((folder / "result.json").read_text())
+    if symmetric(case.board):
+        # a symmetric board's labels as calibrate settled them (turned where it relabelled
+        # an image); the base frame is the turn most of the images it kept agree on
+        relabelled = out["initializer"]["labels"]
+        kept = [n for n in turned_as_written if n not in out["initializer"]["rejected"]]
+        settled = {n: turned_as_written[n] != (relabelled.get(n, 0) != 0) for n in kept}
+        res.relabelled = len(relabelled)
+        base_turned = 2 * sum(settled.values()) > len(settled)
+        res.mislabelled += sum(t != base_turned for t in settled.values())
+        if base_turned:
+            cam_from_base = cam_from_base.compose(old_from_new)
     res.observations = sum(len(img["observations"]) for img in obs["images"])
     res.flagged = len(out["outliers"])
     R = np.array(out["cam_from_base"]["rotation"])
@@ -266,6 +277,7 @@ def summarise(name: str, trials: list[Trial]) -> dict[str, Any]:
         "partial views detected": f"{sum(t.partial_detected for t in trials)}/"
                                   f"{sum(t.partial for t in trials)}",
         "mislabelled views": sum(t.mislabelled for t in trials),
+        "relabelled views": sum(t.relabelled for t in trials),
         "corner mean px": float(errs.mean()) if errs.size else float("nan"),
         "corner p99 px": float(np.percentile(errs, 99)) if errs.size else float("nan"),
         "corner max px": float(errs.max()) if errs.size else float("nan"),
@@ -312,7 +324,8 @@ def main() -> None:
         print(f"{name}: refused {row['refused']}/{row['trials']}, frames {row['frames detected']}"
               f" (partial views detected {row['partial views detected']}, mislabelled "
               f"{row['mislabelled views']}, good with them "
-              f"{row['good with mislabelled views']}), "
+              f"{row['good with mislabelled views']}, relabelled by calibrate "
+              f"{row['relabelled views']}), "
               f"corners mean {row['corner mean px']:.3f} p99 "
               f"{row['corner p99 px']:.3f} max {row['corner max px']:.3f} px (sigma per axis "
               f"{row['corner sigma px']:.3f}, calibrate's {row['sigma used px']:.3f}), flagged "
