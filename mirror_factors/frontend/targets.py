@@ -178,8 +178,64 @@ def whole_board(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, i
     return True
 
 
+GLANCE_SCALE = 0.3  # the glance after a failed search: a copy at this fraction of its size
+GLANCE_MIN = 320  # px: the glance's copy is not reduced below this (longest side)
+
+
+def search_image(gray: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], float]:
+    """The image the first search runs on and its scale to ``gray``: frames larger than
+    ``REDUCE_ABOVE`` px reduced to ``SEARCH_SIZE`` px, others as they are (scale 1)."""
+    if max(gray.shape) <= REDUCE_ABOVE:
+        return gray, 1.0
+    scale = SEARCH_SIZE / max(gray.shape)
+    return cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA), scale
+
+
+def one_corner_less(gray: NDArray[np.uint8], target: ChessboardTarget,
+                    seen: list[tuple[int, int]] | None) -> bool:
+    """Whether ``gray`` shows a whole board of one inner corner less a side than ``target``
+    (:func:`whole_board`): the squares counted instead of the inner corners. Its size is
+    appended to ``seen``."""
+    smaller = (target.cols - 1, target.rows - 1)
+    if min(smaller) < 3:
+        return False
+    found, corners = cv2.findChessboardCornersSB(gray, smaller)
+    if not (found and whole_board(gray, np.asarray(corners, dtype=float).reshape(-1, 2),
+                                  smaller)):
+        return False
+    if seen is not None:
+        seen.append(smaller)
+    return True
+
+
+def glance(search: NDArray[np.uint8], target: ChessboardTarget,
+           seen: list[tuple[int, int]] | None = None) -> bool:
+    """After ``findChessboardCornersSB`` failed on ``search`` (the image at the search's
+    resolution): whether the slower searches are worth running, by a quick search of a copy
+    reduced to half that size (not below 320 px).
+
+    A whole board of one corner less a side (the squares counted instead of the inner
+    corners; :func:`whole_board`) is looked for first; found, its size goes to ``seen`` and
+    the answer is no. Else the board itself is looked for: the slower searches run only
+    where it is found (a motion-blurred or low-contrast board that the search at full size
+    missed but the reduced copy shows), never on a frame without a board, which is then
+    given up at the cost of the failed search plus two searches of a quarter of the pixels.
+    A failing ``findChessboardCornersSB`` search is as costly as a successful one on a frame
+    without a board but 2-5x costlier where a board of another size fills it; the reduced
+    copy bounds both.
+    """
+    scale = max(GLANCE_SCALE, min(1.0, GLANCE_MIN / max(search.shape)))
+    small = search
+    if scale < 1.0:
+        small = cv2.resize(search, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    if one_corner_less(small, target, seen):
+        return False
+    return bool(cv2.findChessboardCornersSB(small, (target.cols, target.rows))[0])
+
+
 def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
-                    seen: list[tuple[int, int]] | None = None) -> FloatArray | None:
+                    seen: list[tuple[int, int]] | None = None,
+                    fail_fast: bool = True) -> FloatArray | None:
     """Inner corners (N, 2) in OpenCV's order, sub-pixel, or None.
 
     ``findChessboardCornersSB`` (frames larger than ``REDUCE_ABOVE`` px are searched at
@@ -188,27 +244,22 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
     full resolution (:func:`refine_corners`: the accuracy flag's slower search is not
     needed).
 
-    Where the board is not found, a whole board of one corner less a side (the squares
-    counted instead of the inner corners; :func:`whole_board`) is looked for at the search's
-    resolution; found, its size goes to ``seen`` and the slower searches are skipped: such a
-    frame costs two quick searches (2-4x a frame that succeeds, against 25x when every
-    fallback ran), and ``detect`` stops after three of them.
+    Where the first search fails, :func:`glance` decides whether the slower ones run (a
+    whole board of one corner less a side goes to ``seen``; ``detect`` stops after three
+    such frames): a frame without a board costs about what a frame with one does, against
+    4-30x when every fallback ran on it. ``fail_fast=False`` runs every fallback on every
+    frame that the first search fails (the behaviour before the glance, kept to measure it
+    against: ``benchmarks/bench_detect_failures.py``).
     """
     size = (target.cols, target.rows)
-    scale = SEARCH_SIZE / max(gray.shape)
-    search = gray
-    if max(gray.shape) > REDUCE_ABOVE:
-        search = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    search, scale = search_image(gray)
     ok, corners = cv2.findChessboardCornersSB(search, size)
     if not ok:
-        smaller = (target.cols - 1, target.rows - 1)
-        if min(smaller) >= 3:
-            found, small = cv2.findChessboardCornersSB(search, smaller)
-            if found and whole_board(search, np.asarray(small, dtype=float).reshape(-1, 2),
-                                     smaller):
-                if seen is not None:
-                    seen.append(smaller)
+        if fail_fast:
+            if not glance(search, target, seen):
                 return None
+        elif one_corner_less(search, target, seen):
+            return None
         ok, corners = cv2.findChessboardCornersSB(search, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
     if ok:
         if search is not gray:  # pixel centres: (u + 0.5) / scale - 0.5 in the full frame
