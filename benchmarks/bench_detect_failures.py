@@ -166,27 +166,30 @@ def timings(args: argparse.Namespace) -> None:
     cut = [g for g, whole in rendered(SCENARIOS["1280x720 OPENCV mirror edge cuts 3 of 10"],
                                       0) if not whole]
     video = board_free_video(args.frames)
-    rows: list[tuple[str, list[np.ndarray], ChessboardTarget, Camera]] = [
-        ("succeeds: bundled 1600x1200, 10x7", bundled_frames(), BUNDLED, camera),
-        ("succeeds: rendered 1280x720, 10x7", printed, hd_target, HD),
-        ("fails: no board, 1280x720 (10 frames)", video[:10], BUNDLED, camera),
-        ("fails: cut by the mirror's edge, 1280x720", cut, hd_target, HD),
+    # (name, frames, target, camera, the row of successes at the same frame size)
+    rows: list[tuple[str, list[np.ndarray], ChessboardTarget, Camera, str]] = [
+        ("succeeds: bundled 1600x1200, 10x7", bundled_frames(), BUNDLED, camera, ""),
+        ("succeeds: rendered 1280x720, 10x7", printed, hd_target, HD, ""),
+        ("fails: no board, 1280x720 (10 frames)", video[:10], BUNDLED, camera,
+         "succeeds: rendered 1280x720, 10x7"),
+        ("fails: cut by the mirror's edge, 1280x720", cut, hd_target, HD,
+         "succeeds: rendered 1280x720, 10x7"),
         ("fails: bundled searched as 11x8", bundled_frames(), ChessboardTarget(11, 8, 27.5),
-         camera),
+         camera, "succeeds: bundled 1600x1200, 10x7"),
     ]
-    print(f"per frame, one thread (board_view); load: {os.getloadavg()[0]:.1f}")
-    base: dict[bool, float] = {}
-    for name, frames, target, cam in rows:
+    print(f"per frame, one thread (board_view; a failing frame against a successful one of its "
+          f"size); load: {os.getloadavg()[0]:.1f}")
+    took: dict[tuple[str, bool], float] = {}
+    for name, frames, target, cam, like in rows:
         line = f"  {name:42s}"
         for glance in (True, False):
             ctx = contextlib.nullcontext() if glance else without_glance()
             with ctx:
                 dt, found = per_frame(frames, target, cam)
-            if name.startswith("succeeds"):
-                base[glance] = max(base.get(glance, 0.0), dt)
-            ratio = dt / base[glance]
-            line += (f" | {'with' if glance else 'without'} the glance {1000 * dt:6.0f} ms "
-                     f"({ratio:4.1f}x the slower success, {found}/{len(frames)} found)")
+            took[name, glance] = dt
+            ratio = f" = {dt / took[like, glance]:4.1f}x" if like else ""
+            line += (f" | {'with' if glance else 'without'} the glance {1000 * dt:6.0f} ms"
+                     f"{ratio} ({found}/{len(frames)} found)")
         print(line, flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "no_board.avi"

@@ -180,6 +180,7 @@ def whole_board(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, i
 
 GLANCE_SCALE = 0.3  # the glance after a failed search: a copy at this fraction of its size
 GLANCE_MIN = 320  # px: the glance's copy is not reduced below this (longest side)
+GLANCE_CLAHE_CLIP = 2.0  # contrast limit of the glance's local histogram equalisation
 
 
 def search_image(gray: NDArray[np.uint8]) -> tuple[NDArray[np.uint8], float]:
@@ -211,18 +212,20 @@ def one_corner_less(gray: NDArray[np.uint8], target: ChessboardTarget,
 def glance(search: NDArray[np.uint8], target: ChessboardTarget,
            seen: list[tuple[int, int]] | None = None) -> bool:
     """After ``findChessboardCornersSB`` failed on ``search`` (the image at the search's
-    resolution): whether the slower searches are worth running, by a quick search of a copy
-    reduced to half that size (not below 320 px).
+    resolution): whether the slower searches are worth running, judged by a quick search of
+    a copy reduced to 0.3 of that size (not below 320 px): about a tenth of the pixels.
 
     A whole board of one corner less a side (the squares counted instead of the inner
     corners; :func:`whole_board`) is looked for first; found, its size goes to ``seen`` and
-    the answer is no. Else the board itself is looked for: the slower searches run only
-    where it is found (a motion-blurred or low-contrast board that the search at full size
-    missed but the reduced copy shows), never on a frame without a board, which is then
-    given up at the cost of the failed search plus two searches of a quarter of the pixels.
-    A failing ``findChessboardCornersSB`` search is as costly as a successful one on a frame
-    without a board but 2-5x costlier where a board of another size fills it; the reduced
-    copy bounds both.
+    the answer is no. Else the board itself, in the copy with its local contrast equalised
+    (CLAHE): the slower searches run only where that copy shows it (a dark, low-contrast or
+    motion-blurred board that the first search missed, say; without the equalisation the
+    glance lost such frames that the fallbacks find), so a frame
+    without a board, or with a part of one cut by the mirror's edge, is given up at the cost
+    of the first search and two quick ones, about that of a frame that succeeds, where the
+    fallbacks cost 4-20x more (``benchmarks/bench_detect_failures.py``; its ``--validate``
+    counts the detections on every rendered capture and bundled frame, altered too, with
+    and without this glance).
     """
     scale = max(GLANCE_SCALE, min(1.0, GLANCE_MIN / max(search.shape)))
     small = search
@@ -230,7 +233,10 @@ def glance(search: NDArray[np.uint8], target: ChessboardTarget,
         small = cv2.resize(search, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     if one_corner_less(small, target, seen):
         return False
-    return bool(cv2.findChessboardCornersSB(small, (target.cols, target.rows))[0])
+    # local contrast equalised: a dark, low-contrast or motion-blurred board (which only the
+    # fallbacks found at full size) is found in the reduced copy too
+    equalised = cv2.createCLAHE(GLANCE_CLAHE_CLIP, (8, 8)).apply(small)
+    return bool(cv2.findChessboardCornersSB(equalised, (target.cols, target.rows))[0])
 
 
 def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
@@ -246,10 +252,8 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
 
     Where the first search fails, :func:`glance` decides whether the slower ones run (a
     whole board of one corner less a side goes to ``seen``; ``detect`` stops after three
-    such frames): a frame without a board costs about what a frame with one does, against
-    4-30x when every fallback ran on it. ``fail_fast=False`` runs every fallback on every
-    frame that the first search fails (the behaviour before the glance, kept to measure it
-    against: ``benchmarks/bench_detect_failures.py``).
+    such frames). ``fail_fast=False`` runs every fallback on every frame the first search
+    fails on (the behaviour before the glance, kept to measure against).
     """
     size = (target.cols, target.rows)
     search, scale = search_image(gray)

@@ -60,7 +60,7 @@ def test_a_frame_without_a_board_is_given_up_without_the_slow_searches(fallbacks
 
 def test_frames_with_a_board_pass_the_glance():
     """Mirror views (handedness flipped) rendered blurred, motion-blurred, near the edge, in a
-    fisheye and on a display, and the bundled frame flipped (the board seen directly)."""
+    fisheye and on a display; the bundled frames, flipped (the board seen directly) and dark."""
     frames = []
     for camera, board, defects, scene in (
             (Camera("OPENCV", 640, 480, (560.0, 560.0, 322.0, 238.0, -0.08, 0.06, 0, 0)),
@@ -71,6 +71,9 @@ def test_frames_with_a_board_pass_the_glance():
         cap = render_capture(camera, board, 2, seed=3, defects=defects, scene=scene)
         frames += [(v.image, board.target) for v in cap.views]
     frames += [(_bundled(2), BUNDLED), (cv2.flip(_bundled(3), 1), BUNDLED)]
+    # dark: the first search fails and only a fallback finds it; without its contrast
+    # equalised, the glance gave it up
+    frames.append(((_bundled(5) * 0.3).astype(np.uint8), BUNDLED))
     for gray, target in frames:
         assert glance(gray, target)
         assert find_chessboard(gray, target) is not None
