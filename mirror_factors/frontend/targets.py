@@ -223,7 +223,7 @@ def glance(search: NDArray[np.uint8], target: ChessboardTarget,
     glance lost such frames that the fallbacks find), so a frame
     without a board, or with a part of one cut by the mirror's edge, is given up at the cost
     of the first search and two quick ones, about that of a frame that succeeds, where the
-    fallbacks cost 4-20x more (``benchmarks/bench_detect_failures.py``; its ``--validate``
+    fallbacks cost 3-30x more (``benchmarks/bench_detect_failures.py``; its ``--validate``
     counts the detections on every rendered capture and bundled frame, altered too, with
     and without this glance).
     """
