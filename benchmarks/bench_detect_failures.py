@@ -17,7 +17,7 @@ without it (every fallback search run where the first fails, as before the glanc
   "pass --chessboard 10x7", on one thread per core.
 
 ``--validate`` counts the frames detected with the glance and without it on every frame of
-the rendered captures of ``benchmarks/bench_captures.py`` (all scenarios: 640 x 480 to
+the rendered captures of ``benchmarks/bench_captures.py`` (its chessboard scenarios: 640 x 480 to
 1920 x 1080, printed and display boards, blur, defocus, JPEG, the board near the edge, cut
 by the mirror's edge, fisheye, a video) and harder ones (stronger motion blur, small and
 large boards, dim, tilted, a fast video), each seen through a mirror (handedness flipped),
@@ -240,6 +240,8 @@ def augmented(gray: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarra
 def validate(args: argparse.Namespace) -> None:
     groups: list[tuple[str, ChessboardTarget, Callable[[], list[np.ndarray]]]] = []
     for name, case in {**SCENARIOS, **EXTRA}.items():
+        if not isinstance(case.board, Board):
+            continue  # a ChArUco board or fiducials: no chessboard search
         for seed in range(args.seed, args.seed + args.trials):
             groups.append((f"{name} (seed {seed})", case.board.target,
                            functools.partial(lambda c, s: [g for g, _ in rendered(c, s)],
