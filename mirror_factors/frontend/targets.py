@@ -151,6 +151,44 @@ def refine_corners(gray: NDArray[np.uint8], corners: FloatArray, target: Chessbo
     return np.asarray(out, dtype=float).reshape(-1, 2)
 
 
+SADDLE_REACH = 0.3  # of the way from a corner to its four squares' centres: where they are sampled
+SADDLE_MIN = 0.3  # a corner's saddle contrast, of the grid's median, below which it is no corner
+
+
+def saddle_grid(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, int]) -> bool:
+    """Whether every corner of a detected grid of ``size`` (cols, rows) is an X-junction of
+    the board: its two diagonally opposite squares alike and both unlike the other two, by
+    at least ``SADDLE_MIN`` of the grid's median contrast, with the colours alternating from
+    corner to corner as a chessboard's do.
+
+    ``findChessboardCornersSB`` can return a grid with a row skipped and the outer corners of
+    the last squares (L-junctions against the white margin) taken for a row of inner corners;
+    that grid still fits a homography loosely and its labels are wrong. The squares are
+    sampled ``SADDLE_REACH`` of the way towards their centres along the grid's own local
+    spacing (bilinear, in the image smoothed by 1 px), so perspective, lens distortion and
+    blur leave a true corner's pattern in place.
+    """
+    cols, rows = size
+    g = corners.reshape(rows, cols, 2).astype(np.float64)
+    a = np.gradient(g, axis=1) if cols > 1 else np.zeros_like(g)  # one spacing along a row
+    b = np.gradient(g, axis=0) if rows > 1 else np.zeros_like(g)  # along a column
+    offsets = [(1, 1), (-1, -1), (1, -1), (-1, 1)]
+    pts = np.stack([g + SADDLE_REACH * (i * a + j * b) for i, j in offsets])  # (4, R, C, 2)
+    smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), PRESMOOTH_SIGMA)
+    flat = pts.reshape(1, -1, 2).astype(np.float32)
+    v = cv2.remap(smooth, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_REPLICATE).reshape(4, rows, cols).astype(np.float64)
+    # diagonal pair (+,+)/(-,-) against (+,-)/(-,+): all four differences of one sign
+    diffs = np.stack([v[0] - v[2], v[0] - v[3], v[1] - v[2], v[1] - v[3]])
+    parity = np.where((np.add.outer(np.arange(rows), np.arange(cols)) % 2) == 0, 1.0, -1.0)
+    signed = diffs * parity
+    if np.median(signed.min(axis=0)) < 0:  # the first corner's pair is the dark one
+        signed = -signed
+    score = signed.min(axis=0)
+    contrast = float(np.median(score))
+    return contrast > 0 and bool(np.all(score > SADDLE_MIN * contrast))
+
+
 def whole_board(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, int]) -> bool:
     """Whether a detected grid of ``size`` (cols, rows) inner corners is a whole board: the
     ring of squares just beyond its outer squares (1.5 spacings out from the outer corners)
@@ -268,7 +306,8 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
     if ok:
         if search is not gray:  # pixel centres: (u + 0.5) / scale - 0.5 in the full frame
             corners = (np.asarray(corners, dtype=float).reshape(-1, 2) + 0.5) / scale - 0.5
-        return refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2), target)
+        return _checked(gray, refine_corners(
+            gray, np.asarray(corners, dtype=float).reshape(-1, 2), target), size)
     if search is not gray:
         ok, corners = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
     if not ok:
@@ -276,7 +315,15 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
             gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
         if not ok:
             return None
-    return refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2), target)
+    return _checked(gray, refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2),
+                                         target), size)
+
+
+def _checked(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, int]
+             ) -> FloatArray | None:
+    """The corners, or None where they are not a chessboard's X-junctions (:func:`saddle_grid`):
+    a frame given up rather than a grid with wrong labels."""
+    return corners if saddle_grid(gray, corners, size) else None
 
 
 def first_square_colour(gray: NDArray[np.uint8], ordered: FloatArray,

@@ -12,6 +12,7 @@ from mirror_factors.frontend.targets import (
     board_view,
     find_charuco_mirrored,
     find_chessboard,
+    saddle_grid,
     settle_orderings,
 )
 
@@ -88,3 +89,28 @@ def test_corners_refined_unbiased_at_a_small_frame_size():
         err = corners - view.corners_px[nearest]
         assert np.linalg.norm(err, axis=1).max() < 0.25
         assert np.abs(err.mean(axis=0)).max() < 0.02
+
+
+def test_a_grid_whose_last_row_is_the_squares_outer_corners_is_no_board():
+    """The X-junction test: the true grid passes; the same grid with its last row moved onto
+    the outer corners of the last squares (L-junctions on the white margin) does not."""
+    board = Board(7, 5, 0.03)
+    view = render_capture(CAM, board, 1, seed=2).views[0]
+    size = (board.cols, board.rows)
+    g = view.corners_px.reshape(board.rows, board.cols, 2).copy()
+    assert saddle_grid(view.image, g.reshape(-1, 2), size)
+    g[-1] = g[-1] + (g[-1] - g[-2])  # one spacing further: the squares' outer corners
+    assert not saddle_grid(view.image, g.reshape(-1, 2), size)
+
+
+def test_a_display_board_view_read_a_row_off_is_given_up():
+    """A symmetric display board (5x3 corners, a half-square margin, a black bezel) whose
+    view ``findChessboardCornersSB`` reads with a row skipped (61 px off): the frame is
+    given up rather than written with wrong labels."""
+    hd = Camera("OPENCV", 1280, 720, (1000.0, 1000.0, 645.0, 356.0, -0.2, 0.05, 5e-4, -3e-4))
+    board = Board(5, 3, 0.05, kind="display", margin=0.5)
+    view = render_capture(hd, board, 6, seed=1).views[5]
+    ok, raw = cv2.findChessboardCornersSB(view.image, (5, 3))
+    off = np.linalg.norm(raw.reshape(-1, 2)[:, None] - view.corners_px[None], axis=2).min(1)
+    assert ok and off.max() > 20  # OpenCV's grid is wrong here
+    assert find_chessboard(view.image, board.target) is None
