@@ -174,8 +174,12 @@ def saddle_grid(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, i
     b = np.gradient(g, axis=0) if rows > 1 else np.zeros_like(g)  # along a column
     offsets = [(1, 1), (-1, -1), (1, -1), (-1, 1)]
     pts = np.stack([g + SADDLE_REACH * (i * a + j * b) for i, j in offsets])  # (4, R, C, 2)
-    smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), PRESMOOTH_SIGMA)
-    flat = pts.reshape(1, -1, 2).astype(np.float32)
+    h, w = gray.shape
+    lo = np.clip(np.floor(pts.reshape(-1, 2).min(axis=0)) - 8, 0, [w - 1, h - 1]).astype(int)
+    hi = np.clip(np.ceil(pts.reshape(-1, 2).max(axis=0)) + 9, 1, [w, h]).astype(int)
+    crop = gray[lo[1]:hi[1], lo[0]:hi[0]].astype(np.float32)  # the grid's box only
+    smooth = cv2.GaussianBlur(crop, (0, 0), PRESMOOTH_SIGMA)
+    flat = (pts.reshape(1, -1, 2) - lo).astype(np.float32)
     v = cv2.remap(smooth, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
                   borderMode=cv2.BORDER_REPLICATE).reshape(4, rows, cols).astype(np.float64)
     # diagonal pair (+,+)/(-,-) against (+,-)/(-,+): all four differences of one sign
