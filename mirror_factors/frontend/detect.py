@@ -245,7 +245,7 @@ def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
         method = "pyramidal KLT with forward-backward check"
     else:
         dictionary, markers = fiducials.aruco
-        tracks = track_aruco(frames, dictionary, markers, progress=progress)
+        tracks = track_aruco(frames, dictionary, markers, progress=progress, camera=camera)
         method = ("ArUco markers decoded in the flipped image, tracked by pyramidal KLT "
                   "and re-detected where tracking is lost")
     warnings, found = [], []

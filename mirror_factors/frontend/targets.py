@@ -480,16 +480,22 @@ def aruco_detector(dictionary: str):
 
 
 def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
-                                marker_ids: dict[str, int]) -> dict[str, FloatArray]:
+                                marker_ids: dict[str, int], camera: Camera | None = None
+                                ) -> dict[str, FloatArray]:
     """Raw pixel centres of the listed ArUco markers (point id -> marker id) seen in a mirror.
 
     Decoded by ``detector`` (:func:`aruco_detector`) in the horizontally flipped image; a
     centre is the intersection of the marker's diagonals (the image of its centre under any
-    homography).
+    homography). With ``camera`` the diagonals are intersected in its normalised image
+    plane, where a plane's image is a homography, and the centre projected back: through a
+    distorting lens the diagonals of the raw corners miss the centre by a bias common to
+    the markers of an image (rendered captures through an OPENCV lens: mean centre error
+    0.101 -> 0.083 px, NEES 9.4 -> 6.5, ``benchmarks/bench_captures.py``).
     """
     corners, ids, _ = detector.detectMarkers(cv2.flip(gray, 1))
     if ids is None:
         return {}
+    right = gray.shape[1] - 1
     by_marker = {int(i): np.asarray(c, dtype=float).reshape(4, 2)
                  for i, c in zip(np.ravel(ids), corners, strict=True)}
     out = {}
@@ -497,11 +503,16 @@ def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
         c = by_marker.get(int(mid))
         if c is None:
             continue
+        c = np.column_stack([right - c[:, 0], c[:, 1]])  # back into the unflipped image
+        xy = c if camera is None else camera.normalized_from_pixels(c)
         # intersection of the diagonals c0-c2 and c1-c3, in homogeneous coordinates
-        h = np.column_stack([c, np.ones(4)])
+        h = np.column_stack([xy, np.ones(4)])
         x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
-        if abs(x[2]) < 1e-12:
+        if abs(x[2]) < 1e-12 or not np.isfinite(x).all():
             continue
-        u, v = x[:2] / x[2]
-        out[pid] = np.array([(gray.shape[1] - 1) - u, v])
+        centre = x[:2] / x[2]
+        if camera is not None:
+            centre = camera.pixels_from_points(np.array([[centre[0], centre[1], 1.0]]))[0]
+        if np.isfinite(centre).all():
+            out[pid] = centre
     return out

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from mirror_factors.core.cameras import Camera
 from mirror_factors.frontend.frames import Frame
 from mirror_factors.frontend.targets import aruco_detector, find_aruco_centres_mirrored
 
@@ -75,12 +76,14 @@ def track_points(gray_frames: Iterable[Frame],
 
 def track_aruco(gray_frames: Iterable[Frame], dictionary: str,
                 marker_ids: dict[str, int], min_points: int = 3,
-                progress: Callable[[int], object] | None = None
+                progress: Callable[[int], object] | None = None,
+                camera: Camera | None = None
                 ) -> list[tuple[str, str, dict[str, FloatArray]]]:
     """Fiducials that are ArUco markers, tracked by KLT and detected (in the mirror view)
     in every frame where one of them is not tracked: detections replace or add points, the
     rest keep their tracks. Per frame (name, path, {point id: pixel}); a frame is given no
-    points until ``min_points`` of them have been detected together."""
+    points until ``min_points`` of them have been detected together. ``camera``: the
+    intrinsics the centres are found with (:func:`find_aruco_centres_mirrored`)."""
     detector = aruco_detector(dictionary)
     tracker = KltTracker()
     ids: list[str] = []
@@ -89,7 +92,7 @@ def track_aruco(gray_frames: Iterable[Frame], dictionary: str,
         alive, px = tracker.step(gray)
         seen = {i: p for i, p, a in zip(ids, px, alive, strict=True) if a}
         if len(seen) < len(marker_ids):
-            found = find_aruco_centres_mirrored(gray, detector, marker_ids)
+            found = find_aruco_centres_mirrored(gray, detector, marker_ids, camera)
             if found and len(seen | found) >= min_points:
                 seen |= found
                 ids = list(seen)

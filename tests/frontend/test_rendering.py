@@ -73,3 +73,25 @@ def test_rendered_aruco_fiducials_are_found_at_their_centres():
     assert sorted(got) == ["F1", "F2", "F3", "F4"]
     for pid, uv in got.items():
         assert np.linalg.norm(uv - view.corners_px[plate.ids.index(pid)]) < 0.5
+
+
+def test_fiducial_centres_through_a_distorting_lens_are_found_in_its_image_plane():
+    """Through strong barrel distortion the raw corners' diagonals miss a marker's centre;
+    intersected in the camera's normalised plane they do not (noise-free render)."""
+    lens = Camera("OPENCV", 1280, 720, (900.0, 900.0, 640.0, 360.0, -0.35, 0.12, 0.0, 0.0))
+    plate = aruco_plate((3, 7, 11, 19), np.array([[0.05, 0.05], [0.25, 0.05], [0.05, 0.2],
+                                                  [0.25, 0.2]]), 0.08, (0.3, 0.25))
+    cap = render_capture(lens, plate, 2, seed=6, defects=Defects(full_well=0, jpeg=0),
+                         scene=Scene(board_fraction=0.7))
+    markers = plate.fiducials["aruco"]["markers"]
+    errors = {}
+    for camera in (None, lens):
+        err = []
+        for view in cap.views:
+            got = find_aruco_centres_mirrored(view.image, aruco_detector("DICT_4X4_50"),
+                                              markers, camera)
+            assert len(got) == 4
+            err += [np.linalg.norm(uv - view.corners_px[plate.ids.index(p)])
+                    for p, uv in got.items()]
+        errors[camera is None] = float(np.mean(err))
+    assert errors[False] < 0.7 * errors[True]
