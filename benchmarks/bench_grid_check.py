@@ -33,7 +33,6 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs=2, default=(0, 3), metavar=("FIRST", "END"),
                         help="seeds FIRST..END-1 of every rendered scenario (default 0 3)")
     args = parser.parse_args()
-    targets._checked = lambda gray, corners, size: corners  # off: judged below
     found = right_lost = wrong = wrong_passed = 0
     for name, case in {**SCENARIOS, **failures.EXTRA}.items():
         if not isinstance(case.board, Board):
@@ -43,7 +42,7 @@ def main() -> None:
             cap = render_capture(case.camera, case.board, case.views, seed, case.defects,
                                  case.scene)
             for k, v in enumerate(cap.views):
-                c = targets.find_chessboard(v.image, tgt)
+                c = targets.find_chessboard(v.image, tgt, check_grid=False)
                 if c is None:
                     continue
                 truth = v.corners_px[np.isfinite(v.corners_px).all(axis=1)]
@@ -64,7 +63,7 @@ def main() -> None:
     b = failures.BUNDLED
     for g in failures.bundled_frames():
         for key, img in failures.augmented(g, rng).items():
-            c = targets.find_chessboard(img, b)
+            c = targets.find_chessboard(img, b, check_grid=False)
             if c is None:
                 continue
             bundled += 1

@@ -283,7 +283,7 @@ def glance(search: NDArray[np.uint8], target: ChessboardTarget,
 
 def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
                     seen: list[tuple[int, int]] | None = None,
-                    fail_fast: bool = True) -> FloatArray | None:
+                    fail_fast: bool = True, check_grid: bool = True) -> FloatArray | None:
     """Inner corners (N, 2) in OpenCV's order, sub-pixel, or None.
 
     ``findChessboardCornersSB`` (frames larger than ``REDUCE_ABOVE`` px are searched at
@@ -295,7 +295,9 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
     Where the first search fails, :func:`glance` decides whether the slower ones run (a
     whole board of one corner less a side goes to ``seen``; ``detect`` stops after three
     such frames). ``fail_fast=False`` runs every fallback on every frame the first search
-    fails on (the behaviour before the glance, kept to measure against).
+    fails on (the behaviour before the glance, kept to measure against). A grid whose
+    corners are not all X-junctions (:func:`saddle_grid`) is given up; ``check_grid=False``
+    returns it (to measure the check against).
     """
     size = (target.cols, target.rows)
     search, scale = search_image(gray)
@@ -311,7 +313,7 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
         if search is not gray:  # pixel centres: (u + 0.5) / scale - 0.5 in the full frame
             corners = (np.asarray(corners, dtype=float).reshape(-1, 2) + 0.5) / scale - 0.5
         return _checked(gray, refine_corners(
-            gray, np.asarray(corners, dtype=float).reshape(-1, 2), target), size)
+            gray, np.asarray(corners, dtype=float).reshape(-1, 2), target), size, check_grid)
     if search is not gray:
         ok, corners = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
     if not ok:
@@ -320,14 +322,14 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
         if not ok:
             return None
     return _checked(gray, refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2),
-                                         target), size)
+                                         target), size, check_grid)
 
 
-def _checked(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, int]
-             ) -> FloatArray | None:
+def _checked(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, int],
+             check: bool = True) -> FloatArray | None:
     """The corners, or None where they are not a chessboard's X-junctions (:func:`saddle_grid`):
     a frame given up rather than a grid with wrong labels."""
-    return corners if saddle_grid(gray, corners, size) else None
+    return corners if not check or saddle_grid(gray, corners, size) else None
 
 
 def first_square_colour(gray: NDArray[np.uint8], ordered: FloatArray,
