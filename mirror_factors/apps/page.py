@@ -55,6 +55,7 @@ td.num, th.num { text-align: right; font-variant-numeric: tabular-nums; }
 .row > .scroll { flex: 0 1 auto; }
 .scroll { max-height: 560px; overflow-y: auto; border: 1px solid #e3e3e3; }
 .note { color: #555; font-size: 0.9em; }
+ul.note:empty::before, ol.items:empty::before { content: "none yet"; font-style: italic; }
 ul.weak li { margin-bottom: 4px; }
 .instruction { font-size: 1.25em; font-weight: 700; margin: 8px 0; min-height: 1.3em; }
 ol.items { max-height: 220px; overflow-y: auto; font-size: 0.9em; margin: 0;
