@@ -312,24 +312,18 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
     if ok:
         if search is not gray:  # pixel centres: (u + 0.5) / scale - 0.5 in the full frame
             corners = (np.asarray(corners, dtype=float).reshape(-1, 2) + 0.5) / scale - 0.5
-        return _checked(gray, refine_corners(
-            gray, np.asarray(corners, dtype=float).reshape(-1, 2), target), size, check_grid)
-    if search is not gray:
-        ok, corners = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
-    if not ok:
-        ok, corners = cv2.findChessboardCorners(
-            gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    else:
+        if search is not gray:
+            ok, corners = cv2.findChessboardCornersSB(gray, size,
+                                                      flags=cv2.CALIB_CB_EXHAUSTIVE)
         if not ok:
-            return None
-    return _checked(gray, refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2),
-                                         target), size, check_grid)
-
-
-def _checked(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, int],
-             check: bool = True) -> FloatArray | None:
-    """The corners, or None where they are not a chessboard's X-junctions (:func:`saddle_grid`):
-    a frame given up rather than a grid with wrong labels."""
-    return corners if not check or saddle_grid(gray, corners, size) else None
+            ok, corners = cv2.findChessboardCorners(
+                gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+            if not ok:
+                return None
+    refined = refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2), target)
+    # a grid that is not all X-junctions is given up rather than written with wrong labels
+    return refined if not check_grid or saddle_grid(gray, refined, size) else None
 
 
 def first_square_colour(gray: NDArray[np.uint8], ordered: FloatArray,
