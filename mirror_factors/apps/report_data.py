@@ -137,15 +137,17 @@ def _labels(result: dict[str, Any], obs: ObservationSet) -> dict[str, int]:
 
 
 def reprojections(result: dict[str, Any], obs: ObservationSet,
-                  solution: Solution | None = None) -> list[ImageReprojection]:
+                  solution: Solution | None = None, camera: Camera | None = None
+                  ) -> list[ImageReprojection]:
     """Per image, the observed and predicted pixels of a result file's solution (parsed
-    here unless given), projected with :func:`result_camera` (a symmetric target's images
-    relabelled as the result's initializer settled them)."""
+    here unless given), projected with :func:`result_camera` (read here unless given; a
+    symmetric target's images relabelled as the result's initializer settled them)."""
     from initializers.labels import relabelled  # the initializer: only when reprojecting
 
     obs = relabelled(obs, _labels(result, obs))
     sol = solution if solution is not None else parse_solution(result, obs)
-    project = BatchProjector(result_camera(result, obs).calibration())
+    camera = camera if camera is not None else result_camera(result, obs)
+    project = BatchProjector(camera.calibration())
     points = sol.points_in_base
     rows = {j: [i for i, pid in enumerate(obs.images[j].point_ids)
                 if points.get(pid) is not None] for j in sol.used}
@@ -250,7 +252,7 @@ class CameraData:
 def camera_data(result: dict[str, Any], obs: ObservationSet, obs_path: Path) -> CameraData:
     """One camera's result entry parsed once, with its reprojections."""
     solution = parse_solution(result, obs)
-    reps = reprojections(result, obs, solution)
     camera = result_camera(result, obs)
+    reps = reprojections(result, obs, solution, camera)
     return CameraData(result, obs, obs_path.parent, solution, reps, camera,
                       Images(reps, obs_path.parent, max(camera.width, camera.height)))
