@@ -315,6 +315,11 @@ def _warm_start(obs: Any) -> tuple[Any, list[Any], FloatArray, float, int | None
     return new_pose, mirrors, J @ marginal @ J.T, sigma, estimated
 
 
+def _good(result: Any) -> bool:
+    """Whether a :class:`~mirror_factors.CalibrationResult`'s verdict is good."""
+    return result.quality is not None and result.quality.verdict == "good"
+
+
 def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict[str, Any]:
     """The running calibration of an observation file's data and what to do next (run in
     the worker): from the first poses (and every :data:`FULL_EVERY` poses, and whenever the
@@ -334,13 +339,13 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
     points = np.array([obs.points_in_base[k] for k in obs.known_ids])
 
     def guide(pose: Any, mirrors: list[Any], cov: FloatArray, sigma: float,
-              dof: int | None) -> tuple[Any, FloatArray]:
+              dof: int | None) -> tuple[Any, FloatArray, FloatArray]:
         nd = [normal_distance_from_plane(m) for m in mirrors if m is not None]
         normals = np.array([n for n, _ in nd])
         distances = np.array([d for _, d in nd])
         return guidance.suggest(pose, normals, distances, points, obs.camera, sigma, goal,
                                 _STATE["verdict"], cov, data.get("units") or "",
-                                sigma_dof=dof), normals
+                                sigma_dof=dof), normals, distances
 
     result = None
     warm = None
@@ -367,7 +372,7 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
                         sig.used, dof)
     else:  # never done: its targets are not met (else the full calibration ran)
         warm_or_full = warm
-    s, normals = guide(*warm_or_full)
+    s, normals, distances = guide(*warm_or_full)
     pose, mirrors = warm_or_full[:2]
     _STATE.update(pose=pose, sigma=warm_or_full[3], mirrors={
         img.name: m for img, m in zip(obs.images, mirrors, strict=True) if m is not None})
@@ -375,7 +380,7 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
            "verdict_poses": _STATE["poses"], "reasons": _STATE["reasons"],
            "odd": _STATE["odd"], "done": s.done, "instruction": s.instruction,
            "fixes": s.fixes, "notes": s.notes, "normals": normals.tolist(),
-           "distances": [normal_distance_from_plane(m)[1] for m in mirrors if m is not None],
+           "distances": distances.tolist(),
            "names": [img.name for img, m in zip(obs.images, mirrors, strict=True)
                      if m is not None],  # the page's normals figure: colour and names
            "suggested": None if s.normal is None else s.normal.tolist(),
@@ -383,8 +388,7 @@ def solve(data: dict[str, Any], targets: tuple[float, float], seed: int) -> dict
     if s.done and result is not None:  # the result file, as calibrate writes it: reused
         from mirror_factors.calibration.results import result_dict, summary
 
-        out.update(result=result_dict(result), summary=summary(result),
-                   good=result.quality is not None and result.quality.verdict == "good")
+        out.update(result=result_dict(result), summary=summary(result), good=_good(result))
     out["seconds"] = time.perf_counter() - start
     return out
 
@@ -676,8 +680,7 @@ def _finish(cap: Capture, stream: Any, tty: bool, interrupted: bool) -> int:
         content, text, good = r["result"], r["summary"], r["good"]
     else:  # interrupted, or poses came after the last full calibration
         result = calibrate(obs, seed=o.seed)
-        content, text = result_dict(result), summary(result)
-        good = result.quality is not None and result.quality.verdict == "good"
+        content, text, good = result_dict(result), summary(result), _good(result)
     o.out.mkdir(parents=True, exist_ok=True)
     check_outputs(o.out, o.force, report=False)
     tmp = Path(tempfile.mkdtemp(prefix=".frames.", dir=o.out))

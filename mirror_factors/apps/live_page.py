@@ -46,14 +46,19 @@ def sigma_figure(sigma: list[float] | None, target_deg: float, target_len: float
                                title, 300, targets=(target_deg, target_len))
 
 
+def sigma_shown(r: dict[str, Any]) -> list[float] | None:
+    """A solve's per-axis 1-sigma as shown: attitude in deg, position in the points' unit
+    (None before any estimate)."""
+    if "sigma" not in r:
+        return None
+    return [math.degrees(v) for v in r["sigma"][:3]] + list(r["sigma"][3:])
+
+
 def solve_figures(latest: dict[str, Any] | None, o: Any) -> dict[str, figures.Figure]:
     """The bars and the normals of the worker's latest solve (``live.solve``'s dict)."""
     r = latest or {}
     units = o.units or "units"
-    sigma = None
-    if "sigma" in r:
-        s = r["sigma"]
-        sigma = [math.degrees(v) for v in s[:3]] + list(s[3:])
+    sigma = sigma_shown(r)
     normals = np.asarray(r.get("normals") or np.zeros((0, 3)), float).reshape(-1, 3)
     distances = r.get("distances")
     names = r.get("names") or [f"mirror {k + 1}" for k in range(len(normals))]
@@ -132,9 +137,7 @@ class PageState:
             notes.append("poses set aside or with outliers (kept): " + ", ".join(r["odd"]))
         if "error" in r:
             notes.append(f"no estimate yet: {r['error']}")
-        sigma = None
-        if "sigma" in r:
-            sigma = [math.degrees(v) for v in r["sigma"][:3]] + list(r["sigma"][3:])
+        sigma = sigma_shown(r)
         return {"frames": cap.frames, "fps": fps, "poses": poses, "units": o.units or "units",
                 "target_deg": o.target_deg, "target_len": o.target_len,
                 "instruction": instruction, "verdict": verdict, "sigma": sigma,
