@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from mirror_factors.core.information import tangent_basis
+
 Figure = dict[str, Any]
 
 INLIER = "#2ca02c"
@@ -100,14 +102,6 @@ def frustum(rays: np.ndarray, depth: float, cam_from_frame: np.ndarray | None = 
     return starts, ends
 
 
-def _plane_axes(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors (m, 3) each that span the planes of the unit ``normals`` (m, 3)."""
-    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-    u = np.cross(normals, helper)
-    u /= np.linalg.norm(u, axis=1, keepdims=True)
-    return u, np.cross(normals, u)
-
-
 def mirror_quads(normals: np.ndarray, distances: np.ndarray, virtual_points: np.ndarray,
                  margin: float = 0.15) -> np.ndarray:
     """The part of each mirror that shows the points: (m, 4, 3) corners (camera frame) of a
@@ -119,7 +113,7 @@ def mirror_quads(normals: np.ndarray, distances: np.ndarray, virtual_points: np.
     scale = d[:, None] / np.einsum("mkj,mj->mk", v, n)
     hits = v * scale[:, :, None]
     centre = hits.mean(axis=1)
-    u, w = _plane_axes(n)
+    u, w = tangent_basis(n)
     rel = hits - centre[:, None]
     half = np.maximum(np.abs(np.einsum("mkj,mj->mk", rel, u)).max(axis=1),
                       np.abs(np.einsum("mkj,mj->mk", rel, w)).max(axis=1))
@@ -130,7 +124,7 @@ def squares(centres: np.ndarray, normals: np.ndarray, halves: np.ndarray) -> np.
     """(m, 4, 3) corners of squares of half-side ``halves`` (m,) about ``centres`` (m, 3),
     each in the plane through its centre with that unit normal (m, 3)."""
     n = np.asarray(normals, float).reshape(-1, 3)
-    u, w = _plane_axes(n)
+    u, w = tangent_basis(n)
     signs = np.array([(-1, -1), (1, -1), (1, 1), (-1, 1)], float)
     h = np.asarray(halves, float).reshape(-1, 1, 1)
     return (np.asarray(centres, float).reshape(-1, 1, 3)

@@ -25,6 +25,7 @@ from mirror_factors.apps.report_data import (  # noqa: F401 (pose_matrix, reproj
 )
 from mirror_factors.apps.report_html import camera_page, rig_page
 from mirror_factors.calibration.observations import ObservationSet
+from mirror_factors.core.information import tangent_basis
 from mirror_factors.errors import InputError
 from mirror_factors.io.jsonio import is_number, read_json
 from mirror_factors.io.output import write_text_atomic
@@ -227,9 +228,7 @@ def _scene_3d(data: CameraData, path: Path, plt) -> Path:
                      .round().astype(int)) if len(used) else []
     for k in pick:
         n, c = normals[k], normals[k] * dists[k]
-        u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
-        u /= np.linalg.norm(u)
-        v = np.cross(n, u)
+        u, v = tangent_basis(n)
         s = 0.4 * scale
         quad = np.array([c + s * (a * u + b * v) for a, b in ((-1, -1), (1, -1), (1, 1),
                                                                (-1, 1), (-1, -1))])

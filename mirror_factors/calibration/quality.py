@@ -489,8 +489,7 @@ def weak_direction_records(covariance: FloatArray, cam_from_base: gtsam.Pose3,
         best = _best_normal(v, rotation, cam_from_base, normals, distances, points)
         tilt = None
         if best is not None:
-            mean = normals.mean(axis=0)
-            mean /= np.linalg.norm(mean)
+            mean = mean_normal(normals)
             tilt = math.degrees(math.acos(np.clip(best @ mean, -1.0, 1.0)))
             if tilt > 1.0:
                 about = np.cross(mean, best)

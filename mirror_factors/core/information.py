@@ -71,13 +71,14 @@ def mean_normal(normals: FloatArray) -> FloatArray:
 
 def tangent_basis(normal: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Unit vectors ``u``, ``w`` (3,) that complete the unit ``normal`` (3,) to an orthonormal
-    frame: ``u = normal x e_x`` normalised (``e_y`` where the normal is within 26 deg of
-    ``e_x``), ``w = normal x u``; azimuths about the normal are measured from ``u`` towards
-    ``w``."""
-    helper = np.array([1.0, 0, 0]) if abs(normal[0]) < 0.9 else np.array([0, 1.0, 0])
-    u = np.cross(normal, helper)
-    u /= np.linalg.norm(u)
-    return u, np.cross(normal, u)
+    frame (or (m, 3) each for normals (m, 3)): ``u = normal x e_x`` normalised (``e_y``
+    where the normal is within 26 deg of ``e_x``), ``w = normal x u``; azimuths about the
+    normal are measured from ``u`` towards ``w``."""
+    n = np.asarray(normal, dtype=float)
+    helper = np.where(np.abs(n[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u) if u.ndim == 1 else np.linalg.norm(u, axis=-1, keepdims=True)
+    return u, np.cross(n, u)
 
 
 def normals_around(center: FloatArray, tilts_deg: tuple[float, ...] = (15.0, 30.0, 45.0),
