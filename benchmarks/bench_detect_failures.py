@@ -83,6 +83,13 @@ EXTRA: dict[str, Case] = {
 }
 
 
+def chessboard_cases() -> dict[str, Case]:
+    """The rendered chessboard scenarios: ``bench_captures``' and :data:`EXTRA` (its
+    ChArUco boards and fiducial plates have no chessboard search)."""
+    return {name: case for name, case in {**SCENARIOS, **EXTRA}.items()
+            if isinstance(case.board, Board)}
+
+
 def bundled_frames() -> list[np.ndarray]:
     return [cv2.imread(str(takahashi2012_dir() / f"input{k}.jpg"), cv2.IMREAD_GRAYSCALE)
             for k in range(1, 6)]
@@ -239,9 +246,7 @@ def augmented(gray: np.ndarray, rng: np.random.Generator) -> dict[str, np.ndarra
 
 def validate(args: argparse.Namespace) -> None:
     groups: list[tuple[str, ChessboardTarget, Callable[[], list[np.ndarray]]]] = []
-    for name, case in {**SCENARIOS, **EXTRA}.items():
-        if not isinstance(case.board, Board):
-            continue  # a ChArUco board or fiducials: no chessboard search
+    for name, case in chessboard_cases().items():
         for seed in range(args.seed, args.seed + args.trials):
             groups.append((f"{name} (seed {seed})", case.board.target,
                            functools.partial(lambda c, s: [g for g, _ in rendered(c, s)],

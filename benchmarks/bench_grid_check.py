@@ -22,10 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_detect_failures as failures  # noqa: E402
-from bench_captures import SCENARIOS  # noqa: E402
 
 from mirror_factors.frontend import targets  # noqa: E402
-from mirror_factors.frontend.rendering import Board, render_capture  # noqa: E402
+from mirror_factors.frontend.rendering import render_capture  # noqa: E402
 
 
 def main() -> None:
@@ -34,9 +33,7 @@ def main() -> None:
                         help="seeds FIRST..END-1 of every rendered scenario (default 0 3)")
     args = parser.parse_args()
     found = right_lost = wrong = wrong_passed = 0
-    for name, case in {**SCENARIOS, **failures.EXTRA}.items():
-        if not isinstance(case.board, Board):
-            continue  # ChArUco boards and fiducials: no chessboard grid
+    for name, case in failures.chessboard_cases().items():
         tgt = case.board.target
         for seed in range(*args.seeds):
             cap = render_capture(case.camera, case.board, case.views, seed, case.defects,
