@@ -170,8 +170,8 @@ def saddle_grid(gray: NDArray[np.uint8], corners: FloatArray, size: tuple[int, i
     """
     cols, rows = size
     g = corners.reshape(rows, cols, 2).astype(np.float64)
-    a = np.gradient(g, axis=1) if cols > 1 else np.zeros_like(g)  # one spacing along a row
-    b = np.gradient(g, axis=0) if rows > 1 else np.zeros_like(g)  # along a column
+    a = np.gradient(g, axis=1)  # one spacing along a row (a board has 3+ corners a side)
+    b = np.gradient(g, axis=0)  # along a column
     offsets = [(1, 1), (-1, -1), (1, -1), (-1, 1)]
     pts = np.stack([g + SADDLE_REACH * (i * a + j * b) for i, j in offsets])  # (4, R, C, 2)
     h, w = gray.shape
