@@ -201,10 +201,10 @@ def _estimated_gate(work: list[tuple[int, FloatArray, FloatArray]], focal: float
                     ) -> _Gate | None:
     """The gate from the data ("auto" sigma): each image of enough points (up to
     ``GATE_SAMPLE_IMAGES`` of them, evenly spread) gets the residual scale of its best pose
-    by least median of squares (no threshold; up to half of its points may be outliers),
-    the (lower) median of those scales over the images (so that up to half of the images
-    being outlying do not move it either) is the pixel sigma, and the gate 4x it. None when
-    no image has enough points."""
+    (least median of squares, then reweighted least squares: no threshold;
+    :func:`~initializers.reflected_pnp.least_median_scale`), the (lower) median of those
+    scales over the images (so that up to half of the images being outlying do not move it
+    either) is the pixel sigma, and the gate 4x it. None when no image has enough points."""
     rng = np.random.default_rng(0)
     many = [(p, xy) for _, p, xy in work if len(p) >= MIN_RANSAC_POINTS]
     step = max(1, math.ceil(len(many) / GATE_SAMPLE_IMAGES))

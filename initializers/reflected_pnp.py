@@ -9,6 +9,7 @@ problem (eq. 9); each solution ``{R~, p~}`` is reflected back (eq. 10) to
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -100,11 +101,20 @@ RAYLEIGH_MEDIAN = float(np.sqrt(2.0 * np.log(2.0)))  # median of |r| / sigma, r 
 
 def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
                        rng: np.random.Generator, samples: int = 30) -> float:
-    """The residual scale of one image's best pose, with no threshold (least median of
-    squares): P3P on ``samples`` random triples of its k >= 4 points, each solution scored
-    by the median of its k reprojection errors; the least median over Rayleigh's is the
-    per-axis sigma (normalised units) that up to half of the points being outliers does
-    not move. NaN where no triple gives a pose."""
+    """The residual scale (per-axis sigma, normalised units) of one image's best pose, with
+    no threshold, that up to half of its k >= 4 points being outliers does not move. NaN
+    where no triple gives a pose.
+
+    Least median of squares finds the pose: P3P on ``samples`` random triples, each
+    solution scored by the median of its k reprojection errors. That least median itself
+    is no scale for few points: 3 of the k errors are the sample's own, zero, and the
+    least of 30 medians is chosen, so at k = 6 it is 0.2 sigma, at k = 8 0.55 sigma (and a
+    P3P pose's error inflates it to 1.1-1.2 sigma at k = 54). The scale is therefore the
+    reweighted least-squares one that follows it (Rousseeuw and Leroy, 1987): the points
+    within :data:`INLIER_SIGMAS` of the current scale refine the pose (Levenberg-Marquardt)
+    and give the next scale, ``sqrt(sum r^2 / (2 n - 6))`` over their n, until the inliers
+    stop changing (simulated clean images, 1 px: 0.92-1.0 sigma at every k from 6 to 54).
+    """
     obj = np.ascontiguousarray(points_in_base, dtype=np.float64).reshape(-1, 3)
     img = np.ascontiguousarray(normalized, dtype=np.float64).reshape(-1, 2) * [1.0, -1.0]
     rvecs, tvecs = [], []
@@ -122,5 +132,45 @@ def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
     front = v[..., 2] > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         err = np.linalg.norm(v[..., :2] / v[..., 2:3] - img, axis=-1)
-    best = float(np.min(np.median(np.where(front, err, np.inf), axis=1)))
-    return best / RAYLEIGH_MEDIAN if np.isfinite(best) else float("nan")
+    medians = np.median(np.where(front, err, np.inf), axis=1)
+    h = int(np.argmin(medians))
+    if not np.isfinite(medians[h]):
+        return float("nan")
+    return _reweighted_scale(obj, img, np.asarray(rvecs[h], dtype=float).reshape(3, 1),
+                             np.asarray(tvecs[h], dtype=float).reshape(3, 1))
+
+
+INLIER_SIGMAS = 3.0  # a 2-D error beyond 3 sigma: 1.1 % of Gaussian errors
+
+
+def _reweighted_scale(obj: FloatArray, img: FloatArray, rvec: FloatArray, tvec: FloatArray,
+                      rounds: int = 10) -> float:
+    """The reweighted least-squares scale from a least-median pose (see
+    :func:`least_median_scale`). NaN with fewer than 4 points.
+
+    The first fit takes every point: the points a P3P pose fits best lie around its own
+    sample, and a refit on them alone extrapolates badly to the rest, which then look like
+    outliers; its scale is the median error's, robust to the minority of outliers that pull
+    the fit. Each round then refits on the points within :data:`INLIER_SIGMAS`."""
+    k = len(obj)
+    if k < 4:
+        return float("nan")
+    keep = np.ones(k, dtype=bool)
+    scale = float("nan")
+    for r in range(rounds):
+        try:
+            rvec, tvec = cv2.solvePnPRefineLM(obj[keep], img[keep], np.eye(3), None, rvec, tvec)
+        except cv2.error:
+            break
+        proj, _ = cv2.projectPoints(obj, rvec, tvec, np.eye(3), None)
+        err = np.linalg.norm(proj.reshape(-1, 2) - img, axis=1)
+        n = int(keep.sum())
+        if r == 0:  # the median error, over Rayleigh's, corrected for the 6 dof fitted
+            scale = float(np.median(err)) / RAYLEIGH_MEDIAN * math.sqrt(2 * k / (2 * k - 6))
+        else:
+            scale = float(np.sqrt(np.sum(err[keep] ** 2) / (2 * n - 6)))
+        new = err <= INLIER_SIGMAS * scale
+        if new.sum() < 4 or np.array_equal(new, keep):
+            break
+        keep = new
+    return scale

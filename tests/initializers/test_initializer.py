@@ -199,6 +199,25 @@ def test_ransac_gate_is_estimated_from_the_data(seed, stated):
     assert all(calibrate(parse_observations(data)).data.used)
 
 
+def test_the_estimated_gate_holds_for_six_point_targets():
+    """Six fiducials an image, "auto" sigma: the least median of a P3P pose's 6 errors (3 of
+    them its own sample's, zero) was 0.2 of the noise, the gate 4x that, and clean images
+    were set aside (rendered ArUco plates: 3-5 of 10). The reweighted scale after it is the
+    noise's."""
+    plate = np.array([[0, 0, 0], [0.12, 0, 0], [0.24, 0, 0], [0, 0.1, 0], [0.12, 0.1, 0.02],
+                      [0.24, 0.1, 0]], dtype=float)
+    scales = []
+    for seed in range(4):
+        sc = simulate(np.random.default_rng(seed), n_images=10, pixel_sigma=0.5,
+                      points_in_base=plate, rotation_deg=25)
+        data = sc.observation_set().to_dict()
+        data["pixel_sigma"] = "auto"
+        init = analytic_solution(parse_observations(data))
+        assert init.diagnostics.rejected == {}
+        scales.append(init.diagnostics.residual_scale_px)
+    assert 0.35 < np.median(scales) < 0.7, scales
+
+
 def test_an_image_of_random_pixels_is_set_aside_saying_why():
     """RANSAC at the estimated gate still refuses an image no pose explains, and says at
     which gate and how far its own best pose leaves its points."""
