@@ -1,8 +1,8 @@
 """Accuracy of the analytical step and of the MLE against ground truth and the CRB.
 
-    python benchmarks/bench_accuracy.py --sigma 2 --trials 100               # issue 3
-    python benchmarks/bench_accuracy.py --sigma 1 --trials 100               # issue 4
-    python benchmarks/bench_accuracy.py --sigma 1 --trials 100 --distortion  # issue 4
+    python benchmarks/bench_accuracy.py --sigma 2 --trials 100
+    python benchmarks/bench_accuracy.py --sigma 1 --trials 100
+    python benchmarks/bench_accuracy.py --sigma 1 --trials 100 --distortion
 
 Each trial draws a new geometry (seeded by its index) of the paper's standard case. Prints
 RMS attitude (deg) and position (cm; the points are in metres) errors over trials, the RMS of

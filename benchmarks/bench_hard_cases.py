@@ -1,4 +1,4 @@
-"""Hard cases for getting to the global minimum (issue 11), each over many trials.
+"""Hard cases for getting to the global minimum, each over many trials.
 
     python benchmarks/bench_hard_cases.py --trials 100
 
