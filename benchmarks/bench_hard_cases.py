@@ -187,7 +187,8 @@ def main() -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--trials", type=int, default=100)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--cases", nargs="+", default=[*CASES, SLAM_CASE])
+    p.add_argument("--cases", nargs="+", default=[*CASES, SLAM_CASE], choices=[*CASES, SLAM_CASE],
+                   metavar="CASE", help="cases by name (default: all): %(choices)s")
     a = p.parse_args()
     with ProcessPoolExecutor(a.workers) as pool:
         for name in a.cases:
