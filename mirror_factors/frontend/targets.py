@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from initializers.reflected_pnp import reflected_candidates
 from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
+from mirror_factors.frontend.xcorners import refine_xcorners
 
 FloatArray = NDArray[np.float64]
 MAX_GRID = 200  # inner corners (or squares) per side; beyond, no detector finds the board
@@ -442,21 +443,59 @@ class CharucoTarget:
         return [f"C{i}" for i in range(len(self.points()))]
 
 
-def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget
-                          ) -> tuple[NDArray[np.intp], FloatArray] | None:
+def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget,
+                          refine: bool = True) -> tuple[NDArray[np.intp], FloatArray] | None:
     """ChArUco corner ids (k,) and raw pixels (k, 2) of a board seen in a mirror.
 
     The markers are decoded in the horizontally flipped image (a mirror view flipped is a
-    direct view); pixel columns are mapped back with ``u -> (width - 1) - u``.
+    direct view); pixel columns are mapped back with ``u -> (width - 1) - u``. With
+    ``refine`` (the default) OpenCV's corners are refined over the marker-free pixels of
+    each corner's window (:func:`refine_charuco_corners`).
     """
     detector = cv2.aruco.CharucoDetector(target.board())
     flipped = cv2.flip(gray, 1)
-    corners, ids, _, _ = detector.detectBoard(flipped)
+    corners, ids, marker_corners, marker_ids = detector.detectBoard(flipped)
     if ids is None or len(ids) < 4:
         return None
+    right = gray.shape[1] - 1
     px = np.asarray(corners, dtype=float).reshape(-1, 2)
-    px[:, 0] = (gray.shape[1] - 1) - px[:, 0]
-    return np.asarray(ids, dtype=np.intp).ravel(), px
+    px[:, 0] = right - px[:, 0]
+    ids = np.asarray(ids, dtype=np.intp).ravel()
+    if refine:
+        marker_px = np.asarray(marker_corners, dtype=float).reshape(-1, 4, 2)
+        marker_px[:, :, 0] = right - marker_px[:, :, 0]
+        px = refine_charuco_corners(gray, target, ids, px, np.ravel(marker_ids), marker_px)
+    return ids, px
+
+
+def refine_charuco_corners(gray: NDArray[np.uint8], target: CharucoTarget,
+                           ids: NDArray[np.intp], pixels: FloatArray,
+                           marker_ids: NDArray[np.intp], marker_px: FloatArray) -> FloatArray:
+    """ChArUco corners ``ids`` (k,) at ``pixels`` (k, 2) refined by
+    :func:`~mirror_factors.frontend.xcorners.refine_xcorners` over the pixels outside the
+    markers (each corner's window located on the board by a homography to the corners and
+    the decoded markers' corners ``marker_px`` (m, 4, 2), ids ``marker_ids`` (m,), around it).
+
+    OpenCV's own refinement (``cornerSubPix`` in a window reaching the markers' edges, on the
+    unsmoothed image) is 2.5x less accurate than a chessboard's; against rendered truth
+    (``benchmarks/bench_captures.py``, 1280x720 ChArUco 7x5, 73 px squares) the corner error
+    goes from 0.066 px mean / 0.31 px worst to 0.021 / 0.061 (noiseless renders: 0.060 ->
+    0.018 px mean).
+    """
+    board = target.board()
+    corner_xy = target.points()[:, :2]
+    objects = np.asarray(board.getObjPoints(), dtype=float)[:, :, :2]  # (K, 4, 2)
+    row = {int(m): k for k, m in enumerate(np.ravel(board.getIds()))}
+    known = [j for j, m in enumerate(marker_ids) if int(m) in row]
+    # the markers' centres: a marker's decoded corners are off by up to 1-2 px under blur
+    # (its dark border spreads), evenly on every side, which leaves its centre in place
+    anchor_xy = np.concatenate([corner_xy[ids]]
+                               + [objects[row[int(marker_ids[j])]].mean(axis=0, keepdims=True)
+                                  for j in known])
+    anchor_px = np.concatenate([pixels] + [marker_px[j].mean(axis=0, keepdims=True)
+                                           for j in known])
+    return refine_xcorners(gray, pixels, corner_xy[ids], objects, target.square, anchor_xy,
+                           anchor_px)
 
 
 def aruco_dictionary(name: str):

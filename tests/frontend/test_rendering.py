@@ -62,6 +62,24 @@ def test_a_rendered_charuco_board_is_found_where_its_corners_are():
     assert np.linalg.norm(px - cap.views[0].corners_px[ids], axis=1).max() < 0.5
 
 
+def test_charuco_corners_are_refined_clear_of_the_markers():
+    """On a noiseless render (7x5 squares of ~57 px, 0.7 markers) OpenCV's ChArUco corners,
+    refined by cornerSubPix in a window that takes in the markers' edges, are off by 0.07 px
+    mean and 0.19 px worst; refined over the marker-free pixels, 0.024 and 0.045."""
+    target = CharucoTarget(7, 5, 0.04, 0.028)
+    cap = render_capture(CAM, charuco_board(7, 5, 0.04, 0.028), 1, seed=2,
+                         defects=Defects(full_well=0, read_noise=0, jpeg=0),
+                         scene=Scene(board_fraction=0.8), supersample=4)
+    view = cap.views[0]
+    errors = {}
+    for refine in (False, True):
+        found = find_charuco_mirrored(view.image, target, refine=refine)
+        assert found is not None and len(found[0]) == 24
+        errors[refine] = np.linalg.norm(found[1] - view.corners_px[found[0]], axis=1)
+    assert errors[False].mean() > 0.05  # the markers' bias, as OpenCV refines
+    assert errors[True].mean() < 0.03 and errors[True].max() < 0.08
+
+
 def test_rendered_aruco_fiducials_are_found_at_their_centres():
     plate = aruco_plate((3, 7, 11, 19), np.array([[0.05, 0.05], [0.25, 0.05], [0.05, 0.2],
                                                   [0.25, 0.2]]), 0.06, (0.3, 0.25))

@@ -1,0 +1,152 @@
+"""Sub-pixel X-corners of a board whose squares carry markers (ChArUco), refined over the
+marker-free pixels only.
+
+``cv2.cornerSubPix`` solves for the point that every image gradient in a window is
+orthogonal to; on a ChArUco board the window around an X-corner also takes in the edges of
+the markers inside the two white squares, whose lines do not pass through the corner and
+pull it off (rendered truth, noiseless: 0.059 px RMS against 0.022 px on a plain chessboard
+of the same geometry). Here the same estimator (the gradient-weighted least squares point of
+Foerstner and cornerSubPix) is solved over the pixels of the window that lie outside every
+marker, each marker grown by half its margin inside its square, so that the square edges
+through the corner (and their blur) are kept whole and the markers' edges left out. Which
+pixels those are is found in board coordinates through a homography fitted to the
+neighbouring corners, so perspective and the lens's local distortion are followed.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+PRESMOOTH_SIGMA = 1.0  # px: Gaussian smoothing of the image before its gradients are taken
+MAX_HALF_WINDOW = 20  # px: the largest half-window
+MAX_ITER = 20
+EPS_PX = 1e-3  # px: a step below this ends the iteration
+MAX_SHIFT = 2  # px: a corner refined further than this from its first estimate keeps that
+MIN_ANCHORS = 7  # points a local homography is fitted to, at least
+REACH = (1.5, 2.5)  # squares: the anchors a corner's homography is fitted to (then, wider)
+MARKER_GROW = 0.5  # of a marker's margin inside its square: how far its mask reaches beyond it
+
+
+def local_homography(anchor_xy: FloatArray, anchor_px: FloatArray, centre: FloatArray,
+                     reach: float) -> FloatArray | None:
+    """Board-plane -> image homography (3, 3) fitted to the anchors (``anchor_xy`` (M, 2)
+    board units, ``anchor_px`` (M, 2) px) within ``reach`` (board units) of ``centre`` (2,);
+    ``None`` unless ``MIN_ANCHORS`` or more of them span the plane (no line holds them all:
+    the smaller spread across their principal axes at least a quarter of the larger) and
+    fit it within 1 px RMS."""
+    near = np.linalg.norm(anchor_xy - centre, axis=1) <= reach
+    if near.sum() < MIN_ANCHORS:
+        return None
+    src, dst = anchor_xy[near], anchor_px[near]
+    spread = np.linalg.svd(src - src.mean(axis=0), compute_uv=False)
+    if spread[1] < 0.25 * spread[0]:
+        return None
+    H, _ = cv2.findHomography(src, dst, 0)
+    if H is None or not np.isfinite(H).all():
+        return None
+    fit = cv2.perspectiveTransform(src.reshape(-1, 1, 2), H).reshape(-1, 2)
+    if np.sqrt(np.mean(np.sum((fit - dst) ** 2, axis=1))) > 1.0:
+        return None
+    return H
+
+
+def marker_free(shape: tuple[int, int], origin: tuple[int, int], H: FloatArray,
+                markers: FloatArray, grow: float) -> NDArray[np.bool_]:
+    """Which pixels of a window (``shape`` (rows, cols), its top-left pixel at ``origin``
+    (u, v)) lie outside the image under ``H`` (board -> image) of every axis-aligned marker
+    (K, 4, 2) grown by ``grow`` (board units) on every side."""
+    mask = np.ones(shape, np.uint8)
+    lo = markers.min(axis=1) - grow  # (K, 2)
+    hi = markers.max(axis=1) + grow
+    for (x0, y0), (x1, y1) in zip(lo, hi, strict=True):
+        quad = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]])
+        poly = cv2.perspectiveTransform(quad.reshape(-1, 1, 2), H).reshape(-1, 2) - origin
+        cv2.fillConvexPoly(mask, np.round(poly * 16).astype(np.int32), 0, cv2.LINE_8, 4)
+    return mask.astype(bool)
+
+
+def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: FloatArray,
+                    markers: FloatArray, square: float, anchor_xy: FloatArray,
+                    anchor_px: FloatArray, mask_markers: bool = True) -> FloatArray:
+    """X-corners (N, 2) refined over the marker-free pixels of each corner's window.
+
+    ``gray``: the image (H, W); ``pixels`` (N, 2): the corners' first estimates (px);
+    ``corner_xy`` (N, 2): the same corners on the board (board units); ``markers`` (K, 4, 2):
+    the markers' corners on the board (axis-aligned squares, board units); ``square``: the
+    square's side (board units); ``anchor_xy`` (M, 2) / ``anchor_px`` (M, 2): board points
+    and their pixels (e.g. the corners and the decoded markers' centres) to which each
+    corner's local homography (:func:`local_homography`, within ``REACH`` squares) is fitted.
+    The half-window is half the local corner spacing (2 to ``MAX_HALF_WINDOW`` px), the
+    gradients those of the image smoothed by ``PRESMOOTH_SIGMA``, weighted as cornerSubPix
+    weights them; each marker is grown by ``MARKER_GROW`` of its margin, so that its blurred
+    edge stays out while the square edges keep theirs. A corner whose neighbourhood gives no
+    homography, whose system is singular, or which would move over ``MAX_SHIFT`` px keeps
+    its first estimate. ``mask_markers=False`` solves over the whole window (for
+    comparison: the markers' bias).
+    """
+    height, width = gray.shape
+    # the gradients over the corners' bounding box and the windows' reach beyond it
+    pad = MAX_HALF_WINDOW + MAX_SHIFT + 8
+    u0, v0 = (np.floor(np.asarray(pixels).min(axis=0)).astype(int) - pad).clip(0)
+    u1, v1 = np.ceil(np.asarray(pixels).max(axis=0)).astype(int) + pad
+    smooth = cv2.GaussianBlur(gray[v0:v1, u0:u1].astype(np.float32), (0, 0), PRESMOOTH_SIGMA)
+    gx = np.zeros(gray.shape, np.float32)
+    gy = np.zeros(gray.shape, np.float32)
+    gx[v0:v1, u0:u1] = cv2.Sobel(smooth, cv2.CV_32F, 1, 0, ksize=1, scale=0.5)
+    gy[v0:v1, u0:u1] = cv2.Sobel(smooth, cv2.CV_32F, 0, 1, ksize=1, scale=0.5)
+    side = markers[:, :, 0].max(axis=1) - markers[:, :, 0].min(axis=1)
+    grow = MARKER_GROW * 0.5 * (square - float(np.median(side)))  # board units
+    out = np.asarray(pixels, dtype=float).copy()
+    for k, p0 in enumerate(out):
+        H = local_homography(anchor_xy, anchor_px, corner_xy[k], REACH[0] * square)
+        if H is None:
+            H = local_homography(anchor_xy, anchor_px, corner_xy[k], REACH[1] * square)
+        if H is None:
+            continue
+        # local spacing: the image of one square's steps from the corner
+        x, y = corner_xy[k]
+        steps = np.array([[x + square, y], [x, y + square], [x - square, y], [x, y - square]])
+        ends = cv2.perspectiveTransform(steps.reshape(-1, 1, 2), H).reshape(-1, 2)
+        spacing = float(np.linalg.norm(ends - p0, axis=1).min())
+        r = int(np.clip(round(0.5 * spacing), 2, MAX_HALF_WINDOW))
+        cu, cv = int(round(p0[0])), int(round(p0[1]))
+        m = r + MAX_SHIFT + 1  # the pixels any window within MAX_SHIFT of the start covers
+        if cu - m < 0 or cv - m < 0 or cu + m >= width or cv + m >= height:
+            continue
+        vv, uu = np.mgrid[cv - m:cv + m + 1, cu - m:cu + m + 1]
+        uv = np.column_stack([uu.ravel(), vv.ravel()]).astype(float)
+        keep = np.ones(len(uv), bool)
+        if mask_markers:
+            near = np.abs(markers.mean(axis=1) - corner_xy[k]).max(axis=1) < 2 * square
+            keep = marker_free(uu.shape, (cu - m, cv - m), H, markers[near], grow).ravel()
+        Gx = gx[vv, uu].ravel().astype(float)
+        Gy = gy[vv, uu].ravel().astype(float)
+        q: FloatArray | None = p0.copy()
+        for _ in range(MAX_ITER):
+            d = uv - q
+            # cornerSubPix's weights: a Gaussian of the window's half-size, cut to the window
+            wgt = np.exp(-np.sum(d * d, axis=1) / (r * r)) * keep
+            wgt *= np.all(np.abs(d) <= r, axis=1)
+            a, b, c = (wgt * Gx * Gx).sum(), (wgt * Gx * Gy).sum(), (wgt * Gy * Gy).sum()
+            A = np.array([[a, b], [b, c]])
+            if np.linalg.cond(A) > 1e6:
+                q = None
+                break
+            gg = np.column_stack([Gx * Gx * wgt, Gx * Gy * wgt, Gy * Gy * wgt])
+            rhs = np.array([gg[:, 0] @ uv[:, 0] + gg[:, 1] @ uv[:, 1],
+                            gg[:, 1] @ uv[:, 0] + gg[:, 2] @ uv[:, 1]])
+            new = np.linalg.solve(A, rhs)
+            if np.linalg.norm(new - p0) > MAX_SHIFT:
+                q = None
+                break
+            moved = np.linalg.norm(new - q)
+            q = new
+            if moved < EPS_PX:
+                break
+        if q is not None:
+            out[k] = q
+    return out
