@@ -191,9 +191,10 @@ def detect_chessboard(frames: Iterable[Frame], target: ChessboardTarget,
 def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
                    progress: Progress = None, estimate_camera: bool = False,
                    camera: Camera | None = None) -> Detection:
-    """ChArUco corners, their ids decoded in the flipped image; ``estimate_camera``: the
-    intrinsics from the views (Zhang's method); ``camera``: the given one (its size is
-    checked against the frames)."""
+    """ChArUco corners, their ids decoded in the flipped image and their pixels refined over
+    the marker-free part of each corner's window (``targets.find_charuco_mirrored``);
+    ``estimate_camera``: the intrinsics from the views (Zhang's method); ``camera``: the
+    given one (its size is checked against the frames)."""
     warnings: list[str] = []
     points = {f"C{i}": p.tolist() for i, p in enumerate(target.points())}
     found = []
@@ -208,7 +209,8 @@ def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
                                                      zip(ids, px, strict=True)}))
         if progress:
             progress(1)
-    detection = Detection(points, found, warnings, "ChArUco ids decoded in the flipped image")
+    detection = Detection(points, found, warnings, "ChArUco ids decoded in the flipped image, "
+                          "corners refined clear of the markers")
     if estimate_camera:
         _estimate_camera(detection, size[0] if size else None)
     return detection

@@ -13,7 +13,9 @@ A mirror flips handedness, which breaks the usual detectors in two ways, handled
   initializer with the geometry of all the images, and the base frame is defined up to
   that rotation (a warning says so);
 * mirrored ArUco markers do not decode, so ChArUco boards are detected in the horizontally
-  flipped image and the corners mapped back; their ids give the correspondences.
+  flipped image and the corners mapped back; their ids give the correspondences. Their
+  pixels are then refined over the part of each corner's window clear of the markers
+  (``frontend.xcorners``): the markers' edges bias ``cornerSubPix``.
 """
 
 from __future__ import annotations
@@ -476,11 +478,12 @@ def refine_charuco_corners(gray: NDArray[np.uint8], target: CharucoTarget,
     markers (each corner's window located on the board by a homography to the corners and
     the decoded markers' corners ``marker_px`` (m, 4, 2), ids ``marker_ids`` (m,), around it).
 
-    OpenCV's own refinement (``cornerSubPix`` in a window reaching the markers' edges, on the
-    unsmoothed image) is 2.5x less accurate than a chessboard's; against rendered truth
-    (``benchmarks/bench_captures.py``, 1280x720 ChArUco 7x5, 73 px squares) the corner error
-    goes from 0.066 px mean / 0.31 px worst to 0.021 / 0.061 (noiseless renders: 0.060 ->
-    0.018 px mean).
+    OpenCV's own refinement (``cornerSubPix`` in a window that takes in the markers' edges)
+    is 2.5x less accurate than a chessboard's; against rendered truth
+    (``benchmarks/bench_captures.py --only ChArUco --trials 10``: 1280x720, 7x5 squares of
+    about 73 px) the corner error goes from 0.067 px mean / 0.375 px worst to 0.024 / 0.085,
+    NEES 6.5 -> 5.2 (noiseless renders: 0.060 -> 0.017 px mean). A corner left without a
+    local homography keeps OpenCV's estimate.
     """
     board = target.board()
     corner_xy = target.points()[:, :2]
