@@ -463,7 +463,7 @@ def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget,
     px = np.asarray(corners, dtype=float).reshape(-1, 2)
     px[:, 0] = right - px[:, 0]
     ids = np.asarray(ids, dtype=np.intp).ravel()
-    if refine:
+    if refine and marker_ids is not None:
         marker_px = np.asarray(marker_corners, dtype=float).reshape(-1, 4, 2)
         marker_px[:, :, 0] = right - marker_px[:, :, 0]
         px = refine_charuco_corners(gray, target, ids, px, np.ravel(marker_ids), marker_px)

@@ -69,6 +69,32 @@ def marker_free(shape: tuple[int, int], origin: tuple[int, int], H: FloatArray,
     return mask.astype(bool)
 
 
+def solve_xcorner(uv: FloatArray, gx: FloatArray, gy: FloatArray, keep: NDArray[np.bool_],
+                  start: FloatArray, r: int) -> FloatArray | None:
+    """The point (2,) px every gradient (``gx``, ``gy`` (M,)) at the pixels ``uv`` (M, 2) it
+    keeps (``keep`` (M,)) is orthogonal to, in the least-squares sense with cornerSubPix's
+    weights (a Gaussian of the half-window ``r`` px, cut to the window around the current
+    point), iterated from ``start`` (2,); ``None`` when its system is singular or it moves
+    over ``MAX_SHIFT`` px from ``start``."""
+    q = np.asarray(start, dtype=float).copy()
+    for _ in range(MAX_ITER):
+        d = uv - q
+        wgt = np.exp(-np.sum(d * d, axis=1) / (r * r)) * keep * np.all(np.abs(d) <= r, axis=1)
+        gxx, gxy, gyy = wgt * gx * gx, wgt * gx * gy, wgt * gy * gy
+        A = np.array([[gxx.sum(), gxy.sum()], [gxy.sum(), gyy.sum()]])
+        if np.linalg.cond(A) > 1e6:
+            return None
+        rhs = np.array([gxx @ uv[:, 0] + gxy @ uv[:, 1], gxy @ uv[:, 0] + gyy @ uv[:, 1]])
+        new = np.linalg.solve(A, rhs)
+        if np.linalg.norm(new - start) > MAX_SHIFT:
+            return None
+        moved = np.linalg.norm(new - q)
+        q = new
+        if moved < EPS_PX:
+            break
+    return q
+
+
 def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: FloatArray,
                     markers: FloatArray, square: float, anchor_xy: FloatArray,
                     anchor_px: FloatArray, mask_markers: bool = True) -> FloatArray:
@@ -125,28 +151,7 @@ def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: Floa
             keep = marker_free(uu.shape, (cu - m, cv - m), H, markers[near], grow).ravel()
         Gx = gx[vv, uu].ravel().astype(float)
         Gy = gy[vv, uu].ravel().astype(float)
-        q: FloatArray | None = p0.copy()
-        for _ in range(MAX_ITER):
-            d = uv - q
-            # cornerSubPix's weights: a Gaussian of the window's half-size, cut to the window
-            wgt = np.exp(-np.sum(d * d, axis=1) / (r * r)) * keep
-            wgt *= np.all(np.abs(d) <= r, axis=1)
-            a, b, c = (wgt * Gx * Gx).sum(), (wgt * Gx * Gy).sum(), (wgt * Gy * Gy).sum()
-            A = np.array([[a, b], [b, c]])
-            if np.linalg.cond(A) > 1e6:
-                q = None
-                break
-            gg = np.column_stack([Gx * Gx * wgt, Gx * Gy * wgt, Gy * Gy * wgt])
-            rhs = np.array([gg[:, 0] @ uv[:, 0] + gg[:, 1] @ uv[:, 1],
-                            gg[:, 1] @ uv[:, 0] + gg[:, 2] @ uv[:, 1]])
-            new = np.linalg.solve(A, rhs)
-            if np.linalg.norm(new - p0) > MAX_SHIFT:
-                q = None
-                break
-            moved = np.linalg.norm(new - q)
-            q = new
-            if moved < EPS_PX:
-                break
+        q = solve_xcorner(uv, Gx, Gy, keep, p0, r)
         if q is not None:
             out[k] = q
     return out
