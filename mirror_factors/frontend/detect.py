@@ -246,8 +246,9 @@ def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
     else:
         dictionary, markers = fiducials.aruco
         tracks = track_aruco(frames, dictionary, markers, progress=progress, camera=camera)
-        method = ("ArUco markers decoded in the flipped image, tracked by pyramidal KLT "
-                  "and re-detected where tracking is lost")
+        method = ("ArUco markers decoded in the flipped image in every frame, centres from "
+                  "sub-pixel fits of their outer edges, tracked by pyramidal KLT where not "
+                  "detected")
     warnings, found = [], []
     for name, path, seen in tracks:
         if len(seen) < min_points:

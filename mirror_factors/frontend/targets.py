@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from initializers.reflected_pnp import reflected_candidates
 from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
+from mirror_factors.frontend.marker_edges import diagonals_meet, refine_marker_outline
 
 FloatArray = NDArray[np.float64]
 MAX_GRID = 200  # inner corners (or squares) per side; beyond, no detector finds the board
@@ -469,7 +470,8 @@ def aruco_dictionary(name: str):
 def aruco_detector(dictionary: str):
     """An ArUco detector whose corners are refined by line fits to the marker's contour
     (``cornerSubPix`` is biased on a square's outer corners: 0.2-0.6 px on rendered markers,
-    against 0.02-0.15 px)."""
+    against 0.02-0.15 px). The fiducials' centres start from these corners and refine the
+    outline further (:func:`find_aruco_centres_mirrored`)."""
     params = cv2.aruco.DetectorParameters()
     params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_CONTOUR
     return cv2.aruco.ArucoDetector(aruco_dictionary(dictionary), params)
@@ -478,20 +480,29 @@ def aruco_detector(dictionary: str):
 def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
                                 marker_ids: dict[str, int], camera: Camera | None = None
                                 ) -> dict[str, FloatArray]:
-    """Raw pixel centres of the listed ArUco markers (point id -> marker id) seen in a mirror.
+    """Raw pixel centres (2,) of the listed ArUco markers (point id -> marker id) seen in a
+    mirror.
 
-    Decoded by ``detector`` (:func:`aruco_detector`) in the horizontally flipped image; a
-    centre is the intersection of the marker's diagonals (the image of its centre under any
-    homography). With ``camera`` the diagonals are intersected in its normalised image
-    plane, where a plane's image is a homography, and the centre projected back: through a
-    distorting lens the diagonals of the raw corners miss the centre by a bias common to
-    the markers of an image (rendered captures through an OPENCV lens: mean centre error
-    0.101 -> 0.083 px, NEES 9.4 -> 6.5, ``benchmarks/bench_captures.py``).
+    Decoded by ``detector`` (:func:`aruco_detector`) in the horizontally flipped image; its
+    corners only seed :func:`~mirror_factors.frontend.marker_edges.refine_marker_outline`,
+    which fits lines to sub-pixel points of the marker's four outer edges in ``camera``'s
+    normalised image plane (without ``camera``: a pinhole of the image's size, i.e. the raw
+    pixels). A centre is the intersection of the refined outline's diagonals (the image of
+    the square's centre under the homography a plane's image is in that plane), projected
+    back through the lens. On the rendered fiducial plate of ``benchmarks/bench_captures.py``
+    (markers 36-79 px across, OPENCV lens, blur, noise, JPEG; seeds 0-9) the centres ``detect``
+    writes are 0.022 px from the truth on average (0.077 px at worst), against 0.099 (0.54)
+    px from the contour-refined corners' diagonals (corners 1.1 px inside the true ones, with
+    0.12 px of scatter). A marker whose outline cannot be refined (an edge off the image or
+    of too little contrast) is left out.
     """
     corners, ids, _ = detector.detectMarkers(cv2.flip(gray, 1))
     if ids is None:
         return {}
-    right = gray.shape[1] - 1
+    h, w = gray.shape[:2]
+    lens = camera if camera is not None else Camera("PINHOLE", w, h, (w, w, w / 2, h / 2))
+    modules = int(detector.getDictionary().markerSize) \
+        + 2 * int(detector.getDetectorParameters().markerBorderBits)
     by_marker = {int(i): np.asarray(c, dtype=float).reshape(4, 2)
                  for i, c in zip(np.ravel(ids), corners, strict=True)}
     out = {}
@@ -499,16 +510,12 @@ def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
         c = by_marker.get(int(mid))
         if c is None:
             continue
-        c = np.column_stack([right - c[:, 0], c[:, 1]])  # back into the unflipped image
-        xy = c if camera is None else camera.normalized_from_pixels(c)
-        # intersection of the diagonals c0-c2 and c1-c3, in homogeneous coordinates
-        h = np.column_stack([xy, np.ones(4)])
-        x = np.cross(np.cross(h[0], h[2]), np.cross(h[1], h[3]))
-        if abs(x[2]) < 1e-12 or not np.isfinite(x).all():
+        c = np.column_stack([(w - 1) - c[:, 0], c[:, 1]])  # back into the unflipped image
+        outline = refine_marker_outline(gray, c, lens, modules)
+        centre = None if outline is None else diagonals_meet(outline)
+        if centre is None:
             continue
-        centre = x[:2] / x[2]
-        if camera is not None:
-            centre = camera.pixels_from_points(np.array([[centre[0], centre[1], 1.0]]))[0]
-        if np.isfinite(centre).all():
-            out[pid] = centre
+        px = lens.pixels_from_points(np.array([[centre[0], centre[1], 1.0]]))[0]
+        if np.isfinite(px).all():
+            out[pid] = px
     return out

@@ -1,5 +1,6 @@
-"""Fiducials followed through a video: pyramidal KLT with a forward-backward check, and
-ArUco markers re-detected (in the mirror view) wherever one of them is not tracked.
+"""Fiducials followed through a video: pyramidal KLT with a forward-backward check; ArUco
+markers are detected (in the mirror view) in every frame, their tracks filling in for a
+marker not detected.
 
 A point that is lost (status, or forward-backward error above 1 px) stays lost until it is
 detected again (ArUco) or for the rest of the sequence (clicked points).
@@ -79,11 +80,16 @@ def track_aruco(gray_frames: Iterable[Frame], dictionary: str,
                 progress: Callable[[int], object] | None = None,
                 camera: Camera | None = None
                 ) -> list[tuple[str, str, dict[str, FloatArray]]]:
-    """Fiducials that are ArUco markers, tracked by KLT and detected (in the mirror view)
-    in every frame where one of them is not tracked: detections replace or add points, the
-    rest keep their tracks. Per frame (name, path, {point id: pixel}); a frame is given no
-    points until ``min_points`` of them have been detected together. ``camera``: the
-    intrinsics the centres are found with (:func:`find_aruco_centres_mirrored`)."""
+    """Fiducials that are ArUco markers, detected (in the mirror view) in every frame and
+    tracked by KLT: detections replace or add points, a marker not detected in a frame
+    keeps its track (motion blur in a video). Per frame (name, path, {point id: pixel}); a
+    frame is given no points until ``min_points`` of them have been detected together.
+    ``camera``: the intrinsics the centres are found with (:func:`find_aruco_centres_mirrored`).
+
+    Every frame is detected, not only those where a track is lost: a detected centre is
+    0.02-0.03 px from the truth on rendered plates, a KLT track from another mirror pose up
+    to 0.5 px (6 of 100 frames of ``benchmarks/bench_captures.py``'s fiducial plate kept such
+    tracks when only lost tracks were re-detected)."""
     detector = aruco_detector(dictionary)
     tracker = KltTracker()
     ids: list[str] = []
@@ -91,12 +97,11 @@ def track_aruco(gray_frames: Iterable[Frame], dictionary: str,
     for name, path, gray in gray_frames:
         alive, px = tracker.step(gray)
         seen = {i: p for i, p, a in zip(ids, px, alive, strict=True) if a}
-        if len(seen) < len(marker_ids):
-            found = find_aruco_centres_mirrored(gray, detector, marker_ids, camera)
-            if found and len(seen | found) >= min_points:
-                seen |= found
-                ids = list(seen)
-                tracker.start(gray, np.array([seen[i] for i in ids]))
+        found = find_aruco_centres_mirrored(gray, detector, marker_ids, camera)
+        if found and len(seen | found) >= min_points:
+            seen |= found
+            ids = list(seen)
+            tracker.start(gray, np.array([seen[i] for i in ids]))
         out.append((name, path, seen))
         if progress:
             progress(1)

@@ -76,22 +76,23 @@ def test_rendered_aruco_fiducials_are_found_at_their_centres():
 
 
 def test_fiducial_centres_through_a_distorting_lens_are_found_in_its_image_plane():
-    """Through strong barrel distortion the raw corners' diagonals miss a marker's centre;
-    intersected in the camera's normalised plane they do not (noise-free render)."""
-    lens = Camera("OPENCV", 1280, 720, (900.0, 900.0, 640.0, 360.0, -0.35, 0.12, 0.0, 0.0))
+    """Through strong barrel distortion (noise-free render) every marker's centre, from
+    sub-pixel fits of its outer edges in the lens's normalised plane, is within 0.08 px of
+    the truth (the contour-refined corners' diagonals: 0.12-0.43 px worst); fitted in the
+    raw pixels, where the edges are curved, the centres are several times further off."""
+    lens = Camera("OPENCV", 640, 480, (450.0, 450.0, 320.0, 240.0, -0.35, 0.12, 0.0, 0.0))
     plate = aruco_plate((3, 7, 11, 19), np.array([[0.05, 0.05], [0.25, 0.05], [0.05, 0.2],
                                                   [0.25, 0.2]]), 0.08, (0.3, 0.25))
-    cap = render_capture(lens, plate, 2, seed=6, defects=Defects(full_well=0, jpeg=0),
-                         scene=Scene(board_fraction=0.7))
+    cap = render_capture(lens, plate, 1, seed=6, defects=Defects(full_well=0, jpeg=0),
+                         scene=Scene(board_fraction=0.7), supersample=4)
+    view = cap.views[0]
     markers = plate.fiducials["aruco"]["markers"]
     errors = {}
     for camera in (None, lens):
-        err = []
-        for view in cap.views:
-            got = find_aruco_centres_mirrored(view.image, aruco_detector("DICT_4X4_50"),
-                                              markers, camera)
-            assert len(got) == 4
-            err += [np.linalg.norm(uv - view.corners_px[plate.ids.index(p)])
-                    for p, uv in got.items()]
-        errors[camera is None] = float(np.mean(err))
-    assert errors[False] < 0.7 * errors[True]
+        got = find_aruco_centres_mirrored(view.image, aruco_detector("DICT_4X4_50"), markers,
+                                          camera)
+        assert sorted(got) == ["F1", "F2", "F3", "F4"]
+        errors[camera is None] = np.array([np.linalg.norm(uv - view.corners_px[
+            plate.ids.index(p)]) for p, uv in got.items()])
+    assert errors[False].max() < 0.08
+    assert errors[False].mean() < 0.25 * errors[True].mean()
