@@ -107,7 +107,7 @@ def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
     not move. NaN where no triple gives a pose."""
     obj = np.ascontiguousarray(points_in_base, dtype=np.float64).reshape(-1, 3)
     img = np.ascontiguousarray(normalized, dtype=np.float64).reshape(-1, 2) * [1.0, -1.0]
-    rvecs, tvecs = [], []
+    rvecs, tvecs, triples = [], [], []
     for idx in np.argsort(rng.random((samples, len(obj))), axis=1)[:, :3]:
         try:
             _, r, t = cv2.solveP3P(obj[idx], img[idx], np.eye(3), None, flags=cv2.SOLVEPNP_P3P)
@@ -115,6 +115,7 @@ def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
             continue
         rvecs += [np.ravel(v) for v in r]
         tvecs += [np.ravel(v) for v in t]
+        triples += [idx] * len(r)
     if not rvecs:
         return float("nan")
     R = so3_exp(np.array(rvecs, dtype=float))  # (H, 3, 3)
@@ -122,5 +123,9 @@ def least_median_scale(points_in_base: FloatArray, normalized: FloatArray,
     front = v[..., 2] > 0
     with np.errstate(divide="ignore", invalid="ignore"):
         err = np.linalg.norm(v[..., :2] / v[..., 2:3] - img, axis=-1)
-    best = float(np.min(np.median(np.where(front, err, np.inf), axis=1)))
+    err = np.where(front, err, np.inf)
+    # scored on the points outside the triple: the three it was solved from sit on it
+    # exactly, which for a few points (6: half of them) pulls the median to nothing
+    np.put_along_axis(err, np.array(triples), np.nan, axis=1)
+    best = float(np.min(np.nanmedian(err, axis=1)))
     return best / RAYLEIGH_MEDIAN if np.isfinite(best) else float("nan")

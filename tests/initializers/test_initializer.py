@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from initializers import analytic_solution
+from initializers.reflected_pnp import least_median_scale
 from initializers.rotations import average_rotations, quaternions_from_matrices, so3_exp
 from mirror_factors.calibration.observations import parse_observations
 from mirror_factors.core.geometry import normal_distance_from_plane, rotation_angle_deg
@@ -227,3 +228,19 @@ def test_too_few_usable_images_names_each_one_set_aside_with_its_residuals():
     assert "have 2" in text and "2 image(s) no pose on which half of its points agree" in text
     assert "median residual scale of the images' best poses" in text
     assert "sim_0002: " in text and " px" in text  # each one's own residual scale
+
+
+@pytest.mark.parametrize("k", [6, 8, 40])
+def test_the_least_median_residual_scale_is_the_pixel_sigma_for_few_points(k):
+    """An image of k planar points with Gaussian pixel noise: its residual scale (the
+    estimated RANSAC gate's unit) is near the noise's sigma whatever k. Scored on all k
+    points, the three each P3P pose is solved from sit on it exactly: 6 points gave 0.2
+    sigma, and images of 6 fiducials were set aside by a gate under their own noise."""
+    rng = np.random.default_rng(0)
+    sigma = 1e-3
+    ratios = []
+    for _ in range(40):
+        points = np.column_stack([rng.uniform(-0.2, 0.2, (k, 2)), np.zeros(k)])
+        xy = points[:, :2] / 1.5 + rng.normal(0.0, sigma, (k, 2))
+        ratios.append(least_median_scale(points, xy, rng) / sigma)
+    assert 0.8 < np.median(ratios) < 1.5
