@@ -229,9 +229,12 @@ def _first_frame_inside(frames: Iterable[Frame], fiducials: Fiducials) -> Iterab
 def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
                      progress: Progress = None, min_points: int = 3,
                      camera: Camera | None = None) -> Detection:
-    """Fiducials tracked from their first-frame pixels, or ArUco markers tracked and
-    re-detected; frames with fewer than ``min_points`` are left out. ``camera`` is required
-    (a few points cannot calibrate the intrinsics)."""
+    """Fiducials tracked from their first-frame pixels, or ArUco markers detected in every
+    frame (centres from sub-pixel fits of their outer edges in ``camera``'s normalised plane,
+    :func:`~mirror_factors.frontend.targets.find_aruco_centres_mirrored`) and tracked where
+    not detected (:func:`~mirror_factors.frontend.tracking.track_aruco`); frames with fewer
+    than ``min_points`` are left out. ``camera`` is required (a few points cannot calibrate
+    the intrinsics)."""
     if camera is None:
         raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
                          "intrinsics)")
