@@ -105,7 +105,13 @@ def refine_marker_outline(gray: NDArray[np.uint8], corners_px: FloatArray, camer
                                            axis=1)))
     # across the edge: not beyond half the black border's width inwards (the bits behind it)
     reach = float(np.clip(0.45 * side_px / modules, 1.5, 4.0))
-    image = gray.astype(np.float32)
+    # the marker's neighbourhood only, as floats (profiles reach at most ~2 px beyond the
+    # seed corners' box after the first pass moves the edges by about a pixel)
+    pad = int(np.ceil(reach)) + 4
+    x0, y0 = np.maximum(np.floor(corners_px.min(axis=0)).astype(int) - pad, 0)
+    x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int) + pad + 1
+    image = gray[y0:y1, x0:x1].astype(np.float32)
+    origin = np.array([x0, y0], dtype=float)
     for _ in range(PASSES):
         centre = xy.mean(axis=0)
         lines = []
@@ -124,7 +130,7 @@ def refine_marker_outline(gray: NDArray[np.uint8], corners_px: FloatArray, camer
             normals = np.column_stack([d[:, 1], -d[:, 0]]) / np.linalg.norm(d, axis=1)[:, None]
             inward = camera.pixels_from_points([[*centre, 1.0]])[0] - px
             normals *= np.where((normals * inward).sum(axis=1) > 0, -1.0, 1.0)[:, None]
-            edge = _edge_points(image, px, normals, reach)
+            edge = _edge_points(image, px - origin, normals, reach) + origin
             if len(edge) < max(4, len(t) // 2):
                 return None
             line = _fit_line(camera.normalized_from_pixels(edge))
