@@ -31,7 +31,8 @@ def test_klt_tracking_drops_lost_points(tmp_path):
 def test_aruco_markers_are_detected_in_every_frame_not_only_where_a_track_is_lost():
     """A frame whose markers KLT follows still gets their detected centres: the second
     frame is the first turned and scaled by 3 % (a pinhole render, so the true centres
-    follow the same affine map), which KLT tracks 0.1-0.2 px off."""
+    follow the same affine map): KLT follows the markers 0.03-0.15 px off, detected they
+    are 0.05 px off at most."""
     camera = Camera("PINHOLE", 640, 480, (560.0, 560.0, 319.5, 239.5))
     plate = aruco_plate((3, 7, 11, 19), np.array([[0.05, 0.05], [0.25, 0.05], [0.05, 0.2],
                                                   [0.25, 0.2]]), 0.06, (0.3, 0.25))
