@@ -231,9 +231,12 @@ def _first_frame_inside(frames: Iterable[Frame], fiducials: Fiducials) -> Iterab
 def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
                      progress: Progress = None, min_points: int = 3,
                      camera: Camera | None = None) -> Detection:
-    """Fiducials tracked from their first-frame pixels, or ArUco markers tracked and
-    re-detected; frames with fewer than ``min_points`` are left out. ``camera`` is required
-    (a few points cannot calibrate the intrinsics)."""
+    """Fiducials tracked from their first-frame pixels, or ArUco markers detected in every
+    frame (centres from sub-pixel fits of their outer edges in ``camera``'s normalised plane,
+    :func:`~mirror_factors.frontend.targets.find_aruco_centres_mirrored`) and tracked where
+    not detected (:func:`~mirror_factors.frontend.tracking.track_aruco`); frames with fewer
+    than ``min_points`` are left out. ``camera`` is required (a few points cannot calibrate
+    the intrinsics)."""
     if camera is None:
         raise InputError("--fiducials needs --camera (a few points cannot calibrate the "
                          "intrinsics)")
@@ -248,8 +251,9 @@ def detect_fiducials(frames: Iterable[Frame], fiducials: Fiducials,
     else:
         dictionary, markers = fiducials.aruco
         tracks = track_aruco(frames, dictionary, markers, progress=progress, camera=camera)
-        method = ("ArUco markers decoded in the flipped image, tracked by pyramidal KLT "
-                  "and re-detected where tracking is lost")
+        method = ("ArUco markers decoded in the flipped image in every frame, centres from "
+                  "sub-pixel fits of their outer edges, tracked by pyramidal KLT where not "
+                  "detected")
     warnings, found = [], []
     for name, path, seen in tracks:
         if len(seen) < min_points:
