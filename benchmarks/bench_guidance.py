@@ -12,13 +12,14 @@ Two simulated operators per trial, on the same scene:
   suggestion is computed at an estimate of cam_from_base drawn from the current Cramer-Rao
   bound (as a calibration of these poses would be off), capped at 5 deg and 5 cm;
   it stops when the suggestion says "done" (every direction within the targets at the
-  estimate with room for the estimate's own error, :func:`guidance.done_ratio`; at least 4
-  poses: the calibration's minimum for a good verdict); each pose's estimate is a fresh
+  estimate with room for the estimate's own error, :func:`guidance.done_ratio`; at least 3
+  poses, the fewest that determine a calibration: whether their covariance holds is the
+  calibration's verdict, good here); each pose's estimate is a fresh
   draw, so a capture gets a new chance to stop early at every pose (harder on the rule
   than a calibration's estimates, which change little from one pose to the next);
 * random: the mirror waved uniformly within the geometry's tilt range about both axes
   (the distance within its range), poses leaving the image redrawn; it stops when the
-  Cramer-Rao bound *at the truth* meets the targets in every direction (at least 4 poses):
+  Cramer-Rao bound *at the truth* meets the targets in every direction (at least 3 poses):
   an oracle, which needs no room for an estimate's error, so the guided/random ratio is, if
   anything, unfavourable to the guidance.
 
@@ -53,7 +54,7 @@ import gtsam
 import numpy as np
 
 from mirror_factors.calibration import guidance
-from mirror_factors.calibration.quality import MIN_IMAGES, WEAK_RATIO
+from mirror_factors.calibration.quality import WEAK_RATIO
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.simulation import TRIANGLE, random_rotation, simulate
 
@@ -162,7 +163,7 @@ def random_operator(sc: Scene, targets: guidance.Targets, rng: np.random.Generat
         normals.append(n)
         distances.append(d)
         cov = crb.add(n, d)
-        if len(normals) >= MIN_IMAGES and guidance.targets_met(cov, targets):
+        if len(normals) >= guidance.MIN_POSES and guidance.targets_met(cov, targets):
             break
     return len(normals), cov
 

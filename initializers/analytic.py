@@ -795,9 +795,8 @@ def _solve(obs: ObservationSet, seed: int, max_triplets: int, bootstrap_triplets
                         f"common plane by only {spread_deg:.2f} deg (rms); rotate the mirror "
                         "about two axes")
     if U < 10:
-        extra = ("; so few leave the problem far from linear and the reported covariance "
-                 "optimistic (normalised error squared 8.4 instead of 6 at 3 images)"
-                 if U < 4 else "")
+        extra = ("; whether the covariance holds for so few is the verdict's check of the "
+                 "fit's nonlinearity" if U < 4 else "")
         warnings.append(f"few images: {U} usable{extra}")
     mirrors: list[gtsam.OrientedPlane3 | None] = [None] * len(obs.images)
     residual_px: list[float | None] = [None] * len(obs.images)

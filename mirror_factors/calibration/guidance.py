@@ -33,7 +33,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
-from mirror_factors.calibration.quality import MIN_IMAGES, axis_name
+from mirror_factors.calibration.quality import axis_name
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import transform_points
 from mirror_factors.core.information import view_information
@@ -54,6 +54,9 @@ OPENING_DEG = ((0.0, 0.0), (25.0, 0.0), (0.0, 25.0))
 # would say done where the truth's is over them; 2 left some of 100 simulated guided
 # captures ending up to 1.03x a target)
 DONE_CONFIDENCE = 3.0
+# the fewest mirror poses that determine cam_from_base; whether their covariance holds is the
+# calibration's verdict (its profile check of the fit's nonlinearity), which "done" needs
+MIN_POSES = 3
 
 
 @dataclass(frozen=True)
@@ -298,7 +301,7 @@ def suggest(cam_from_base: gtsam.Pose3, normals: FloatArray, distances: FloatArr
         covariance = np.asarray(covariance, dtype=float)
         info_now = np.linalg.pinv(0.5 * (covariance + covariance.T), hermitian=True)
     sigma = per_axis_sigma(covariance)
-    enough = len(normals) >= MIN_IMAGES
+    enough = len(normals) >= MIN_POSES
     notes = []
     if targets_met(covariance, targets) and verdict == "good" and enough:
         upper = done_ratio(covariance, targets, cam_from_base, normals, distances, pts,
@@ -338,7 +341,7 @@ def suggest(cam_from_base: gtsam.Pose3, normals: FloatArray, distances: FloatArr
     text = instruction(change[best, 0], change[best, 1], change[best, 2], float(cand_d[best]),
                        units)
     if not enough and targets_met(covariance, targets):
-        notes.append(f"at least {MIN_IMAGES} poses are needed for an honest covariance")
+        notes.append(f"at least {MIN_POSES} poses are needed to determine the calibration")
     return Suggestion(False, f"{text}: it fixes {fixes}", sigma, predicted, cand_n[best],
                       float(cand_d[best]), fixes, math.degrees(change[best, 0]),
                       math.degrees(change[best, 1]), float(change[best, 2]), notes)

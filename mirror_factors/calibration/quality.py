@@ -12,7 +12,14 @@ the README):
 * more than 10 % of the observations are outliers (gross errors: beyond the gate fitted to
   the residuals' own heavy-tailed distribution), or more than 20 % of the images were
   left out;
-* fewer than 4 usable images (the problem is too nonlinear for the covariance to hold);
+* the covariance does not hold because the problem is too nonlinear over its confidence
+  region: moved 3 sigma along a principal direction of the covariance of cam_from_base
+  (the mirrors and any other variables refitted: the profile of the cost), the chi-square
+  rises by less than 0.64 of the 9 the linearisation predicts (the data allow the pose
+  1.25x further than the covariance says); and where that check cannot be made (the bulk
+  elimination does not apply), fewer than 4 usable mirror poses;
+* an estimated ("auto") pixel sigma from fewer than 20 residual degrees of freedom (the
+  covariance scaled by so uncertain a sigma is too often short);
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
   by more than 3 sigma + 1 px: the camera file is for another resolution;
 * the stated unit of the points puts the mirrors outside 0.1-5 m of the camera or the
@@ -52,11 +59,13 @@ from numpy.typing import NDArray
 
 from mirror_factors.calibration.problem import Problem, build_batched
 from mirror_factors.calibration.statistics import OutlierGate, chi2_upper, median
+from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.geometry import normal_distance_from_plane
 from mirror_factors.core.information import mean_normal, normals_around, view_information
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.observations import UNITS
+from mirror_factors.core.schur import ReducedSystem
 
 if TYPE_CHECKING:
     from mirror_factors.calibration.stages import IntrinsicsHold
@@ -65,8 +74,15 @@ FloatArray = NDArray[np.float64]
 MAX_AUTO_SIGMA_PX = 2.0
 MAX_OUTLIER_FRACTION = 0.10
 MAX_DROPPED_FRACTION = 0.20
-MIN_IMAGES = 4  # measured NEES: 8.4 at 3 images (6 % beyond 99.9 %), 6.7 at 4, 6.3 at 5
+MIN_IMAGES = 4  # the floor where the nonlinearity check cannot be made
 WEAK_RATIO = 3.0
+CURVATURE_K = 3.0  # the profile check's distance from the estimate, in sigma
+CURVATURE_MIN = 0.64  # of the predicted chi-square rise: the pose allowed 1.25x further
+# an estimated sigma from d residual dof makes the NEES 6 F(6, d): at 20 dof its mean is 6.7
+# and 1.2 % lie beyond the chi-square's 99.9 % quantile (6 dof: 9.0 and 6.7 %; Monte Carlo)
+MIN_SIGMA_DOF = 20
+PROFILE_ITERATIONS = 5
+PROFILE_TOL = 0.01
 OUTSIDE_FRACTION = 0.01  # of the inlier observations, and at least OUTSIDE_MIN of them
 OUTSIDE_MIN = 3
 MIRROR_METRES = (0.1, 5.0)  # plausible camera-to-mirror distances (median over the images)
@@ -94,7 +110,12 @@ REASON_CODES = {
     "many_outliers": "more than 10 % of the observations are gross errors",
     "outside_image": "inlier observations outside the camera's image",
     "many_images_left_out": "more than 20 % of the images were left out",
-    "few_images": "fewer than 4 usable mirror poses",
+    "nonlinear": "the cost does not rise along the covariance's principal directions as the "
+                 "linearisation predicts: too nonlinear for the covariance to hold",
+    "few_dof": "an estimated pixel sigma from too few residual degrees of freedom for the "
+               "covariance to hold",
+    "few_images": "fewer than 4 usable mirror poses where the nonlinearity check cannot be "
+                  "made",
     "implausible_units": "the stated unit puts the mirrors or the points at an implausible "
                          "scale",
     "intrinsics_undetermined": "the refined camera moved the given one's projection by more "
@@ -186,7 +207,8 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
     check's statistic and the halves' sizes (None: not made), ``hold`` how well the refined
     camera is determined (:class:`~mirror_factors.calibration.stages.IntrinsicsHold`, the
     record its terms were held by; None: intrinsics not refined)."""
-    reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats)]
+    reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats),
+               *linearity_reasons(problem, values, sigmas)]
     units = units_reason(problem, values)
     if units is not None:
         reasons.append(units)
@@ -243,6 +265,104 @@ def _sigma_reasons(s: SigmaRecord) -> list[Reason]:
     return out
 
 
+def profile_curvature(problem: Problem, values: gtsam.Values, k: float = CURVATURE_K,
+                      iterations: int = PROFILE_ITERATIONS, tol: float = PROFILE_TOL
+                      ) -> FloatArray | None:
+    """How the fit's cost rises along the covariance's principal directions of cam_from_base,
+    against the rise the linearisation predicts.
+
+    For each eigenvector ``v`` of the marginal covariance ``C`` of cam_from_base (GTSAM's
+    tangent, at the sigma of ``problem``), both signs: cam_from_base is moved by
+    ``k sqrt(lambda) v`` (k sigma: the covariance predicts a chi-square rise of ``k**2``) and
+    held there while every other variable (mirrors, unknown points, free intrinsics) is
+    refitted by ``iterations`` Gauss-Newton steps: the profile of the cost. Returns the 12
+    measured rises over ``k**2`` (1 where the problem is linear over that region; below 1 the
+    data allow the pose further than the covariance says), or None where the bulk
+    elimination does not apply (:meth:`~mirror_factors.core.batch.BatchedGraph.reduced`)."""
+    graph = build_batched(problem, None)
+    system = graph.reduced(values)
+    if system is None or X(0) not in system.keys:
+        return None
+    xo = int(system.offsets[system.keys.index(X(0))])
+    xs = slice(xo, xo + 6)
+    every = np.arange(len(system.g_o))
+    try:
+        S, r, Y = _schur(system, every)
+        cov = np.linalg.inv(S)[xs, xs]
+    except np.linalg.LinAlgError:
+        return None
+    lam, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+    if not (lam > 0).all():
+        return None
+    free = np.array([i for i in every if not xo <= i < xo + 6], dtype=np.intp)
+    base = 2.0 * system.error
+    out = []
+    for i in range(6):
+        for sign in (1.0, -1.0):
+            d = np.zeros(len(every))
+            d[xs] = sign * k * math.sqrt(lam[i]) * vecs[:, i]
+            if len(free):  # the others' linear conditional given the pose's move
+                d[free] = np.linalg.solve(S[np.ix_(free, free)],
+                                          r[free] - S[np.ix_(free, np.arange(xo, xo + 6))]
+                                          @ d[xs])
+            out.append(_profile_rise(graph, values.retract(_delta(
+                system, Y[..., -1] - Y[..., :-1] @ d, d)), free, iterations, tol * k ** 2))
+    return (np.array(out) - base) / k ** 2
+
+
+def _profile_rise(graph: BatchedGraph, trial: gtsam.Values, free: NDArray[np.intp], iterations: int,
+                  tol: float) -> float:
+    """The chi-square at ``trial`` once every variable but the held ones is refitted (at
+    most ``iterations`` Gauss-Newton steps, stopped when one would gain less than ``tol``);
+    NaN where the refit fails (a mirror not determined there)."""
+    try:
+        for _ in range(iterations):
+            held = graph.reduced(trial)
+            if held is None:
+                return math.nan
+            step, gain = _held_step(held, free)
+            if gain < tol:  # converged: the linearisation's own prediction of the rest
+                return 2.0 * held.error - gain
+            trial = trial.retract(step)
+        return 2.0 * graph.error(trial)
+    except (np.linalg.LinAlgError, RuntimeError):
+        return math.nan
+
+
+def _schur(system: ReducedSystem, cols: NDArray[np.intp]
+           ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The mirrors eliminated onto the shared columns ``cols`` (the others held): the
+    Schur complement, its right side, and ``H_mm^-1 [H_mo[:, :, cols], g_m]``."""
+    Y = np.linalg.solve(system.H_mm, np.concatenate(
+        [system.H_mo[:, :, cols], system.g_m[..., None]], axis=-1))
+    W = system.H_mo[:, :, cols]
+    S = system.H_oo[np.ix_(cols, cols)] - np.einsum("mik,mil->kl", W, Y[..., :-1])
+    r = system.g_o[cols] - np.einsum("mik,mi->k", W, Y[..., -1])
+    return S, r, Y
+
+
+def _held_step(system: ReducedSystem, free: NDArray[np.intp]) -> tuple[gtsam.VectorValues, float]:
+    """The Gauss-Newton step of every variable but the shared ones outside ``free`` (held:
+    a zero step), and the fall of the chi-square the linearisation predicts for it."""
+    S, r, Y = _schur(system, free)
+    d = np.zeros(len(system.g_o))
+    if len(free):
+        d[free] = np.linalg.solve(S, r)
+    d_m = Y[..., -1] - np.einsum("mij,j->mi", Y[..., :-1], d[free])
+    gain = float(np.einsum("mi,mi->", system.g_m, d_m) + system.g_o[free] @ d[free])
+    return _delta(system, d_m, d), gain
+
+
+def _delta(system: ReducedSystem, d_m: FloatArray, d: FloatArray) -> gtsam.VectorValues:
+    """A step of every variable: ``d_m`` (M, 3) of the mirrors, ``d`` of the shared ones."""
+    delta = gtsam.VectorValues()
+    for key, dm in zip(system.mirror_keys, d_m, strict=True):
+        delta.insert(key, dm)
+    for key, off, dim in zip(system.keys, system.offsets, system.dims, strict=True):
+        delta.insert(key, d[off:off + dim])
+    return delta
+
+
 def observation_count(problem: Problem, repeats: Mapping[int, int]) -> int:
     """Observations of the images that are not repeats (the outlier fractions' base)."""
     return sum(len(img.point_ids) for j, img in enumerate(problem.obs.images)
@@ -273,10 +393,53 @@ def _data_use_reasons(problem: Problem, outliers: list[tuple[str, str]],
         out.append(Reason("many_images_left_out", (
             f"{left_out} of {images} images were left out (over "
             f"{100 * MAX_DROPPED_FRACTION:.0f} %)")))
-    if sum(problem.used) < MIN_IMAGES:
-        out.append(Reason("few_images", (
-            f"only {sum(problem.used)} usable mirror poses: the problem is too nonlinear for "
-            "the covariance to hold (use 10 or more)")))
+    return out
+
+
+def linearity_reasons(problem: Problem, values: gtsam.Values, sigmas: SigmaRecord
+                      ) -> list[Reason]:
+    """Does the covariance hold? Two tests of the problem itself, not of its image count:
+
+    * the profile of the cost (:func:`profile_curvature`): suspect where, moved
+      :data:`CURVATURE_K` sigma along a principal direction of the covariance, the chi-square
+      rises by less than :data:`CURVATURE_MIN` of the ``k**2`` the linearisation predicts (the
+      data allow the pose 1.25x further than the covariance says, or more); where the bulk
+      elimination does not apply, the check is not made and fewer than
+      :data:`MIN_IMAGES` mirror poses is suspect instead;
+    * an estimated ("auto") pixel sigma from fewer than :data:`MIN_SIGMA_DOF` residual degrees
+      of freedom: the covariance scaled by it gives NEES ``6 F(6, dof)``, not chi-square."""
+    out = []
+    q = profile_curvature(problem, values)
+    if q is None:
+        if sum(problem.used) < MIN_IMAGES:
+            out.append(Reason("few_images", (
+                f"only {sum(problem.used)} usable mirror poses, and the fit's nonlinearity could "
+                "not be checked (the mirrors are shared, or too many other variables): "
+                f"below {MIN_IMAGES} poses the covariance often does not hold")))
+    elif np.isnan(q).any():
+        out.append(Reason("nonlinear", (
+            f"the fit is too nonlinear for its covariance to hold: moved {CURVATURE_K:g} sigma "
+            "along one of the covariance's principal directions, cam_from_base leaves a mirror "
+            f"undetermined ({sum(problem.used)} mirror poses of "
+            f"{problem.measurement_count() // 2} observations): add mirror poses tilted about "
+            "other axes, or points")))
+    elif q.min() < CURVATURE_MIN:
+        worst = float(q.min())
+        out.append(Reason("nonlinear", (
+            f"the fit is too nonlinear for its covariance to hold: moved {CURVATURE_K:g} sigma "
+            "along one of the covariance's principal directions (the other variables "
+            f"refitted), the chi-square rises by {worst * CURVATURE_K ** 2:.2g} where the "
+            f"covariance predicts {CURVATURE_K ** 2:g}, so the data allow cam_from_base "
+            f"{1.0 / math.sqrt(max(worst, 1e-12)):.2g}x further that way than the covariance "
+            f"says ({sum(problem.used)} mirror poses of {problem.measurement_count() // 2} "
+            "observations): add mirror poses tilted about other axes, or points")))
+    if sigmas.stated is None and 0 < sigmas.dof < MIN_SIGMA_DOF:
+        out.append(Reason("few_dof", (
+            f"the pixel sigma is estimated from only {sigmas.dof} residual degrees of freedom "
+            f"(its own relative 1-sigma {100 / math.sqrt(2 * sigmas.dof):.0f} %): the "
+            "covariance scaled by it is too often short (below "
+            f"{MIN_SIGMA_DOF} dof more than 1 % of such estimates lie beyond its 99.9 % "
+            "region): state the pixel sigma, or add mirror poses or points")))
     return out
 
 

@@ -73,9 +73,13 @@ def test_done_only_when_targets_met_and_verdict_good():
     tight = guidance.Targets(math.radians(0.01), 0.0001)
     assert not guidance.suggest(sc.cam_from_base, N, D, _points(sc), sc.camera, 1.0,
                                 tight).done
-    # three poses never say done, whatever the targets (a good verdict needs four)
+    # three poses (the fewest that determine the calibration) say done when their verdict is
+    # good: whether so few poses' covariance holds is the verdict's profile check
+    wide = guidance.Targets(1.0, 1.0)
+    assert guidance.suggest(sc.cam_from_base, N[:3], D[:3], _points(sc), sc.camera, 1.0,
+                            wide).done
     assert not guidance.suggest(sc.cam_from_base, N[:3], D[:3], _points(sc), sc.camera, 1.0,
-                                guidance.Targets(1.0, 1.0)).done
+                                wide, verdict="suspect").done
 
 
 def _robot_like(seed=2, images=40):

@@ -2,6 +2,7 @@
 
 import json
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -136,3 +137,57 @@ def test_a_weak_position_is_said_in_the_points_unit():
                         (None, "known to 0.1 (the points' unit) (1 sigma)")):
         lines = weak_directions(cov, pose, normals, np.full(3, 0.5), points, units)
         assert any(said in line for line in lines), lines
+
+
+_J, _I = np.mgrid[0:6, 0:9]
+BOARD = np.column_stack([0.03 * _I.ravel(), 0.03 * _J.ravel(), np.zeros(54)])
+
+
+def test_three_poses_of_a_board_are_good():
+    # a 9x6 board in 3 mirror poses is nearly linear over its covariance's region (the
+    # profile check's rises are within a few % of the linearisation's): good, and consistent
+    sc = simulate(np.random.default_rng(0), n_images=3, points_in_base=BOARD,
+                  rotation_deg=28, pixel_sigma=0.3)
+    res = calibrate(sc.observation_set())
+    assert res.quality.verdict == "good", res.quality.reasons
+    err = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert err @ np.linalg.solve(res.covariance, err) < 22.5
+
+
+def test_three_images_of_three_points_too_nonlinear_are_suspect():
+    # 3 images of 3 points leave 3 residual dof: in this draw the cost rises by a third of
+    # the linearisation's prediction 3 sigma out, and the error is far beyond the covariance
+    sc = simulate(np.random.default_rng(3), n_images=3)
+    res = calibrate(sc.observation_set(), seed=3)
+    err = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert err @ np.linalg.solve(res.covariance, err) > 22.5  # the covariance does not hold
+    assert res.quality.codes == ["nonlinear"], res.quality.reasons
+    assert "the chi-square rises by 2.9 where the covariance predicts 9" in str(
+        res.quality.reasons[0])
+
+
+def test_profile_of_a_linear_problem_rises_as_predicted():
+    from gtsam.symbol_shorthand import M, X
+
+    from mirror_factors.calibration.problem import Problem
+    from mirror_factors.calibration.quality import profile_curvature
+
+    sc = simulate(np.random.default_rng(1), n_images=30)
+    res = calibrate(sc.observation_set())
+    values = gtsam.Values()
+    values.insert(X(0), res.cam_from_base)
+    for j, m in enumerate(res.estimate.mirrors):
+        values.insert(M(j), m)
+    q = profile_curvature(Problem.of(sc.observation_set()), values)
+    assert q is not None and q.shape == (12,)
+    assert np.all(np.abs(q - 1.0) < 0.05), q
+
+
+def test_an_auto_sigma_from_few_residual_dof_is_suspect():
+    # 5 images of 3 points: 9 residual dof; the covariance scaled by a sigma estimated from
+    # them gives NEES 6 F(6, 9) (mean 7.7, 3.8 % beyond the chi-square's 99.9 %)
+    sc = simulate(np.random.default_rng(2), n_images=5)
+    data = sc.observation_set().to_dict()
+    data["pixel_sigma"] = "auto"
+    res = calibrate(parse_observations(data))
+    assert res.sigmas.dof == 9 and "few_dof" in res.quality.codes, res.quality.reasons
