@@ -15,8 +15,8 @@ the README):
 * the covariance does not hold because the problem is too nonlinear over its confidence
   region: moved 3 sigma along a principal direction of the covariance of cam_from_base
   (the mirrors and any other variables refitted: the profile of the cost), the chi-square
-  rises by less than 0.64 of the 9 the linearisation predicts (the data allow the pose
-  1.25x further than the covariance says); and where that check cannot be made (the bulk
+  rises by less than half the 9 the linearisation predicts (the data allow the pose
+  1.41x further than the covariance says); and where that check cannot be made (the bulk
   elimination does not apply), fewer than 4 usable mirror poses;
 * an estimated ("auto") pixel sigma from fewer than 20 residual degrees of freedom (the
   covariance scaled by so uncertain a sigma is too often short);
@@ -77,7 +77,7 @@ MAX_DROPPED_FRACTION = 0.20
 MIN_IMAGES = 4  # the floor where the nonlinearity check cannot be made
 WEAK_RATIO = 3.0
 CURVATURE_K = 3.0  # the profile check's distance from the estimate, in sigma
-CURVATURE_MIN = 0.64  # of the predicted chi-square rise: the pose allowed 1.25x further
+CURVATURE_MIN = 0.5  # of the predicted chi-square rise: the pose allowed 1.41x further
 # an estimated sigma from d residual dof makes the NEES 6 F(6, d): at 20 dof its mean is 6.7
 # and 1.2 % lie beyond the chi-square's 99.9 % quantile (6 dof: 9.0 and 6.7 %; Monte Carlo)
 MIN_SIGMA_DOF = 20
@@ -320,10 +320,10 @@ def _profile_rise(graph: BatchedGraph, trial: gtsam.Values, free: NDArray[np.int
             held = graph.reduced(trial)
             if held is None:
                 return math.nan
-            step, gain = _held_step(held, free)
+            d_m, d, gain = _held_step(held, free)
             if gain < tol:  # converged: the linearisation's own prediction of the rest
                 return 2.0 * held.error - gain
-            trial = trial.retract(step)
+            trial = trial.retract(_delta(held, d_m, d))
         return 2.0 * graph.error(trial)
     except (np.linalg.LinAlgError, RuntimeError):
         return math.nan
@@ -341,16 +341,18 @@ def _schur(system: ReducedSystem, cols: NDArray[np.intp]
     return S, r, Y
 
 
-def _held_step(system: ReducedSystem, free: NDArray[np.intp]) -> tuple[gtsam.VectorValues, float]:
+def _held_step(system: ReducedSystem, free: NDArray[np.intp]
+               ) -> tuple[FloatArray, FloatArray, float]:
     """The Gauss-Newton step of every variable but the shared ones outside ``free`` (held:
-    a zero step), and the fall of the chi-square the linearisation predicts for it."""
+    a zero step): the mirrors' (M, 3) and the shared ones' (D,), and the fall of the
+    chi-square the linearisation predicts for it."""
     S, r, Y = _schur(system, free)
     d = np.zeros(len(system.g_o))
     if len(free):
         d[free] = np.linalg.solve(S, r)
     d_m = Y[..., -1] - np.einsum("mij,j->mi", Y[..., :-1], d[free])
     gain = float(np.einsum("mi,mi->", system.g_m, d_m) + system.g_o[free] @ d[free])
-    return _delta(system, d_m, d), gain
+    return d_m, d, gain
 
 
 def _delta(system: ReducedSystem, d_m: FloatArray, d: FloatArray) -> gtsam.VectorValues:
@@ -403,7 +405,7 @@ def linearity_reasons(problem: Problem, values: gtsam.Values, sigmas: SigmaRecor
     * the profile of the cost (:func:`profile_curvature`): suspect where, moved
       :data:`CURVATURE_K` sigma along a principal direction of the covariance, the chi-square
       rises by less than :data:`CURVATURE_MIN` of the ``k**2`` the linearisation predicts (the
-      data allow the pose 1.25x further than the covariance says, or more); where the bulk
+      data allow the pose 1.41x further than the covariance says, or more); where the bulk
       elimination does not apply, the check is not made and fewer than
       :data:`MIN_IMAGES` mirror poses is suspect instead;
     * an estimated ("auto") pixel sigma from fewer than :data:`MIN_SIGMA_DOF` residual degrees
