@@ -67,7 +67,9 @@ CASES = {  # name: (change, the exit codes allowed)
     "sigma 1e4": (_set("pixel_sigma", 1e4), {2}),
     "one image 12 times": (_copies, {2}),
     "2 images": (_first(2), {2}),
-    "3 images": (_first(3), {3}),
+    # the fewest that determine it; this fit is near enough linear for its covariance to hold
+    # (the verdict's profile check; its error is at NEES 7.7): good
+    "3 images": (_first(3), {0}),
     "camera file for a smaller image": (_camera_size(320, 240), {3}),
 }
 
