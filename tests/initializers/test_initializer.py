@@ -32,7 +32,7 @@ def test_exact_on_noiseless_minimal_data():
             n2, d2 = normal_distance_from_plane(true)
             np.testing.assert_allclose(n1, n2, atol=1e-6)
             assert abs(d1 - d2) < 1e-6
-        assert any("few images: 3 usable" in w and "optimistic" in w for w in sol.warnings)
+        assert any("few images: 3 usable" in w and "nonlinearity" in w for w in sol.warnings)
 
 
 def test_many_images_with_noise_is_close():
