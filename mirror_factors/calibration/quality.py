@@ -407,7 +407,8 @@ def linearity_reasons(problem: Problem, values: gtsam.Values, sigmas: SigmaRecor
       rises by less than :data:`CURVATURE_MIN` of the ``k**2`` the linearisation predicts (the
       data allow the pose 1.41x further than the covariance says, or more); where the bulk
       elimination does not apply, the check is not made and fewer than
-      :data:`MIN_IMAGES` mirror poses is suspect instead;
+      :data:`MIN_IMAGES` mirror poses is suspect instead; where the cost falls below the
+      estimate's, ``values`` is no minimum (an optimiser that did not converge) and says so;
     * an estimated ("auto") pixel sigma from fewer than :data:`MIN_SIGMA_DOF` residual degrees
       of freedom: the covariance scaled by it gives NEES ``6 F(6, dof)``, not chi-square."""
     out = []
@@ -425,6 +426,15 @@ def linearity_reasons(problem: Problem, values: gtsam.Values, sigmas: SigmaRecor
             f"undetermined ({sum(problem.used)} mirror poses of "
             f"{problem.measurement_count() // 2} observations): add mirror poses tilted about "
             "other axes, or points")))
+    elif q.min() <= 0.0:  # a lower cost than the estimate's: it is no minimum
+        out.append(Reason("nonlinear", (
+            f"the fit is not at the cost's minimum: moved {CURVATURE_K:g} sigma along one of "
+            "the covariance's principal directions (the other variables refitted), the "
+            f"chi-square falls by {-float(q.min()) * CURVATURE_K ** 2:.2g} where the "
+            f"covariance predicts a rise of {CURVATURE_K ** 2:g}, so neither the estimate nor "
+            f"its covariance holds ({sum(problem.used)} mirror poses of "
+            f"{problem.measurement_count() // 2} observations): the optimiser did not "
+            "converge; add mirror poses tilted about other axes, or points")))
     elif q.min() < CURVATURE_MIN:
         worst = float(q.min())
         out.append(Reason("nonlinear", (
@@ -432,7 +442,7 @@ def linearity_reasons(problem: Problem, values: gtsam.Values, sigmas: SigmaRecor
             "along one of the covariance's principal directions (the other variables "
             f"refitted), the chi-square rises by {worst * CURVATURE_K ** 2:.2g} where the "
             f"covariance predicts {CURVATURE_K ** 2:g}, so the data allow cam_from_base "
-            f"{1.0 / math.sqrt(max(worst, 1e-12)):.2g}x further that way than the covariance "
+            f"{1.0 / math.sqrt(worst):.2g}x further that way than the covariance "
             f"says ({sum(problem.used)} mirror poses of {problem.measurement_count() // 2} "
             "observations): add mirror poses tilted about other axes, or points")))
     if sigmas.stated is None and 0 < sigmas.dof < MIN_SIGMA_DOF:

@@ -191,3 +191,27 @@ def test_an_auto_sigma_from_few_residual_dof_is_suspect():
     data["pixel_sigma"] = "auto"
     res = calibrate(parse_observations(data))
     assert res.sigmas.dof == 9 and "few_dof" in res.quality.codes, res.quality.reasons
+
+
+def test_a_fit_off_its_minimum_is_said_to_be_so_not_nonlinear():
+    # cam_from_base moved 4 sigma off the fit, the mirrors left: the profile refits them and
+    # finds the cost far below the estimate's; the reason says the fit is no minimum (not
+    # "the data allow cam_from_base 1e+06x further")
+    from gtsam.symbol_shorthand import M, X
+
+    from mirror_factors.calibration.problem import Problem
+    from mirror_factors.calibration.quality import linearity_reasons
+
+    sc = simulate(np.random.default_rng(0), n_images=3, points_in_base=BOARD,
+                  rotation_deg=28, pixel_sigma=0.3)
+    res = calibrate(sc.observation_set())
+    values = gtsam.Values()
+    step = np.zeros(6)
+    step[3] = 4.0 * np.sqrt(res.covariance[3, 3])
+    values.insert(X(0), res.cam_from_base.retract(step))
+    for j, m in enumerate(res.estimate.mirrors):
+        values.insert(M(j), m)
+    reasons = linearity_reasons(Problem.of(sc.observation_set()), values, res.sigmas)
+    assert [r.code for r in reasons] == ["nonlinear"]
+    assert "not at the cost's minimum" in reasons[0].text
+    assert "the chi-square falls by" in reasons[0].text and "further" not in reasons[0].text
