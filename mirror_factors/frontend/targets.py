@@ -476,8 +476,10 @@ def refine_charuco_corners(gray: NDArray[np.uint8], target: CharucoTarget,
                            marker_ids: NDArray[np.intp], marker_px: FloatArray) -> FloatArray:
     """ChArUco corners ``ids`` (k,) at ``pixels`` (k, 2) refined by
     :func:`~mirror_factors.frontend.xcorners.refine_xcorners` over the pixels outside the
-    markers (each corner's window located on the board by a homography to the corners and
-    the decoded markers' corners ``marker_px`` (m, 4, 2), ids ``marker_ids`` (m,), around it).
+    markers (each corner's window located on the board by a homography fitted, around it,
+    to the corners and to the centres (the corners' means) of the decoded markers, whose
+    corners ``marker_px`` (m, 4, 2) are raw pixels of the unflipped image, ids
+    ``marker_ids`` (m,); markers of other boards' ids are not anchors).
 
     OpenCV's own refinement (``cornerSubPix`` in a window that takes in the markers' edges)
     is 2.5x less accurate than a chessboard's; against rendered truth
