@@ -289,9 +289,11 @@ def profile_curvature(problem: Problem, values: gtsam.Values, k: float = CURVATU
     try:
         S, r, Y = _schur(system, every)
         cov = np.linalg.inv(S)[xs, xs]
+        if not np.isfinite(cov).all():  # a NaN residual or Jacobian: eigh would not converge
+            return None
+        lam, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
     except np.linalg.LinAlgError:
         return None
-    lam, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
     if not (lam > 0).all():
         return None
     free = np.array([i for i in every if not xo <= i < xo + 6], dtype=np.intp)

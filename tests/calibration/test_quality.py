@@ -215,3 +215,20 @@ def test_a_fit_off_its_minimum_is_said_to_be_so_not_nonlinear():
     assert [r.code for r in reasons] == ["nonlinear"]
     assert "not at the cost's minimum" in reasons[0].text
     assert "the chi-square falls by" in reasons[0].text and "further" not in reasons[0].text
+
+
+def test_the_profile_of_a_fit_with_a_nan_mirror_is_not_made():
+    # a NaN in the linearisation gives no covariance to profile: None (the image-count
+    # floor then applies), not eigh's "Eigenvalues did not converge"
+    from gtsam.symbol_shorthand import M, X
+
+    from mirror_factors.calibration.problem import Problem
+    from mirror_factors.calibration.quality import profile_curvature
+
+    sc = simulate(np.random.default_rng(0), n_images=4)
+    res = calibrate(sc.observation_set())
+    values = gtsam.Values()
+    values.insert(X(0), res.cam_from_base)
+    for j, m in enumerate(res.estimate.mirrors):
+        values.insert(M(j), m if j else gtsam.OrientedPlane3(np.nan, 0.0, 1.0, 0.5))
+    assert profile_curvature(Problem.of(sc.observation_set()), values) is None
