@@ -71,7 +71,9 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--trials", type=int, default=200)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
+    p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES),
+                   metavar="CASE", help="cases by name, quoted (default: all): "
+                   + "; ".join(CASES))
     a = p.parse_args()
     with ProcessPoolExecutor(a.workers) as pool:
         for name in a.cases:
