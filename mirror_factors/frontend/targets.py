@@ -537,8 +537,10 @@ def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
     (markers 36-79 px across, OPENCV lens, blur, noise, JPEG; seeds 0-9) the centres ``detect``
     writes are 0.022 px from the truth on average (0.077 px at worst), against 0.099 (0.54)
     px from the contour-refined corners' diagonals (corners 1.1 px inside the true ones, with
-    0.12 px of scatter). A marker whose outline cannot be refined (an edge off the image or
-    of too little contrast) is left out.
+    0.12 px of scatter). A marker whose outline cannot be refined (an edge within a few
+    pixels of the image's border, or of too little contrast) keeps the detector's contour
+    corners, intersected in the same plane: dropping it would leave its point to a KLT track
+    in ``track_aruco``, which can be one followed from another mirror pose.
     """
     corners, ids, _ = detector.detectMarkers(cv2.flip(gray, 1))
     if ids is None:
@@ -556,6 +558,9 @@ def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
             continue
         c = np.column_stack([(w - 1) - c[:, 0], c[:, 1]])  # back into the unflipped image
         outline = refine_marker_outline(gray, c, lens, modules)
+        if outline is None:  # an edge too near the image's border or too faint to fit
+            xy = lens.normalized_from_pixels(c)
+            outline = xy if np.isfinite(xy).all() else None
         centre = None if outline is None else diagonals_meet(outline)
         if centre is None:
             continue

@@ -93,6 +93,22 @@ def test_rendered_aruco_fiducials_are_found_at_their_centres():
         assert np.linalg.norm(uv - view.corners_px[plate.ids.index(pid)]) < 0.5
 
 
+def test_a_marker_whose_outline_cannot_be_refined_keeps_the_detectors_centre(monkeypatch):
+    """Where the edge fit fails (an edge within a few pixels of the image's border, or too
+    faint), the marker keeps the contour corners' centre instead of being dropped."""
+    import mirror_factors.frontend.targets as targets
+
+    plate = aruco_plate((3, 7, 11, 19), np.array([[0.05, 0.05], [0.25, 0.05], [0.05, 0.2],
+                                                  [0.25, 0.2]]), 0.06, (0.3, 0.25))
+    view = render_capture(CAM, plate, 1, seed=6, scene=Scene(board_fraction=0.5)).views[0]
+    monkeypatch.setattr(targets, "refine_marker_outline", lambda *a, **k: None)
+    got = find_aruco_centres_mirrored(view.image, aruco_detector("DICT_4X4_50"),
+                                      plate.fiducials["aruco"]["markers"])
+    assert sorted(got) == ["F1", "F2", "F3", "F4"]
+    for pid, uv in got.items():
+        assert np.linalg.norm(uv - view.corners_px[plate.ids.index(pid)]) < 0.5
+
+
 def test_fiducial_centres_through_a_distorting_lens_are_found_in_its_image_plane():
     """Through strong barrel distortion (noise-free render) every marker's centre, from
     sub-pixel fits of its outer edges in the lens's normalised plane, is within 0.08 px of
