@@ -166,19 +166,25 @@ def test_three_images_of_three_points_too_nonlinear_are_suspect():
         res.quality.reasons[0])
 
 
-def test_profile_of_a_linear_problem_rises_as_predicted():
+def _values(cam_from_base, mirrors):
+    """Values of a fit: X(0) and one M(j) per mirror."""
     from gtsam.symbol_shorthand import M, X
 
+    values = gtsam.Values()
+    values.insert(X(0), cam_from_base)
+    for j, m in enumerate(mirrors):
+        values.insert(M(j), m)
+    return values
+
+
+def test_profile_of_a_linear_problem_rises_as_predicted():
     from mirror_factors.calibration.problem import Problem
     from mirror_factors.calibration.quality import profile_curvature
 
     sc = simulate(np.random.default_rng(1), n_images=30)
     res = calibrate(sc.observation_set())
-    values = gtsam.Values()
-    values.insert(X(0), res.cam_from_base)
-    for j, m in enumerate(res.estimate.mirrors):
-        values.insert(M(j), m)
-    q = profile_curvature(Problem.of(sc.observation_set()), values)
+    q = profile_curvature(Problem.of(sc.observation_set()),
+                          _values(res.cam_from_base, res.estimate.mirrors))
     assert q is not None and q.shape == (12,)
     assert np.all(np.abs(q - 1.0) < 0.05), q
 
@@ -197,20 +203,15 @@ def test_a_fit_off_its_minimum_is_said_to_be_so_not_nonlinear():
     # cam_from_base moved 4 sigma off the fit, the mirrors left: the profile refits them and
     # finds the cost far below the estimate's; the reason says the fit is no minimum (not
     # "the data allow cam_from_base 1e+06x further")
-    from gtsam.symbol_shorthand import M, X
-
     from mirror_factors.calibration.problem import Problem
     from mirror_factors.calibration.quality import linearity_reasons
 
     sc = simulate(np.random.default_rng(0), n_images=3, points_in_base=BOARD,
                   rotation_deg=28, pixel_sigma=0.3)
     res = calibrate(sc.observation_set())
-    values = gtsam.Values()
     step = np.zeros(6)
     step[3] = 4.0 * np.sqrt(res.covariance[3, 3])
-    values.insert(X(0), res.cam_from_base.retract(step))
-    for j, m in enumerate(res.estimate.mirrors):
-        values.insert(M(j), m)
+    values = _values(res.cam_from_base.retract(step), res.estimate.mirrors)
     reasons = linearity_reasons(Problem.of(sc.observation_set()), values, res.sigmas)
     assert [r.code for r in reasons] == ["nonlinear"]
     assert "not at the cost's minimum" in reasons[0].text
@@ -220,15 +221,11 @@ def test_a_fit_off_its_minimum_is_said_to_be_so_not_nonlinear():
 def test_the_profile_of_a_fit_with_a_nan_mirror_is_not_made():
     # a NaN in the linearisation gives no covariance to profile: None (the image-count
     # floor then applies), not eigh's "Eigenvalues did not converge"
-    from gtsam.symbol_shorthand import M, X
-
     from mirror_factors.calibration.problem import Problem
     from mirror_factors.calibration.quality import profile_curvature
 
     sc = simulate(np.random.default_rng(0), n_images=4)
     res = calibrate(sc.observation_set())
-    values = gtsam.Values()
-    values.insert(X(0), res.cam_from_base)
-    for j, m in enumerate(res.estimate.mirrors):
-        values.insert(M(j), m if j else gtsam.OrientedPlane3(np.nan, 0.0, 1.0, 0.5))
+    mirrors = [gtsam.OrientedPlane3(np.nan, 0.0, 1.0, 0.5), *res.estimate.mirrors[1:]]
+    values = _values(res.cam_from_base, mirrors)
     assert profile_curvature(Problem.of(sc.observation_set()), values) is None
