@@ -419,7 +419,8 @@ def linearity_reasons(problem: Problem, values: gtsam.Values, sigmas: SigmaRecor
         if sum(problem.used) < MIN_IMAGES:
             out.append(Reason("few_images", (
                 f"only {sum(problem.used)} usable mirror poses, and the fit's nonlinearity could "
-                "not be checked (the mirrors are shared, or too many other variables): "
+                "not be checked (the mirrors shared, too many other variables, or no "
+                "positive-definite covariance of cam_from_base to move along): "
                 f"below {MIN_IMAGES} poses the covariance often does not hold")))
     elif np.isnan(q).any():
         out.append(Reason("nonlinear", (
