@@ -16,7 +16,8 @@ the README):
   region: moved 3 sigma along a principal direction of the covariance of cam_from_base
   (the mirrors and any other variables refitted: the profile of the cost), the chi-square
   rises by less than half the 9 the linearisation predicts (the data allow the pose
-  1.41x further than the covariance says); and where that check cannot be made (the bulk
+  1.41x further than the covariance says; not made where every such step is within 2 deg,
+  where the rise was never below 0.966 of it); and where that check cannot be made (the bulk
   elimination does not apply), fewer than 4 usable mirror poses;
 * an estimated ("auto") pixel sigma from fewer than 20 residual degrees of freedom (the
   covariance scaled by so uncertain a sigma is too often short);
@@ -82,6 +83,12 @@ CURVATURE_MIN = 0.5  # of the predicted chi-square rise: the pose allowed 1.41x 
 # and 1.2 % lie beyond the chi-square's 99.9 % quantile (6 dof: 9.0 and 6.7 %; Monte Carlo)
 MIN_SIGMA_DOF = 20
 PROFILE_ITERATIONS = 5
+# the profile is not made where every 3-sigma step of cam_from_base turns it by under 2 deg and
+# moves it by under 3.5 % of the median mirror distance (2 deg seen from there): over the
+# few-pose simulations of bench_few_poses.py (1007 fits) the lowest rise within that reach was
+# 0.966 x 9 (118 fits), against CURVATURE_MIN = 0.5; the rises fall below it only beyond a
+# 6.5 deg step (3-6 deg: lowest 0.745)
+LINEAR_REACH_RAD = math.radians(2.0)
 PROFILE_TOL = 0.01
 OUTSIDE_FRACTION = 0.01  # of the inlier observations, and at least OUTSIDE_MIN of them
 OUTSIDE_MIN = 3
@@ -265,9 +272,24 @@ def _sigma_reasons(s: SigmaRecord) -> list[Reason]:
     return out
 
 
+def _within_linear_reach(problem: Problem, values: gtsam.Values, lam: FloatArray,
+                         vecs: FloatArray, k: float) -> bool:
+    """Does every ``k``-sigma step along the principal directions (``lam`` (6,), ``vecs``
+    (6, 6) columns; GTSAM's tangent: rotation, then translation) stay within
+    :data:`LINEAR_REACH_RAD`, the translation seen from the median mirror distance?"""
+    steps = k * np.sqrt(lam) * vecs  # (6, 6): column i the step along direction i
+    used = [j for j in range(len(problem.obs.images)) if problem.used[j]]
+    if not used:
+        return False
+    distance = median(np.array([normal_distance_from_plane(values.atOrientedPlane3(M(j)))[1]
+                                for j in used]))
+    return bool(np.linalg.norm(steps[:3], axis=0).max() < LINEAR_REACH_RAD
+                and np.linalg.norm(steps[3:], axis=0).max() < LINEAR_REACH_RAD * abs(distance))
+
+
 def profile_curvature(problem: Problem, values: gtsam.Values, k: float = CURVATURE_K,
-                      iterations: int = PROFILE_ITERATIONS, tol: float = PROFILE_TOL
-                      ) -> FloatArray | None:
+                      iterations: int = PROFILE_ITERATIONS, tol: float = PROFILE_TOL,
+                      reach_check: bool = True) -> FloatArray | None:
     """How the fit's cost rises along the covariance's principal directions of cam_from_base,
     against the rise the linearisation predicts.
 
@@ -278,7 +300,10 @@ def profile_curvature(problem: Problem, values: gtsam.Values, k: float = CURVATU
     refitted by ``iterations`` Gauss-Newton steps: the profile of the cost. Returns the 12
     measured rises over ``k**2`` (1 where the problem is linear over that region; below 1 the
     data allow the pose further than the covariance says), or None where the bulk
-    elimination does not apply (:meth:`~mirror_factors.core.batch.BatchedGraph.reduced`)."""
+    elimination does not apply (:meth:`~mirror_factors.core.batch.BatchedGraph.reduced`).
+    With ``reach_check``, where every step is within :data:`LINEAR_REACH_RAD` (measured: no
+    rise there below 0.966) the profile is not computed and the rises are the prediction, 1:
+    it costs about 13 linearisations of the graph, 15 % of a 200- or 10 000-image command."""
     graph = build_batched(problem, None)
     system = graph.reduced(values)
     if system is None or X(0) not in system.keys:
@@ -296,6 +321,8 @@ def profile_curvature(problem: Problem, values: gtsam.Values, k: float = CURVATU
         return None
     if not (lam > 0).all():
         return None
+    if reach_check and _within_linear_reach(problem, values, lam, vecs, k):
+        return np.ones(2 * len(lam))
     free = np.array([i for i in every if not xo <= i < xo + 6], dtype=np.intp)
     base = 2.0 * system.error
     out = []

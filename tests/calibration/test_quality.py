@@ -183,10 +183,24 @@ def test_profile_of_a_linear_problem_rises_as_predicted():
 
     sc = simulate(np.random.default_rng(1), n_images=30)
     res = calibrate(sc.observation_set())
-    q = profile_curvature(Problem.of(sc.observation_set()),
-                          _values(res.cam_from_base, res.estimate.mirrors))
+    values = _values(res.cam_from_base, res.estimate.mirrors)
+    q = profile_curvature(Problem.of(sc.observation_set()), values, reach_check=False)
     assert q is not None and q.shape == (12,)
     assert np.all(np.abs(q - 1.0) < 0.05), q
+
+
+def test_the_profile_is_not_computed_within_the_linear_reach(monkeypatch):
+    # 200 images: every 3-sigma step under 2 deg (and 3.5 % of the mirror distance), where the
+    # measured rises are within 4 % of the prediction: no refit is made, the rises are 1
+    import mirror_factors.calibration.quality as quality
+    from mirror_factors.calibration.problem import Problem
+
+    sc = simulate(np.random.default_rng(1), n_images=200)
+    res = calibrate(sc.observation_set())
+    values = _values(res.cam_from_base, res.estimate.mirrors)
+    monkeypatch.setattr(quality, "_profile_rise", None)  # would raise if called
+    q = quality.profile_curvature(Problem.of(sc.observation_set()), values)
+    assert q is not None and np.array_equal(q, np.ones(12))
 
 
 def test_an_auto_sigma_from_few_residual_dof_is_suspect():
