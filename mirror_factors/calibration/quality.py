@@ -66,7 +66,7 @@ from mirror_factors.core.geometry import normal_distance_from_plane
 from mirror_factors.core.information import mean_normal, normals_around, view_information
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.observations import UNITS
-from mirror_factors.core.schur import ReducedSystem
+from mirror_factors.core.schur import IndeterminateSystemError
 
 if TYPE_CHECKING:
     from mirror_factors.calibration.stages import IntrinsicsHold
@@ -272,17 +272,25 @@ def _sigma_reasons(s: SigmaRecord) -> list[Reason]:
     return out
 
 
+def _median_mirror_distance(problem: Problem, values: gtsam.Values) -> float | None:
+    """The median distance (points' unit) of the used images' mirrors from the camera
+    (None: no image used)."""
+    used = [j for j in range(len(problem.obs.images)) if problem.used[j]]
+    if not used:
+        return None
+    return median(np.array([normal_distance_from_plane(values.atOrientedPlane3(M(j)))[1]
+                            for j in used]))
+
+
 def _within_linear_reach(problem: Problem, values: gtsam.Values, lam: FloatArray,
                          vecs: FloatArray, k: float) -> bool:
     """Does every ``k``-sigma step along the principal directions (``lam`` (6,), ``vecs``
     (6, 6) columns; GTSAM's tangent: rotation, then translation) stay within
     :data:`LINEAR_REACH_RAD`, the translation seen from the median mirror distance?"""
     steps = k * np.sqrt(lam) * vecs  # (6, 6): column i the step along direction i
-    used = [j for j in range(len(problem.obs.images)) if problem.used[j]]
-    if not used:
+    distance = _median_mirror_distance(problem, values)
+    if distance is None:
         return False
-    distance = median(np.array([normal_distance_from_plane(values.atOrientedPlane3(M(j)))[1]
-                                for j in used]))
     return bool(np.linalg.norm(steps[:3], axis=0).max() < LINEAR_REACH_RAD
                 and np.linalg.norm(steps[3:], axis=0).max() < LINEAR_REACH_RAD * abs(distance))
 
@@ -300,7 +308,8 @@ def profile_curvature(problem: Problem, values: gtsam.Values, k: float = CURVATU
     refitted by ``iterations`` Gauss-Newton steps: the profile of the cost. Returns the 12
     measured rises over ``k**2`` (1 where the problem is linear over that region; below 1 the
     data allow the pose further than the covariance says), or None where the bulk
-    elimination does not apply (:meth:`~mirror_factors.core.batch.BatchedGraph.reduced`).
+    elimination does not apply (:meth:`~mirror_factors.core.batch.BatchedGraph.reduced`) or
+    the covariance is not positive definite.
     With ``reach_check``, where every step is within :data:`LINEAR_REACH_RAD` (measured: no
     rise there below 0.966) the profile is not computed and the rises are the prediction, 1:
     it costs about 13 linearisations of the graph, 15 % of a 200- or 10 000-image command."""
@@ -308,90 +317,49 @@ def profile_curvature(problem: Problem, values: gtsam.Values, k: float = CURVATU
     system = graph.reduced(values)
     if system is None or X(0) not in system.keys:
         return None
-    xo = int(system.offsets[system.keys.index(X(0))])
-    xs = slice(xo, xo + 6)
-    every = np.arange(len(system.g_o))
     try:
-        S, r, Y = _schur(system, every)
-        cov = np.linalg.inv(S)[xs, xs]
-        if not np.isfinite(cov).all():  # a NaN residual or Jacobian: eigh would not converge
-            return None
-        lam, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
-    except np.linalg.LinAlgError:
+        cov = system.covariances([X(0)])[X(0)]
+        lam, vecs = np.linalg.eigh(cov)
+    except (np.linalg.LinAlgError, IndeterminateSystemError):
         return None
     if not (lam > 0).all():
         return None
     if reach_check and _within_linear_reach(problem, values, lam, vecs, k):
         return np.ones(2 * len(lam))
-    free = np.array([i for i in every if not xo <= i < xo + 6], dtype=np.intp)
     base = 2.0 * system.error
     out = []
     for i in range(6):
         for sign in (1.0, -1.0):
-            d = np.zeros(len(every))
-            d[xs] = sign * k * math.sqrt(lam[i]) * vecs[:, i]
-            if len(free):  # the others' linear conditional given the pose's move
-                d[free] = np.linalg.solve(S[np.ix_(free, free)],
-                                          r[free] - S[np.ix_(free, np.arange(xo, xo + 6))]
-                                          @ d[xs])
-            out.append(_profile_rise(graph, values.retract(_delta(
-                system, Y[..., -1] - Y[..., :-1] @ d, d)), free, iterations, tol * k ** 2))
+            move = sign * k * math.sqrt(lam[i]) * vecs[:, i]
+            # the others at their linear conditional given the pose's move, then refitted
+            start = system.holding({X(0): move})
+            delta = start.delta(*start.step())
+            delta.insert(X(0), move)
+            out.append(_profile_rise(graph, values.retract(delta), iterations, tol * k ** 2))
     return (np.array(out) - base) / k ** 2
 
 
-def _profile_rise(graph: BatchedGraph, trial: gtsam.Values, free: NDArray[np.intp], iterations: int,
-                  tol: float) -> float:
-    """The chi-square at ``trial`` once every variable but the held ones is refitted (at
-    most ``iterations`` Gauss-Newton steps, stopped when one would gain less than ``tol``);
-    NaN where the refit fails (a mirror not determined there)."""
+def _profile_rise(graph: BatchedGraph, trial: gtsam.Values, iterations: int, tol: float
+                  ) -> float:
+    """The chi-square at ``trial`` once every variable but cam_from_base (held) is refitted
+    (at most ``iterations`` Gauss-Newton steps, stopped when one would gain less than
+    ``tol``); NaN where the refit fails (a mirror not determined there)."""
     try:
         for _ in range(iterations):
-            held = graph.reduced(trial)
-            if held is None:
+            full = graph.reduced(trial)
+            if full is None:
                 return math.nan
-            d_m, d, gain = _held_step(held, free)
+            held = full.holding({X(0): np.zeros(6)})
+            d_m, d_o = held.step()
+            gain = held.predicted_decrease(d_m, d_o)
             if gain < tol:  # converged: the linearisation's own prediction of the rest
                 return 2.0 * held.error - gain
-            trial = trial.retract(_delta(held, d_m, d))
+            delta = held.delta(d_m, d_o)
+            delta.insert(X(0), np.zeros(6))
+            trial = trial.retract(delta)
         return 2.0 * graph.error(trial)
     except (np.linalg.LinAlgError, RuntimeError):
         return math.nan
-
-
-def _schur(system: ReducedSystem, cols: NDArray[np.intp]
-           ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The mirrors eliminated onto the shared columns ``cols`` (the others held): the
-    Schur complement, its right side, and ``H_mm^-1 [H_mo[:, :, cols], g_m]``."""
-    Y = np.linalg.solve(system.H_mm, np.concatenate(
-        [system.H_mo[:, :, cols], system.g_m[..., None]], axis=-1))
-    W = system.H_mo[:, :, cols]
-    S = system.H_oo[np.ix_(cols, cols)] - np.einsum("mik,mil->kl", W, Y[..., :-1])
-    r = system.g_o[cols] - np.einsum("mik,mi->k", W, Y[..., -1])
-    return S, r, Y
-
-
-def _held_step(system: ReducedSystem, free: NDArray[np.intp]
-               ) -> tuple[FloatArray, FloatArray, float]:
-    """The Gauss-Newton step of every variable but the shared ones outside ``free`` (held:
-    a zero step): the mirrors' (M, 3) and the shared ones' (D,), and the fall of the
-    chi-square the linearisation predicts for it."""
-    S, r, Y = _schur(system, free)
-    d = np.zeros(len(system.g_o))
-    if len(free):
-        d[free] = np.linalg.solve(S, r)
-    d_m = Y[..., -1] - np.einsum("mij,j->mi", Y[..., :-1], d[free])
-    gain = float(np.einsum("mi,mi->", system.g_m, d_m) + system.g_o[free] @ d[free])
-    return d_m, d, gain
-
-
-def _delta(system: ReducedSystem, d_m: FloatArray, d: FloatArray) -> gtsam.VectorValues:
-    """A step of every variable: ``d_m`` (M, 3) of the mirrors, ``d`` of the shared ones."""
-    delta = gtsam.VectorValues()
-    for key, dm in zip(system.mirror_keys, d_m, strict=True):
-        delta.insert(key, dm)
-    for key, off, dim in zip(system.keys, system.offsets, system.dims, strict=True):
-        delta.insert(key, d[off:off + dim])
-    return delta
 
 
 def observation_count(problem: Problem, repeats: Mapping[int, int]) -> int:
@@ -506,11 +474,9 @@ def units_reason(problem: Problem, values: gtsam.Values) -> Reason | None:
     obs = problem.obs
     if obs.units is None:
         return None
-    used = [j for j in range(len(obs.images)) if problem.used[j]]
-    if not used:
+    mirror = _median_mirror_distance(problem, values)
+    if mirror is None:
         return None
-    mirror = median(np.array([normal_distance_from_plane(values.atOrientedPlane3(M(j)))[1]
-                              for j in used]))
     known = np.array([p for p in obs.points_in_base.values() if p is not None])
     extent = float(np.ptp(known, axis=0).max())
 

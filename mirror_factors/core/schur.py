@@ -133,18 +133,54 @@ class ReducedSystem:
             parts.append((rows, Y, y))
         return 0.5 * (S + S.T), r, parts
 
-    def solve(self, lam: float = 0.0) -> gtsam.VectorValues:
-        """The (damped) Gauss-Newton step of every variable."""
+    def step(self, lam: float = 0.0) -> tuple[FloatArray, FloatArray]:
+        """The (damped) Gauss-Newton step: the mirrors' (M, 3) and the shared dimensions'
+        (D,)."""
         S, r, parts = self._eliminate(lam)
-        d_o = _solve_scaled(S, r, "the shared variables")
-        delta = gtsam.VectorValues()
+        d_o = _solve_scaled(S, r, "the shared variables") if len(r) else np.zeros(0)
+        d_m = np.zeros((len(self.mirror_keys), 3))
         for rows, Y, y in parts:
-            d_m = y - np.einsum("mij,j->mi", Y, d_o)
-            for k, dm in zip(self.mirror_keys[rows], d_m, strict=True):
-                delta.insert(k, dm)
+            d_m[rows] = y - np.einsum("mij,j->mi", Y, d_o)
+        return d_m, d_o
+
+    def predicted_decrease(self, d_m: FloatArray, d_o: FloatArray) -> float:
+        """``g . delta``: the fall of the chi-square (twice the error) the linearisation
+        predicts for the undamped step ``(d_m, d_o)`` of :meth:`step`."""
+        return float(np.einsum("mi,mi->", self.g_m, d_m) + self.g_o @ d_o)
+
+    def delta(self, d_m: FloatArray, d_o: FloatArray) -> gtsam.VectorValues:
+        """A step of every variable: ``d_m`` (M, 3) of the mirrors, ``d_o`` (D,) of the
+        shared ones."""
+        delta = gtsam.VectorValues()
+        for k, dm in zip(self.mirror_keys, d_m, strict=True):
+            delta.insert(k, dm)
         for k, off, dim in zip(self.keys, self.offsets, self.dims, strict=True):
             delta.insert(k, d_o[off:off + dim])
         return delta
+
+    def solve(self, lam: float = 0.0) -> gtsam.VectorValues:
+        """The (damped) Gauss-Newton step of every variable."""
+        return self.delta(*self.step(lam))
+
+    def holding(self, steps: dict[int, FloatArray]) -> ReducedSystem:
+        """The normal equations of the other variables with the shared variables ``steps``
+        (key -> step (dim,)) held at those steps, their columns moved to the right side:
+        its :meth:`step` is the others' linear conditional on them (with zero steps, the
+        Gauss-Newton step with them held)."""
+        idx = [self.keys.index(int(k)) for k in steps]
+        held = np.concatenate([self.offsets[i] + np.arange(self.dims[i]) for i in idx])
+        d_h = np.concatenate([np.asarray(steps[k], dtype=float) for k in steps])
+        keep = [i for i in range(len(self.keys)) if i not in idx]
+        cols = (np.concatenate([self.offsets[i] + np.arange(self.dims[i]) for i in keep])
+                if keep else np.zeros(0, dtype=np.intp))
+        dims = [self.dims[i] for i in keep]
+        return ReducedSystem(
+            self.mirror_keys, self.H_mm, self.g_m - self.H_mo[:, :, held] @ d_h,
+            self.H_mo[:, :, cols], [self.keys[i] for i in keep], dims,
+            np.concatenate([[0], np.cumsum(dims)[:-1]]).astype(np.intp) if dims
+            else np.zeros(0, dtype=np.intp),
+            self.H_oo[np.ix_(cols, cols)], self.g_o[cols] - self.H_oo[np.ix_(cols, held)] @ d_h,
+            self.error)
 
     def covariances(self, keys: Sequence[int]) -> dict[int, FloatArray]:
         """Marginal covariance of shared variables ``keys`` (undamped), in each variable's

@@ -33,3 +33,40 @@ def test_singular_reduced_system_is_indeterminate():
     system.solve(1e-3)  # damped: solvable
     with pytest.raises(RuntimeError):
         BatchedGraph(graph).marginal_covariances(v, [X(0)])
+
+
+def test_holding_a_shared_variable_gives_the_others_linear_conditional():
+    """With cam_from_base held at a step, the bulk-eliminated step of the rest equals the
+    dense normal equations' conditional solution ``H_rr d_r = g_r - H_rx d_x``."""
+    from mirror_factors.core.batch import BatchedGraph
+
+    camera = CAMERAS[0]
+    cal = camera.calibration()
+    sc, pts = scene(camera, 3, n_images=4)
+    v = gtsam.Values()
+    v.insert(X(0), sc.cam_from_base.retract(np.full(6, 1e-3)))
+    graph = gtsam.NonlinearFactorGraph()
+    for j, plane in enumerate(sc.mirrors):
+        v.insert(M(j), plane)
+        z = np.array(list(sc.observations[j].values()))
+        graph.add(MirrorImageFactor(z, gtsam.noiseModel.Unit.Create(z.size), X(0), M(j), pts,
+                                    cal))
+    system = BatchedGraph(graph).reduced(v)
+    M_, D = len(system.mirror_keys), len(system.g_o)
+    H = np.zeros((3 * M_ + D, 3 * M_ + D))
+    for m in range(M_):
+        H[3 * m:3 * m + 3, 3 * m:3 * m + 3] = system.H_mm[m]
+        H[3 * m:3 * m + 3, 3 * M_:] = system.H_mo[m]
+        H[3 * M_:, 3 * m:3 * m + 3] = system.H_mo[m].T
+    H[3 * M_:, 3 * M_:] = system.H_oo
+    g = np.concatenate([system.g_m.ravel(), system.g_o])
+    d_x = np.array([1e-3, -2e-3, 5e-4, 1e-2, -3e-3, 2e-3])
+    d_m, d_o = system.holding({X(0): d_x}).step()
+    r = slice(0, 3 * M_)
+    dense = np.linalg.solve(H[r, r], g[r] - H[r, 3 * M_:] @ d_x)
+    np.testing.assert_allclose(d_m.ravel(), dense, rtol=1e-9, atol=1e-12)
+    assert d_o.shape == (0,)
+    free_m, free_o = system.step()  # nothing held: the full step
+    full = np.linalg.solve(H, g)
+    np.testing.assert_allclose(np.concatenate([free_m.ravel(), free_o]), full, rtol=1e-8,
+                               atol=1e-12)
