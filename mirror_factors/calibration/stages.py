@@ -53,6 +53,7 @@ from mirror_factors.errors import DegenerateGeometryError, InputError, first_lin
 FloatArray = NDArray[np.float64]
 Progress = Callable[[str], object] | None
 HYPOTHESIS_IMAGES = 20  # below this many usable images, several starts are tried
+MISFIT_PX = 50.0  # a start's median residual beyond this is a model that does not fit
 
 
 def solve(batched: BatchedGraph, values: gtsam.Values, relative_tol: float,
@@ -265,7 +266,9 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
     iterations, robust, replaced = 0, None, False
     for _ in range(8):  # from a sigma far too small the estimate grows over a few rounds
         graph, built = build_batched(problem, kernel), problem
-        step = solve(graph, values, 1e-4, progress, "robust stage")
+        step = solve(graph, values, 1e-4, progress, "robust stage", required=False)
+        if not step.succeeded:
+            raise _robust_stage_failed(problem, values, step.message)
         values, iterations = step.values, iterations + step.iterations
         problem = updated_camera(problem, values)
         residuals = image_residuals(problem, values)
@@ -292,6 +295,23 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
         residuals = image_residuals(problem, values)
         gate = _robust.outlier_gate(problem, values, stated_kept, residuals)
     return RobustFit(problem, values, iterations, robust, replaced, gate, residuals)
+
+
+def _robust_stage_failed(problem: Problem, values: gtsam.Values, message: str
+                         ) -> DegenerateGeometryError:
+    """The refusal when the robust stage cannot step: a start whose residuals are gross
+    (median beyond ``MISFIT_PX``) is a model that does not fit (every observation
+    weighted down to nothing by the kernel), not weak geometry."""
+    err = np.concatenate([r[~np.isnan(r)] for r in image_residuals(problem, values)])
+    median = float(np.median(err)) if err.size else 0.0
+    if median > MISFIT_PX:
+        found = ("most reproject behind the camera or the mirror" if np.isinf(median)
+                 else f"their median residual is {median:.3g} px")
+        return DegenerateGeometryError(
+            f"the model does not fit these data: at the start, of the {err.size} observations "
+            f"{found}, and the robust stage weights them all down to nothing (wrong "
+            "intrinsics, units or pixel coordinates?)")
+    return DegenerateGeometryError(f"the calibration is not determined by the data ({message})")
 
 
 @dataclass(frozen=True)

@@ -125,11 +125,14 @@ def _scaled_pixels(factor: float):
 
 
 def test_no_image_left_after_the_outlier_test_is_degenerate_not_a_crash():
-    """Pixels in the wrong unit (x1e6): every observation fails the test; this was an
-    IndexError from GTSAM's marginals on an empty graph."""
+    """Pixels in the wrong unit (x1e6): this was an IndexError from GTSAM's marginals on an
+    empty graph. Every observation fails the outlier test, or (numpy 2.4, opencv 5.1) the
+    robust stage cannot step at all; either way the refusal names the misfit, not the
+    geometry."""
     from mirror_factors.errors import DegenerateGeometryError
 
-    with pytest.raises(DegenerateGeometryError, match="left after the outlier test"):
+    with pytest.raises(DegenerateGeometryError,
+                       match="left after the outlier test|the model does not fit these data"):
         calibrate(_scaled_pixels(1e6))
 
 
