@@ -19,6 +19,9 @@ the README):
   1.41x further than the covariance says; not made where every such step is within 2 deg,
   where the rise was never below 0.966 of it); and where that check cannot be made (the bulk
   elimination does not apply), fewer than 4 usable mirror poses;
+* the covariance, stated in the camera frame (``[d_theta; d_t]``), does not describe the
+  fit's own Gaussian (GTSAM's tangent) over that region: a 3-sigma pose of the fit lies more
+  than 1.41x further out under it (the translation bends with an uncertain rotation);
 * an estimated ("auto") pixel sigma from fewer than 20 residual degrees of freedom (the
   covariance scaled by so uncertain a sigma is too often short);
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
@@ -62,7 +65,11 @@ from mirror_factors.calibration.problem import Problem, build_batched
 from mirror_factors.calibration.statistics import OutlierGate, chi2_upper, median
 from mirror_factors.core.batch import BatchedGraph
 from mirror_factors.core.cameras import Camera
-from mirror_factors.core.geometry import normal_distance_from_plane
+from mirror_factors.core.geometry import (
+    normal_distance_from_plane,
+    pose_error,
+    tangent_to_camera_frame,
+)
 from mirror_factors.core.information import mean_normal, normals_around, view_information
 from mirror_factors.core.intrinsics import IntrinsicsModel
 from mirror_factors.core.observations import UNITS
@@ -118,7 +125,8 @@ REASON_CODES = {
     "outside_image": "inlier observations outside the camera's image",
     "many_images_left_out": "more than 20 % of the images were left out",
     "nonlinear": "the cost does not rise along the covariance's principal directions as the "
-                 "linearisation predicts: too nonlinear for the covariance to hold",
+                 "linearisation predicts, or the camera-frame pose bends away from its "
+                 "covariance there: too nonlinear for the covariance to hold",
     "few_dof": "an estimated pixel sigma from too few residual degrees of freedom for the "
                "covariance to hold",
     "few_images": "fewer than 4 usable mirror poses where the nonlinearity check cannot be "
@@ -216,6 +224,10 @@ def assess(problem: Problem, values: gtsam.Values, covariance: FloatArray | None
     record its terms were held by; None: intrinsics not refined)."""
     reasons = [*_sigma_reasons(sigmas), *_data_use_reasons(problem, outliers, repeats),
                *linearity_reasons(problem, values, sigmas)]
+    if covariance is not None and not any(r.code == "nonlinear" for r in reasons):
+        curved = chart_reason(problem, values.atPose3(X(0)), covariance)
+        if curved is not None:
+            reasons.append(curved)
     units = units_reason(problem, values)
     if units is not None:
         reasons.append(units)
@@ -360,6 +372,56 @@ def _profile_rise(graph: BatchedGraph, trial: gtsam.Values, iterations: int, tol
         return 2.0 * graph.error(trial)
     except (np.linalg.LinAlgError, RuntimeError):
         return math.nan
+
+
+def chart_distortion(cam_from_base: gtsam.Pose3, covariance: FloatArray,
+                     k: float = CURVATURE_K) -> tuple[FloatArray, FloatArray]:
+    """How well the reported covariance, stated for ``[d_theta; d_t]`` in the camera frame
+    (:func:`~mirror_factors.core.geometry.pose_error`'s convention), describes the fit's own
+    Gaussian, which is one of GTSAM's tangent ``[w; v]`` (the optimiser's chart, where the
+    profile check tests it).
+
+    The two agree to first order only: ``t' = t + R V(w) v`` with ``V(w) = I + [w]x / 2 +
+    ...``, so a translation uncertain by ``v`` bends with the rotation's uncertainty ``w``.
+    For each eigenvector of the tangent covariance (``J^T C J``, ``J`` =
+    :func:`~mirror_factors.core.geometry.tangent_to_camera_frame`), both signs, the pose is
+    moved ``k`` sigma along it (a chi-square of ``k**2`` in the tangent) and the chi-square
+    of its exact camera-frame error under ``covariance`` is taken. Returns the 12 ratios to
+    ``k**2`` (1 where the map is linear over the region; above 1 the covariance puts that
+    pose further out than the fit does) and the 12 rotations of the moves (rad)."""
+    J = tangent_to_camera_frame(cam_from_base)
+    lam, vecs = np.linalg.eigh(J.T @ covariance @ J)
+    info = np.linalg.inv(covariance)
+    ratios, turns = [], []
+    for i in range(6):
+        for sign in (1.0, -1.0):
+            move = sign * k * math.sqrt(max(lam[i], 0.0)) * vecs[:, i]
+            e = pose_error(cam_from_base, cam_from_base.retract(move))
+            ratios.append(float(e @ info @ e) / k ** 2)
+            turns.append(float(np.linalg.norm(move[:3])))
+    return np.array(ratios), np.array(turns)
+
+
+def chart_reason(problem: Problem, cam_from_base: gtsam.Pose3, covariance: FloatArray
+                 ) -> Reason | None:
+    """Suspect where :func:`chart_distortion` puts a ``k``-sigma pose of the fit more than
+    ``1 / CURVATURE_MIN`` times the chi-square out under the reported covariance (the pose
+    1.41x further than the covariance says, the profile check's own limit): the
+    uncertainty is too large for a covariance in the camera frame to describe it."""
+    try:
+        ratios, turns = chart_distortion(cam_from_base, covariance)
+    except np.linalg.LinAlgError:
+        return None
+    worst = int(np.argmax(ratios))
+    if not ratios[worst] > 1.0 / CURVATURE_MIN:
+        return None
+    return Reason("nonlinear", (
+        "the uncertainty is too large for the covariance to describe it in the camera frame: "
+        f"moved {CURVATURE_K:g} sigma along one of the fit's principal directions, "
+        f"cam_from_base turns by {math.degrees(turns[worst]):.2g} deg, and with that turn its "
+        f"translation bends {math.sqrt(ratios[worst]):.2g}x further out than the covariance "
+        f"says ({sum(problem.used)} mirror poses of {problem.measurement_count() // 2} "
+        "observations): add mirror poses tilted about other axes, or points"))
 
 
 def observation_count(problem: Problem, repeats: Mapping[int, int]) -> int:

@@ -154,6 +154,41 @@ def test_three_poses_of_a_board_are_good():
     assert err @ np.linalg.solve(res.covariance, err) < 22.5
 
 
+def test_three_poses_of_a_board_whose_pose_bends_away_from_its_covariance_are_suspect():
+    # a weak draw (3-sigma turns of 18 deg): the fit's Gaussian holds in GTSAM's tangent (its
+    # profile rises as predicted) but not in the camera frame the covariance is stated in:
+    # the truth is 62 chi-square out under it; this was a good verdict
+    sc = simulate(np.random.default_rng(16), n_images=3, points_in_base=BOARD,
+                  rotation_deg=28, pixel_sigma=0.3)
+    res = calibrate(sc.observation_set(), seed=16)
+    err = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert err @ np.linalg.solve(res.covariance, err) > 22.5
+    assert res.quality.codes == ["nonlinear"], res.quality.reasons
+    assert "translation bends" in str(res.quality.reasons[0])
+
+
+def test_chart_distortion_grows_with_an_uncertain_translation_under_an_uncertain_turn():
+    from mirror_factors.calibration.quality import chart_distortion
+    from mirror_factors.core.geometry import camera_frame_covariance
+
+    pose = gtsam.Pose3(gtsam.Rot3.Rodrigues(0.3, -0.2, 1.0), np.array([0.1, -0.05, 0.4]))
+
+    def worst(turn: float, shift: float) -> float:
+        # tangent [w; v]: a turn about z correlated (0.9) with a shift along x, the rest
+        # 1 mrad / 1 mm: the bend w x v / 2 lies along y, where the covariance is thin
+        sd = np.array([1e-3, 1e-3, turn, shift, 1e-3, 1e-3])
+        corr = np.eye(6)
+        corr[2, 3] = corr[3, 2] = 0.9
+        tangent = corr * np.outer(sd, sd)
+        ratios, turns = chart_distortion(pose, camera_frame_covariance(pose, tangent))
+        assert abs(turns.max() - 3 * np.sqrt(np.linalg.eigvalsh(tangent[:3, :3]).max())) < 0.1
+        return float(ratios.max())
+
+    assert abs(worst(1e-4, 1e-4) - 1.0) < 0.01  # linear over a small region
+    assert abs(worst(0.1, 1e-3) - 1.0) < 0.05  # a turn alone does not bend the translation
+    assert worst(0.05, 0.02) > 2.0  # 9 deg of 3-sigma turn with 6 cm of shift: bent 1.4x
+
+
 def test_three_images_of_three_points_too_nonlinear_are_suspect():
     # 3 images of 3 points leave 3 residual dof: in this draw the cost rises by a third of
     # the linearisation's prediction 3 sigma out, and the error is far beyond the covariance
