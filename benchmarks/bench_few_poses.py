@@ -6,7 +6,8 @@ Clean simulated calibrations with few mirror poses: the paper's 3-point target a
 images (1 px and 2 px, stated), a 9x6 board (3 cm squares) at 3 images (0.3 px), and the
 3-point target at 5 images with the sigma estimated ("auto"). Per case, for the former rule
 (suspect under 4 usable mirror poses; every other rule as now) and the verdict as it is (the
-profile check of the fit's nonlinearity, and an estimated sigma's residual dof): the good
+profile check of the fit's nonlinearity, the camera-frame check of the covariance (counted
+as "nonlinear (camera frame)"), and an estimated sigma's residual dof): the good
 verdicts, their mean NEES and how many of them lie beyond the 99.9 % chi-square quantile
 (22.46, 6 dof), and the reasons of the suspect ones. Refusals are counted apart.
 """
@@ -56,8 +57,11 @@ def trial(job: tuple[str, int]) -> dict[str, Any]:
         return {"refused": str(e)}
     e = pose_error(res.cam_from_base, sc.cam_from_base)
     codes = res.quality.codes
+    # the camera-frame check (quality.chart_reason) is told apart from the profile's
+    named = [f"{r.code} (camera frame)" if "translation bends" in r.text else r.code
+             for r in res.quality.reasons]
     return {"nees": float(e @ np.linalg.solve(res.covariance, e)), "codes": codes,
-            "old_good": sum(res.data.used) >= 4 and not set(codes) - NEW_CODES}
+            "named": named, "old_good": sum(res.data.used) >= 4 and not set(codes) - NEW_CODES}
 
 
 def _summary(nees: np.ndarray, good: np.ndarray) -> str:
@@ -82,7 +86,7 @@ def main() -> None:
             nees = np.array([o["nees"] for o in done])
             old = np.array([o["old_good"] for o in done], dtype=bool)
             new = np.array([not o["codes"] for o in done], dtype=bool)
-            reasons = Counter(c for o in done for c in o["codes"])
+            reasons = Counter(c for o in done for c in o["named"])
             print(f"{name}: refused {len(out) - len(done)}/{len(out)}, all NEES "
                   f"{nees.mean():.2f} (beyond {int((nees > BEYOND).sum())}); former rule: "
                   f"{_summary(nees, old)}; now: {_summary(nees, new)}; suspect reasons now "
