@@ -21,15 +21,16 @@ the README):
   elimination does not apply), fewer than 4 usable mirror poses;
 * the covariance, stated in the camera frame (``[d_theta; d_t]``), does not describe the
   fit's own Gaussian (GTSAM's tangent) over that region: a 3-sigma pose of the fit lies more
-  than 1.41x further out under it (the translation bends with an uncertain rotation);
+  than 2x further out under it (the translation bends with an uncertain rotation);
 * an estimated ("auto") pixel sigma from fewer than 20 residual degrees of freedom (the
   covariance scaled by so uncertain a sigma is too often short);
 * more than 1 % (and at least 3) of the inlier observations lie outside the camera's image
   by more than 3 sigma + 1 px: the camera file is for another resolution;
 * the stated unit of the points puts the mirrors outside 0.1-5 m of the camera or the
   known points outside a 1 cm - 5 m span (a unit 10x off);
-* the data reject the given focal length (a Wald test of one Gauss-Newton step with it
-  free, at the 1e-4 tail), when the intrinsics were not refined; or, refined in a model
+* the data reject the given focal length or principal point (a Wald test of one
+  Gauss-Newton step with each free, at the 1e-4 tail), when the intrinsics were not
+  refined; or, refined in a model
   without distortion terms, the focal length moved as far from the given one (a focal
   length alone absorbs a missing distortion term);
 * with 8 usable images or more, two halves of them (split by the direction the mirror is
@@ -86,6 +87,11 @@ MIN_IMAGES = 4  # the floor where the nonlinearity check cannot be made
 WEAK_RATIO = 3.0
 CURVATURE_K = 3.0  # the profile check's distance from the estimate, in sigma
 CURVATURE_MIN = 0.5  # of the predicted chi-square rise: the pose allowed 1.41x further
+# a 3-sigma pose of the fit more than this many times the chi-square out under the reported
+# (camera-frame) covariance: 2x further than it says. bench_few_poses (200 trials a case):
+# every good verdict beyond the 99.9 % quantile had 5.3-197; 1.5-10 % of the 4-5 image fits
+# of 3 points lie above 4, their NEES 8.6 against 5.9 (at 2: 5-19 %, NEES 7.7)
+CHART_MAX = 4.0
 # an estimated sigma from d residual dof makes the NEES 6 F(6, d): at 20 dof its mean is 6.7
 # and 1.2 % lie beyond the chi-square's 99.9 % quantile (6 dof: 9.0 and 6.7 %; Monte Carlo)
 MIN_SIGMA_DOF = 20
@@ -137,8 +143,9 @@ REASON_CODES = {
                                "than a few pixels where the data cannot tell (within its "
                                "3-sigma, itself above 1 % of the image diagonal)",
     "halves_disagree": "two halves of the images disagree beyond their covariances",
-    "intrinsics_misfit": "the data reject the given focal length (or, refined without a "
-                         "distortion term, moved far from it)",
+    "intrinsics_misfit": "the data reject the given focal length or principal point (or, "
+                         "refined without a distortion term, the focal length moved far "
+                         "from it)",
 }
 
 
@@ -405,15 +412,15 @@ def chart_distortion(cam_from_base: gtsam.Pose3, covariance: FloatArray,
 def chart_reason(problem: Problem, cam_from_base: gtsam.Pose3, covariance: FloatArray
                  ) -> Reason | None:
     """Suspect where :func:`chart_distortion` puts a ``k``-sigma pose of the fit more than
-    ``1 / CURVATURE_MIN`` times the chi-square out under the reported covariance (the pose
-    1.41x further than the covariance says, the profile check's own limit): the
-    uncertainty is too large for a covariance in the camera frame to describe it."""
+    :data:`CHART_MAX` times the chi-square out under the reported covariance (the pose 2x
+    further than the covariance says): the uncertainty is too large for a covariance in the
+    camera frame to describe it."""
     try:
         ratios, turns = chart_distortion(cam_from_base, covariance)
     except np.linalg.LinAlgError:
         return None
     worst = int(np.argmax(ratios))
-    if not ratios[worst] > 1.0 / CURVATURE_MIN:
+    if not ratios[worst] > CHART_MAX:
         return None
     return Reason("nonlinear", (
         "the uncertainty is too large for the covariance to describe it in the camera frame: "
@@ -628,36 +635,56 @@ def undistorted_focal_reason(problem: Problem, camera_covariance: FloatArray | N
         "OPENCV)"))
 
 
-def focal_length_reason(problem: Problem, values: gtsam.Values) -> Reason | None:
-    """Do the data agree with the given focal length? One Gauss-Newton step with the focal
-    length(s) free from the solution: the Wald statistic of the step against its marginal
-    covariance, tested at the 1e-4 tail of chi-square with as many dof. None where they
-    agree, or where the focal length is not determined (or unknown points are present:
-    free intrinsics are not combined with them)."""
-    if problem.unknown_index:
-        return None
-    model = IntrinsicsModel(problem.camera, ("focal",))
+def _wald(problem: Problem, values: gtsam.Values, group: str
+          ) -> tuple[float, IntrinsicsModel, FloatArray, FloatArray] | None:
+    """One Gauss-Newton step with the camera's ``group`` of parameters free from the
+    solution: the Wald statistic of the step against its marginal covariance, the model,
+    the step and its covariance; None where the step is not determined."""
+    model = IntrinsicsModel(problem.camera, (group,))
     try:
         trial = gtsam.Values(values)
         trial.insert(K(0), model.initial())
         delta, covariances = build_batched(
             replace(problem, intrinsics=model), None).gauss_newton(trial, [K(0)])
         step, cov = delta.at(K(0)), covariances[K(0)]
-        wald = float(step @ np.linalg.solve(cov, step))
+        return float(step @ np.linalg.solve(cov, step)), model, step, cov
     except (RuntimeError, np.linalg.LinAlgError):
         return None
-    if wald <= chi2_upper(model.dim):
+
+
+_WALD_NAMES = {"focal": "the focal length", "principal": "the principal point"}
+
+
+def focal_length_reason(problem: Problem, values: gtsam.Values) -> Reason | None:
+    """Do the data agree with the given focal length and principal point? For each (apart:
+    a principal point 2-3 px off passed a test of the focal length alone, NEES 1100-2200),
+    the Wald statistic of one Gauss-Newton step with it free (:func:`_wald`), tested at the
+    1e-4 tail of chi-square with as many dof; the reason names the ones rejected. None where
+    they agree or are not determined (or unknown points are present: free intrinsics are
+    not combined with them)."""
+    if problem.unknown_index:
         return None
-    want = ", ".join(f"{n} {v:.5g} +- {3 * s:.2g}" for n, v, s in zip(
-        model.names, model.initial() + step, np.sqrt(np.diag(cov)), strict=True))
-    given = ", ".join(f"{v:.5g}" for v in model.initial())
+    rejected = []
+    for group in ("focal", "principal"):
+        test = _wald(problem, values, group)
+        if test is not None and test[0] > chi2_upper(test[1].dim):
+            rejected.append((group, *test))
+    if not rejected:
+        return None
+    parts = []
+    for group, wald, model, step, cov in rejected:
+        want = ", ".join(f"{n} {v:.5g} +- {3 * s:.2g}" for n, v, s in zip(
+            model.names, model.initial() + step, np.sqrt(np.diag(cov)), strict=True))
+        given = ", ".join(f"{v:.5g}" for v in model.initial())
+        parts.append(f"{_WALD_NAMES[group]} {want} px (3-sigma) where the camera has {given} "
+                     f"px (Wald {wald:.0f} above {chi2_upper(model.dim):.0f})")
+    groups = ",".join(g for g, *_ in rejected)
     return Reason("intrinsics_misfit", (
-        f"the given intrinsics do not fit these images: the data want the focal length "
-        f"{want} px (3-sigma) where the camera has {given} px (Wald {wald:.0f} above "
-        f"{chi2_upper(model.dim):.0f}); "
-        "wrong intrinsics or a missing distortion term bias the extrinsic: refine them in a "
-        "model that has distortion (refine_intrinsics, with lens model OPENCV for a pinhole "
-        "camera: calibrate --refine-intrinsics --lens-model OPENCV)"))
+        "the given intrinsics do not fit these images: the data want " + "; and ".join(parts)
+        + "; wrong intrinsics or a missing distortion term bias the extrinsic: check the "
+        "camera file, or refine them in a model that has distortion (calibrate "
+        f"--refine-intrinsics {groups},distortion; with --lens-model OPENCV for a pinhole "
+        "camera)"))
 
 
 _AXES = {"x (right)": 0, "y (down)": 1, "z (forward)": 2}

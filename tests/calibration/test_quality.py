@@ -168,7 +168,7 @@ def test_three_poses_of_a_board_whose_pose_bends_away_from_its_covariance_are_su
 
 
 def test_chart_distortion_grows_with_an_uncertain_translation_under_an_uncertain_turn():
-    from mirror_factors.calibration.quality import chart_distortion
+    from mirror_factors.calibration.quality import CHART_MAX, chart_distortion
     from mirror_factors.core.geometry import camera_frame_covariance
 
     pose = gtsam.Pose3(gtsam.Rot3.Rodrigues(0.3, -0.2, 1.0), np.array([0.1, -0.05, 0.4]))
@@ -186,7 +186,25 @@ def test_chart_distortion_grows_with_an_uncertain_translation_under_an_uncertain
 
     assert abs(worst(1e-4, 1e-4) - 1.0) < 0.01  # linear over a small region
     assert abs(worst(0.1, 1e-3) - 1.0) < 0.05  # a turn alone does not bend the translation
-    assert worst(0.05, 0.02) > 2.0  # 9 deg of 3-sigma turn with 6 cm of shift: bent 1.4x
+    # 9 deg of 3-sigma turn with 6 cm of shift: bent 1.7x (within the limit); with 12 cm, 3x
+    assert 2.0 < worst(0.05, 0.02) < CHART_MAX < worst(0.05, 0.04)
+
+
+def test_a_principal_point_off_is_rejected_and_named_where_the_focal_length_fits():
+    # a distorted lens fixes its principal point: 8 px off in the camera file, the focal
+    # length alone still fits (Wald 0.0) and this was good with NEES 13 000
+    from mirror_factors import Camera
+
+    cam = Camera("OPENCV", 640, 480, (520.0, 520.0, 322.0, 238.0, -0.3, 0.1, 0.0, 0.0))
+    sc = simulate(np.random.default_rng(1), n_images=8, points_in_base=BOARD, rotation_deg=28,
+                  pixel_sigma=0.1, camera=cam, mirror_distance=0.4)
+    data = sc.observation_set().to_dict()
+    data["camera"]["params"][2] += 8.0
+    res = calibrate(parse_observations(data))
+    assert res.quality.codes == ["intrinsics_misfit"], res.quality.reasons
+    text = res.quality.reasons[0].text
+    assert "the data want the principal point cx 32" in text and "focal length" not in text
+    assert "--refine-intrinsics principal,distortion" in text
 
 
 def test_three_images_of_three_points_too_nonlinear_are_suspect():
