@@ -5,7 +5,11 @@ by a proper motion, to the same set mirrored in its own plane: the virtual board
 ``(M R F)(F p) + M t`` with ``F = diag(-1, 1, 1)`` and ``M R F`` a rotation. So the mirror
 views are ordinary views of the board with its x coordinates negated, and
 ``cv2.calibrateCameraExtended`` on those object points gives the real camera's intrinsics
-(OpenCV's 4-coefficient model, ``OPENCV`` in COLMAP's names).
+(OpenCV's 4-coefficient model, ``OPENCV`` in COLMAP's names). ``cv2.fisheye.calibrate`` fits
+the same views in the equidistant model (``OPENCV_FISHEYE``); it is kept where it fits them
+clearly better: a wide-angle lens is not an ``OPENCV`` one, and the pixel sigma estimated
+later would absorb the misfit (rendered 1280x960 fisheye, f 380 px: 0.50 px against 0.03 px,
+and a calibration 2-11x beyond its 3-sigma called good).
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ from mirror_factors.errors import DegenerateGeometryError, first_line
 FloatArray = NDArray[np.float64]
 MIN_VIEWS = 3
 _MIN_TILT_DEG = 10.0  # spread of the board normals below which the focal length is weak
+FISHEYE_GAIN = 0.7  # the fisheye model is kept where its RMS is below this of OPENCV's
 
 
 @dataclass
@@ -97,6 +102,45 @@ def intrinsics_from_mirror_views(points_in_base: Sequence[FloatArray],
     camera = Camera.from_opencv(K, np.asarray(dist, dtype=float).ravel()[:4], width, height)
     if camera.model == "PINHOLE":  # keep the distortion terms refinable
         camera = Camera("OPENCV", width, height, (*camera.params, 0.0, 0.0, 0.0, 0.0))
+    fisheye = _fisheye(obj, views, width, height, K)
+    if fisheye is not None and fisheye[1] < FISHEYE_GAIN * rms:
+        warnings.append(f"the views fit a fisheye lens (OPENCV_FISHEYE, {fisheye[1]:.2f} px) "
+                        f"better than OpenCV's pinhole model ({rms:.2f} px): calibrated as one")
+        camera, rms, fixed = fisheye[0], fisheye[1], fisheye[2]
     if fixed:
         warnings.append("held fixed by the initial intrinsic calibration: " + "; ".join(fixed))
     return ZhangResult(camera, float(rms), fixed, warnings)
+
+
+def _fisheye(obj: list[NDArray[np.float32]], views: Sequence[FloatArray], width: int,
+             height: int, K0: FloatArray) -> tuple[Camera, float, list[str]] | None:
+    """The mirror views fitted by ``cv2.fisheye.calibrate`` from the pinhole fit's camera
+    matrix ``K0``: the camera, its RMS (px) and the terms held (as the pinhole fit holds
+    them: k4 always, k3 with fewer than 5 views, k2 with fewer than 4); None where OpenCV's
+    fit fails or is not finite."""
+    flags = (cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+             | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS | cv2.fisheye.CALIB_FIX_K4)
+    fixed = ["k4 (the fisheye fit)"]
+    if len(views) < 5:
+        flags |= cv2.fisheye.CALIB_FIX_K3
+        fixed.append(f"k3 = 0 ({len(views)} views)")
+    if len(views) < 4:
+        flags |= cv2.fisheye.CALIB_FIX_K2
+        fixed.append(f"k2 = 0 ({len(views)} views)")
+    pts = [o.astype(np.float64).reshape(-1, 1, 3) for o in obj]
+    uv = [np.asarray(v, dtype=np.float64).reshape(-1, 1, 2) for v in views]
+    try:
+        _, K, D, rvecs, tvecs = cv2.fisheye.calibrate(
+            pts, uv, (width, height), np.array(K0, dtype=np.float64), np.zeros(4),
+            flags=flags, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9))
+    except cv2.error:
+        return None
+    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D))):
+        return None
+    residuals = np.concatenate([
+        (cv2.fisheye.projectPoints(p, r, t, K, D)[0] - q).reshape(-1, 2)
+        for p, q, r, t in zip(pts, uv, rvecs, tvecs, strict=True)])
+    rms = float(np.sqrt(np.mean(np.sum(residuals ** 2, axis=1))))
+    if not math.isfinite(rms):
+        return None
+    return Camera.from_opencv(K, np.asarray(D).ravel(), width, height, fisheye=True), rms, fixed
