@@ -687,6 +687,71 @@ def focal_length_reason(problem: Problem, values: gtsam.Values) -> Reason | None
         "camera)"))
 
 
+SENSITIVITY_PX = 1.0  # a principal point error a good camera file may carry
+SENSITIVITY_FOCAL = 0.005  # and a focal length error (relative)
+
+
+def intrinsics_sensitivity(problem: Problem, values: gtsam.Values, covariance: FloatArray
+                           ) -> str | None:
+    """How far errors in the given intrinsics, too small for the data to reject, move
+    cam_from_base against its covariance (which takes the camera file as exact).
+
+    The linear conditional of cam_from_base (every mirror refitted) on a step of the focal
+    length(s) by :data:`SENSITIVITY_FOCAL` of their value and, apart, of the principal point
+    by :data:`SENSITIVITY_PX` (the worst direction of the two: a 2x2 generalised
+    eigenproblem), in sigma of ``covariance`` (camera frame). A line where either moves it
+    more than 1 sigma, else None (and None where the bulk elimination does not apply)."""
+    if problem.unknown_index:
+        return None
+    model = IntrinsicsModel(problem.camera, ("focal", "principal"))
+    trial = gtsam.Values(values)
+    trial.insert(K(0), model.initial())
+    system = build_batched(replace(problem, intrinsics=model), None).reduced(trial)
+    if system is None:
+        return None
+    J = tangent_to_camera_frame(values.atPose3(X(0)))
+    info = np.linalg.inv(covariance)
+    focal = [i for i, n in enumerate(model.names) if n in ("f", "fx", "fy")]
+    centre = [i for i, n in enumerate(model.names) if n in ("cx", "cy")]
+    theta = model.initial()
+    try:
+        shifts = []
+        for i in range(model.dim):  # the pose's move for a unit step of each parameter
+            unit = np.zeros(model.dim)
+            unit[i] = 1.0
+            held = system.holding({K(0): unit})
+            d_o = held.step()[1]
+            k = held.keys.index(X(0))
+            shifts.append(J @ d_o[held.offsets[k]:held.offsets[k] + 6])
+        own = 3.0 * np.sqrt(np.diag(system.covariances([K(0)])[K(0)]))
+    except (IndeterminateSystemError, np.linalg.LinAlgError):
+        return None
+    S = np.array(shifts).T  # (6, dim): camera-frame pose move per unit parameter step
+    f_step = SENSITIVITY_FOCAL * theta[focal]
+    d_focal = S[:, focal] @ f_step
+    sigma_focal = math.sqrt(float(d_focal @ info @ d_focal))
+    G = S[:, centre].T @ info @ S[:, centre]
+    sigma_centre = SENSITIVITY_PX * math.sqrt(max(float(np.linalg.eigvalsh(G)[-1]), 0.0))
+    # only errors the data cannot tell: those within the data's own 3-sigma
+    hidden_focal = sigma_focal > 1.0 and (own[focal] > f_step).all()
+    hidden_centre = sigma_centre > 1.0 and (own[centre] > SENSITIVITY_PX).all()
+    if not (hidden_focal or hidden_centre):
+        return None
+    parts = []
+    if hidden_centre:
+        parts.append(f"{SENSITIVITY_PX:g} px in the principal point by up to "
+                     f"{sigma_centre:.2g} sigma (the data alone fix it to "
+                     f"+- {own[centre].min():.2g}-{own[centre].max():.2g} px, 3-sigma)")
+    if hidden_focal:
+        parts.append(f"{100 * SENSITIVITY_FOCAL:g} % in the focal length by {sigma_focal:.2g} "
+                     f"sigma (the data alone: +- {100 * (own[focal] / theta[focal]).max():.2g} "
+                     "%)")
+    return ("the covariance takes the camera file's intrinsics as exact, and errors in them "
+            "that these data cannot tell would move cam_from_base: an error of "
+            + "; of ".join(parts) + "; trust the result no further than the camera file, "
+            "or refine the intrinsics with more views (--refine-intrinsics)")
+
+
 _AXES = {"x (right)": 0, "y (down)": 1, "z (forward)": 2}
 
 

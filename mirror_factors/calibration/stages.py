@@ -34,6 +34,7 @@ from mirror_factors.calibration.problem import Problem, build_batched, image_res
 from mirror_factors.calibration.quality import (
     FEW_PX,
     SigmaRecord,
+    intrinsics_sensitivity,
     observation_count,
     spread_threshold,
 )
@@ -665,7 +666,12 @@ def uncertainty(fit: Fit, inl: Inliers, hold: IntrinsicsHold | None = None) -> U
                                       f"(singular information matrix: {first_line(e)})"
                                       ) from None
     J = tangent_to_camera_frame(values.atPose3(X(0)))
+    covariance = J @ marginal[X(0)] @ J.T
     points = {pid: marginal[L(i)] for pid, i in problem.unknown_index.items()}
+    if model is None:
+        sensitivity = intrinsics_sensitivity(problem, values, covariance)
+        if sensitivity is not None:
+            notes.append(sensitivity)
     camera = None
     if model is not None:
         camera = np.zeros((len(problem.obs.camera.params),) * 2)
@@ -675,7 +681,7 @@ def uncertainty(fit: Fit, inl: Inliers, hold: IntrinsicsHold | None = None) -> U
                     if n in model.held]
             camera[held, held] = np.inf
         notes += _weak_intrinsics(problem, model, camera)
-    return Uncertainty(sigmas, problem, J @ marginal[X(0)] @ J.T, points, camera, tuple(notes))
+    return Uncertainty(sigmas, problem, covariance, points, camera, tuple(notes))
 
 
 def _weak_intrinsics(problem: Problem, model: IntrinsicsModel, covariance: FloatArray

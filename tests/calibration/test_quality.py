@@ -207,6 +207,25 @@ def test_a_principal_point_off_is_rejected_and_named_where_the_focal_length_fits
     assert "--refine-intrinsics principal,distortion" in text
 
 
+def test_intrinsics_errors_the_data_cannot_tell_are_said_with_their_effect():
+    # a pinhole camera file with cx 3 px off: the data fix cx to +- 14 px only, no test can
+    # reject it, and the pose is 12 sigma off (NEES 146); the result must say how far such
+    # an error moves it (it said nothing)
+    sc = simulate(np.random.default_rng(1), n_images=8, points_in_base=BOARD, rotation_deg=28,
+                  pixel_sigma=0.3)
+    data = sc.observation_set().to_dict()
+    data["camera"]["params"][2] += 3.0
+    res = calibrate(parse_observations(data))
+    err = pose_error(res.cam_from_base, sc.cam_from_base)
+    assert err @ np.linalg.solve(res.covariance, err) > 100
+    note = next(w for w in res.data.warnings if "as exact" in w)
+    assert "1 px in the principal point by up to 4" in note, note
+    assert "0.5 % in the focal length by" in note, note
+    # 20 images of 3 points: 1 px or 0.5 % moves the pose by under 1 sigma: nothing said
+    plain = calibrate(simulate(np.random.default_rng(1), n_images=20).observation_set())
+    assert not any("as exact" in w for w in plain.data.warnings)
+
+
 def test_three_images_of_three_points_too_nonlinear_are_suspect():
     # 3 images of 3 points leave 3 residual dof: in this draw the cost rises by a third of
     # the linearisation's prediction 3 sigma out, and the error is far beyond the covariance
