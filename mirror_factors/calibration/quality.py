@@ -715,18 +715,16 @@ def intrinsics_sensitivity(problem: Problem, values: gtsam.Values, covariance: F
     centre = [i for i, n in enumerate(model.names) if n in ("cx", "cy")]
     theta = model.initial()
     try:
-        shifts = []
-        for i in range(model.dim):  # the pose's move for a unit step of each parameter
-            unit = np.zeros(model.dim)
-            unit[i] = 1.0
-            held = system.holding({K(0): unit})
-            d_o = held.step()[1]
-            k = held.keys.index(X(0))
-            shifts.append(J @ d_o[held.offsets[k]:held.offsets[k] + 6])
-        own = 3.0 * np.sqrt(np.diag(system.covariances([K(0)])[K(0)]))
+        H = system.shared_information()
+        x, k = system.slice_of(X(0)), system.slice_of(K(0))
+        rest = np.r_[0:k.start, k.stop:len(H)]  # every shared dimension but the intrinsics'
+        # the others' linear conditional on a step of the intrinsics: -H_rr^-1 H_rk
+        response = -np.linalg.solve(H[np.ix_(rest, rest)], H[rest, k])
+        where = np.searchsorted(rest, np.arange(x.start, x.stop))
+        S = J @ response[where]  # (6, dim): camera-frame pose move per unit parameter step
+        own = 3.0 * np.sqrt(np.diag(np.linalg.inv(H)[k, k]))
     except (IndeterminateSystemError, np.linalg.LinAlgError):
         return None
-    S = np.array(shifts).T  # (6, dim): camera-frame pose move per unit parameter step
     f_step = SENSITIVITY_FOCAL * theta[focal]
     d_focal = S[:, focal] @ f_step
     sigma_focal = math.sqrt(float(d_focal @ info @ d_focal))

@@ -182,6 +182,19 @@ class ReducedSystem:
             self.H_oo[np.ix_(cols, cols)], self.g_o[cols] - self.H_oo[np.ix_(cols, held)] @ d_h,
             self.error)
 
+    def shared_information(self) -> FloatArray:
+        """The Schur complement ``S`` (D, D): the information of the shared variables with
+        every mirror eliminated (undamped); its inverse is their joint marginal covariance.
+        Checked positive definite (:class:`IndeterminateSystemError` otherwise)."""
+        S, _, _ = self._eliminate(0.0)
+        _check_definite(S[None], "the shared variables")
+        return S
+
+    def slice_of(self, key: int) -> slice:
+        """The shared variable ``key``'s columns in ``S`` and ``g_o``."""
+        i = self.keys.index(int(key))
+        return slice(int(self.offsets[i]), int(self.offsets[i]) + self.dims[i])
+
     def covariances(self, keys: Sequence[int]) -> dict[int, FloatArray]:
         """Marginal covariance of shared variables ``keys`` (undamped), in each variable's
         GTSAM tangent (Pose3: the right tangent ``[w; v]``; see
