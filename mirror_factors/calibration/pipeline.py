@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from initializers import InitializerDiagnostics
 from mirror_factors.calibration import _robust, stages
 from mirror_factors.calibration.problem import Problem, image_residuals
-from mirror_factors.calibration.quality import Quality, SigmaRecord, assess
+from mirror_factors.calibration.quality import Quality, SigmaRecord, assess, intrinsics_sensitivity
 from mirror_factors.core.cameras import Camera
 from mirror_factors.core.intrinsics import IntrinsicsModel, extended_camera
 from mirror_factors.core.observations import ObservationSet
@@ -230,10 +230,14 @@ def _refined(chosen: stages.Start, model: IntrinsicsModel | None, robust: str, b
     quality = assess(unc.problem, fit.result.values, unc.covariance, unc.sigmas,
                      list(inliers.outliers), placed.repeats, unc.camera,
                      None if split is None else (split.chi2, split.images), hold)
+    sensitivity = None
+    if model is None and "intrinsics_misfit" not in quality.codes:  # a rejected file: said
+        sensitivity = intrinsics_sensitivity(unc.problem, fit.result.values, unc.covariance)
     return _result(placed, unc.problem, fit.result.values, unc.sigmas, began, fit.iterations,
                    list(inliers.outliers), [*notes, *placed.notes, *inliers.notes,
                                           *(() if hold is None else hold.notes)],
-                   unc.notes, unc, quality)
+                   [*unc.notes, *(() if sensitivity is None else (sensitivity,))], unc,
+                   quality)
 
 
 def initial_solution(obs: ObservationSet, seed: int = 0) -> CalibrationResult:

@@ -390,19 +390,26 @@ def chart_distortion(cam_from_base: gtsam.Pose3, covariance: FloatArray,
 
     The two agree to first order only: ``t' = t + R V(w) v`` with ``V(w) = I + [w]x / 2 +
     ...``, so a translation uncertain by ``v`` bends with the rotation's uncertainty ``w``.
-    For each eigenvector of the tangent covariance (``J^T C J``, ``J`` =
-    :func:`~mirror_factors.core.geometry.tangent_to_camera_frame`), both signs, the pose is
-    moved ``k`` sigma along it (a chi-square of ``k**2`` in the tangent) and the chi-square
-    of its exact camera-frame error under ``covariance`` is taken. Returns the 12 ratios to
-    ``k**2`` (1 where the map is linear over the region; above 1 the covariance puts that
-    pose further out than the fit does) and the 12 rotations of the moves (rad)."""
+    The tangent covariance ``T = J^T C J`` (``J`` =
+    :func:`~mirror_factors.core.geometry.tangent_to_camera_frame`) is scaled to its
+    correlation ``R = D^-1 T D^-1`` (``D`` its standard deviations: directions that do not
+    depend on the points' unit, as eigenvectors of ``T``, which mixes radians with lengths,
+    do); for each eigenpair ``(l, u)`` of ``R``, both signs, the pose is moved by
+    ``k sqrt(l) D u`` (a chi-square of ``k**2`` in the tangent) and the chi-square of its
+    exact camera-frame error under ``covariance`` is taken. Returns the 12 ratios to ``k**2``
+    (1 where the map is linear over the region; above 1 the covariance puts that pose further
+    out than the fit does) and the 12 rotations of the moves (rad)."""
     J = tangent_to_camera_frame(cam_from_base)
-    lam, vecs = np.linalg.eigh(J.T @ covariance @ J)
+    tangent = J.T @ covariance @ J
+    sd = np.sqrt(np.clip(np.diag(tangent), 0.0, None))
+    if not (sd > 0).all():
+        raise np.linalg.LinAlgError("a covariance with a zero variance")
+    lam, vecs = np.linalg.eigh(tangent / np.outer(sd, sd))
     info = np.linalg.inv(covariance)
     ratios, turns = [], []
     for i in range(6):
         for sign in (1.0, -1.0):
-            move = sign * k * math.sqrt(max(lam[i], 0.0)) * vecs[:, i]
+            move = sign * k * math.sqrt(max(lam[i], 0.0)) * sd * vecs[:, i]
             e = pose_error(cam_from_base, cam_from_base.retract(move))
             ratios.append(float(e @ info @ e) / k ** 2)
             turns.append(float(np.linalg.norm(move[:3])))
@@ -691,59 +698,76 @@ SENSITIVITY_PX = 1.0  # a principal point error a good camera file may carry
 SENSITIVITY_FOCAL = 0.005  # and a focal length error (relative)
 
 
-def intrinsics_sensitivity(problem: Problem, values: gtsam.Values, covariance: FloatArray
-                           ) -> str | None:
-    """How far errors in the given intrinsics, too small for the data to reject, move
-    cam_from_base against its covariance (which takes the camera file as exact).
-
-    The linear conditional of cam_from_base (every mirror refitted) on a step of the focal
-    length(s) by :data:`SENSITIVITY_FOCAL` of their value and, apart, of the principal point
-    by :data:`SENSITIVITY_PX` (the worst direction of the two: a 2x2 generalised
-    eigenproblem), in sigma of ``covariance`` (camera frame). A line where either moves it
-    more than 1 sigma, else None (and None where the bulk elimination does not apply)."""
-    if problem.unknown_index:
-        return None
+def _intrinsics_response(problem: Problem, values: gtsam.Values
+                         ) -> tuple[IntrinsicsModel, FloatArray, FloatArray] | None:
+    """With the focal length(s) and principal point free at the solution: the model, the
+    linear conditional of cam_from_base on a step of them (6, dim: GTSAM tangent per unit
+    step, every mirror refitted: ``-H_rr^-1 H_rk`` of the Schur complement) and their own
+    3-sigma from the data alone (dim,). None where the bulk elimination does not apply or
+    the system is singular."""
     model = IntrinsicsModel(problem.camera, ("focal", "principal"))
     trial = gtsam.Values(values)
     trial.insert(K(0), model.initial())
-    system = build_batched(replace(problem, intrinsics=model), None).reduced(trial)
-    if system is None:
-        return None
-    J = tangent_to_camera_frame(values.atPose3(X(0)))
-    info = np.linalg.inv(covariance)
-    focal = [i for i, n in enumerate(model.names) if n in ("f", "fx", "fy")]
-    centre = [i for i, n in enumerate(model.names) if n in ("cx", "cy")]
-    theta = model.initial()
     try:
+        system = build_batched(replace(problem, intrinsics=model), None).reduced(trial)
+        if system is None:
+            return None
         H = system.shared_information()
         x, k = system.slice_of(X(0)), system.slice_of(K(0))
         rest = np.r_[0:k.start, k.stop:len(H)]  # every shared dimension but the intrinsics'
-        # the others' linear conditional on a step of the intrinsics: -H_rr^-1 H_rk
         response = -np.linalg.solve(H[np.ix_(rest, rest)], H[rest, k])
-        where = np.searchsorted(rest, np.arange(x.start, x.stop))
-        S = J @ response[where]  # (6, dim): camera-frame pose move per unit parameter step
+        pose = response[np.searchsorted(rest, np.arange(x.start, x.stop))]
         own = 3.0 * np.sqrt(np.diag(np.linalg.inv(H)[k, k]))
-    except (IndeterminateSystemError, np.linalg.LinAlgError):
+    except (IndeterminateSystemError, np.linalg.LinAlgError, RuntimeError):
         return None
-    f_step = SENSITIVITY_FOCAL * theta[focal]
-    d_focal = S[:, focal] @ f_step
-    sigma_focal = math.sqrt(float(d_focal @ info @ d_focal))
-    G = S[:, centre].T @ info @ S[:, centre]
-    sigma_centre = SENSITIVITY_PX * math.sqrt(max(float(np.linalg.eigvalsh(G)[-1]), 0.0))
-    # only errors the data cannot tell: those within the data's own 3-sigma
-    hidden_focal = sigma_focal > 1.0 and (own[focal] > f_step).all()
-    hidden_centre = sigma_centre > 1.0 and (own[centre] > SENSITIVITY_PX).all()
-    if not (hidden_focal or hidden_centre):
+    return model, pose, own
+
+
+def intrinsics_sensitivity(problem: Problem, values: gtsam.Values, covariance: FloatArray
+                           ) -> str | None:
+    """How far errors in the given intrinsics that the data cannot tell move cam_from_base
+    against its covariance (which takes the camera file as exact).
+
+    From :func:`_intrinsics_response`: the pose's move for a step of the focal length(s) by
+    :data:`SENSITIVITY_FOCAL` of their value, and (the worst direction) for one of the
+    principal point by :data:`SENSITIVITY_PX`, each over the components the data alone fix
+    no better than that step (their own 3-sigma above it), in sigma of ``covariance``
+    (camera frame). A line where either moves it more than 1 sigma, else None (also where
+    unknown points are present or the response cannot be had). For a camera file the data
+    accept (the verdict's Wald tests are the other half: an error they reject is said
+    there)."""
+    if problem.unknown_index:
         return None
+    found = _intrinsics_response(problem, values)
+    try:
+        info = np.linalg.inv(covariance)
+    except np.linalg.LinAlgError:
+        return None
+    if found is None:
+        return None
+    model, pose, own = found
+    S = tangent_to_camera_frame(values.atPose3(X(0))) @ pose  # camera frame, per unit step
+    theta = model.initial()
+    focal = [i for i, n in enumerate(model.names)
+             if n in ("f", "fx", "fy") and own[i] > SENSITIVITY_FOCAL * theta[i]]
+    centre = [i for i, n in enumerate(model.names)
+              if n in ("cx", "cy") and own[i] > SENSITIVITY_PX]
+    d_focal = S[:, focal] @ (SENSITIVITY_FOCAL * theta[focal])
+    sigma_focal = math.sqrt(max(float(d_focal @ info @ d_focal), 0.0))
+    sigma_centre = SENSITIVITY_PX * math.sqrt(max(float(np.linalg.eigvalsh(
+        S[:, centre].T @ info @ S[:, centre])[-1]), 0.0)) if centre else 0.0
     parts = []
-    if hidden_centre:
+    if sigma_centre > 1.0:
         parts.append(f"{SENSITIVITY_PX:g} px in the principal point by up to "
-                     f"{sigma_centre:.2g} sigma (the data alone fix it to "
-                     f"+- {own[centre].min():.2g}-{own[centre].max():.2g} px, 3-sigma)")
-    if hidden_focal:
+                     f"{sigma_centre:.2g} sigma (the data alone fix "
+                     + ", ".join(f"{model.names[i]} to +- {own[i]:.2g} px" for i in centre)
+                     + ", 3-sigma)")
+    if sigma_focal > 1.0:
         parts.append(f"{100 * SENSITIVITY_FOCAL:g} % in the focal length by {sigma_focal:.2g} "
-                     f"sigma (the data alone: +- {100 * (own[focal] / theta[focal]).max():.2g} "
-                     "%)")
+                     f"sigma (the data alone: +- {100 * max(own[i] / theta[i] for i in focal):.2g}"
+                     " %)")
+    if not parts:
+        return None
     return ("the covariance takes the camera file's intrinsics as exact, and errors in them "
             "that these data cannot tell would move cam_from_base: an error of "
             + "; of ".join(parts) + "; trust the result no further than the camera file, "

@@ -34,7 +34,6 @@ from mirror_factors.calibration.problem import Problem, build_batched, image_res
 from mirror_factors.calibration.quality import (
     FEW_PX,
     SigmaRecord,
-    intrinsics_sensitivity,
     observation_count,
     spread_threshold,
 )
@@ -300,8 +299,8 @@ def robust_fit(s: Start, kernel: VectorKernel | None, progress: Progress = None)
 
 def _robust_stage_failed(problem: Problem, values: gtsam.Values, message: str
                          ) -> DegenerateGeometryError:
-    """The refusal when the robust stage cannot step: a start whose residuals are gross
-    (median beyond ``MISFIT_PX``) is a model that does not fit (every observation
+    """The refusal when the robust stage cannot step from ``values``: residuals there that
+    are gross (median beyond ``MISFIT_PX``) are a model that does not fit (every observation
     weighted down to nothing by the kernel), not weak geometry."""
     err = np.concatenate([r[~np.isnan(r)] for r in image_residuals(problem, values)])
     median = float(np.median(err)) if err.size else 0.0
@@ -309,8 +308,8 @@ def _robust_stage_failed(problem: Problem, values: gtsam.Values, message: str
         found = ("most reproject behind the camera or the mirror" if np.isinf(median)
                  else f"their median residual is {median:.3g} px")
         return DegenerateGeometryError(
-            f"the model does not fit these data: at the start, of the {err.size} observations "
-            f"{found}, and the robust stage weights them all down to nothing (wrong "
+            f"the model does not fit these data: where the robust stage stalled, of the "
+            f"{err.size} observations {found}, and it weights them all down to nothing (wrong "
             "intrinsics, units or pixel coordinates?)")
     return DegenerateGeometryError(f"the calibration is not determined by the data ({message})")
 
@@ -668,10 +667,6 @@ def uncertainty(fit: Fit, inl: Inliers, hold: IntrinsicsHold | None = None) -> U
     J = tangent_to_camera_frame(values.atPose3(X(0)))
     covariance = J @ marginal[X(0)] @ J.T
     points = {pid: marginal[L(i)] for pid, i in problem.unknown_index.items()}
-    if model is None:
-        sensitivity = intrinsics_sensitivity(problem, values, covariance)
-        if sensitivity is not None:
-            notes.append(sensitivity)
     camera = None
     if model is not None:
         camera = np.zeros((len(problem.obs.camera.params),) * 2)

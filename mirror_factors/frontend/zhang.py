@@ -23,12 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mirror_factors.core.cameras import Camera
-from mirror_factors.errors import DegenerateGeometryError, first_line
+from mirror_factors.errors import DegenerateGeometryError, InputError, first_line
 
 FloatArray = NDArray[np.float64]
 MIN_VIEWS = 3
 _MIN_TILT_DEG = 10.0  # spread of the board normals below which the focal length is weak
 FISHEYE_GAIN = 0.7  # the fisheye model is kept where its RMS is below this of OPENCV's
+FISHEYE_VIEWS = 4  # and tried from this many views
 
 
 @dataclass
@@ -96,17 +97,19 @@ def intrinsics_from_mirror_views(points_in_base: Sequence[FloatArray],
                         "the focal length is weakly determined (tilt the mirror more)")
     std = np.asarray(std, dtype=float).ravel()
     fx, fy = K[0, 0], K[1, 1]
-    if std.size >= 2 and (std[0] > 0.05 * fx or std[1] > 0.05 * fy):
-        warnings.append(f"focal length {fx:.1f} +- {std[0]:.1f} px from the views alone: "
-                        "weak; the calibration refines it")
     camera = Camera.from_opencv(K, np.asarray(dist, dtype=float).ravel()[:4], width, height)
     if camera.model == "PINHOLE":  # keep the distortion terms refinable
         camera = Camera("OPENCV", width, height, (*camera.params, 0.0, 0.0, 0.0, 0.0))
-    fisheye = _fisheye(obj, views, width, height, K)
+    # from 4 views: at 3 both models keep k1 alone, and the fisheye's own bend then wins
+    # for any strong barrel lens (10 of 10 simulated webcams)
+    fisheye = _fisheye(obj, views, width, height, K) if len(views) >= FISHEYE_VIEWS else None
     if fisheye is not None and fisheye[1] < FISHEYE_GAIN * rms:
         warnings.append(f"the views fit a fisheye lens (OPENCV_FISHEYE, {fisheye[1]:.2f} px) "
                         f"better than OpenCV's pinhole model ({rms:.2f} px): calibrated as one")
         camera, rms, fixed = fisheye[0], fisheye[1], fisheye[2]
+    elif std.size >= 2 and (std[0] > 0.05 * fx or std[1] > 0.05 * fy):
+        warnings.append(f"focal length {fx:.1f} +- {std[0]:.1f} px from the views alone: "
+                        "weak; the calibration refines it")
     if fixed:
         warnings.append("held fixed by the initial intrinsic calibration: " + "; ".join(fixed))
     return ZhangResult(camera, float(rms), fixed, warnings)
@@ -115,9 +118,9 @@ def intrinsics_from_mirror_views(points_in_base: Sequence[FloatArray],
 def _fisheye(obj: list[NDArray[np.float32]], views: Sequence[FloatArray], width: int,
              height: int, K0: FloatArray) -> tuple[Camera, float, list[str]] | None:
     """The mirror views fitted by ``cv2.fisheye.calibrate`` from the pinhole fit's camera
-    matrix ``K0``: the camera, its RMS (px) and the terms held (as the pinhole fit holds
-    them: k4 always, k3 with fewer than 5 views, k2 with fewer than 4); None where OpenCV's
-    fit fails or is not finite."""
+    matrix ``K0``: the camera, its RMS (px) and the terms held (as many as the pinhole fit
+    holds: k4 always, k3 with fewer than 5 views, k2 with fewer than 4); None where OpenCV's
+    fit fails or gives no valid camera (a focal length diverged)."""
     flags = (cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
              | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS | cv2.fisheye.CALIB_FIX_K4)
     fixed = ["k4 (the fisheye fit)"]
@@ -133,14 +136,13 @@ def _fisheye(obj: list[NDArray[np.float32]], views: Sequence[FloatArray], width:
         _, K, D, rvecs, tvecs = cv2.fisheye.calibrate(
             pts, uv, (width, height), np.array(K0, dtype=np.float64), np.zeros(4),
             flags=flags, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-9))
-    except cv2.error:
+        camera = Camera.from_opencv(K, np.asarray(D).ravel(), width, height, fisheye=True)
+        residuals = np.concatenate([
+            (cv2.fisheye.projectPoints(p, r, t, K, D)[0] - q).reshape(-1, 2)
+            for p, q, r, t in zip(pts, uv, rvecs, tvecs, strict=True)])
+    except (cv2.error, InputError):
         return None
-    if not (np.all(np.isfinite(K)) and np.all(np.isfinite(D))):
-        return None
-    residuals = np.concatenate([
-        (cv2.fisheye.projectPoints(p, r, t, K, D)[0] - q).reshape(-1, 2)
-        for p, q, r, t in zip(pts, uv, rvecs, tvecs, strict=True)])
     rms = float(np.sqrt(np.mean(np.sum(residuals ** 2, axis=1))))
     if not math.isfinite(rms):
         return None
-    return Camera.from_opencv(K, np.asarray(D).ravel(), width, height, fisheye=True), rms, fixed
+    return camera, rms, fixed

@@ -2,6 +2,7 @@
 
 import json
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -134,6 +135,26 @@ def test_no_image_left_after_the_outlier_test_is_degenerate_not_a_crash():
     with pytest.raises(DegenerateGeometryError,
                        match="left after the outlier test|the model does not fit these data"):
         calibrate(_scaled_pixels(1e6))
+
+
+def test_a_stalled_robust_stage_blames_the_model_where_the_residuals_are_gross():
+    from gtsam.symbol_shorthand import M as Mk
+    from gtsam.symbol_shorthand import X as Xk
+
+    from mirror_factors.calibration.problem import Problem
+    from mirror_factors.calibration.stages import _robust_stage_failed
+
+    sc = simulate(np.random.default_rng(12), n_images=12, pixel_sigma=0.5)
+    values = gtsam.Values()
+    values.insert(Xk(0), sc.cam_from_base)
+    for j, plane in enumerate(sc.mirrors):
+        values.insert(Mk(j), plane)
+    near = Problem.of(sc.observation_set())
+    assert "not determined by the data (stalled)" in str(
+        _robust_stage_failed(near, values, "stalled"))
+    far = Problem.of(_scaled_pixels(1e3))  # pixels 1000x: residuals of 10^5 px
+    text = str(_robust_stage_failed(far, values, "stalled"))
+    assert text.startswith("the model does not fit these data") and "median residual" in text
 
 
 def test_too_few_images_says_how_many_were_repeats():

@@ -181,7 +181,16 @@ def test_chart_distortion_grows_with_an_uncertain_translation_under_an_uncertain
         corr[2, 3] = corr[3, 2] = 0.9
         tangent = corr * np.outer(sd, sd)
         ratios, turns = chart_distortion(pose, camera_frame_covariance(pose, tangent))
-        assert abs(turns.max() - 3 * np.sqrt(np.linalg.eigvalsh(tangent[:3, :3]).max())) < 0.1
+        # no 3-sigma point of the Gaussian turns further than 3 sigma of its largest turn
+        widest = 3 * np.sqrt(np.linalg.eigvalsh(tangent[:3, :3]).max())
+        assert 0.5 * widest < turns.max() <= widest * (1 + 1e-9)
+        # in millimetres: the same verdict (eigenvectors of the covariance itself, which
+        # mixes radians and lengths, turned with the unit: 8.5 in m against 2.2 in mm)
+        mm = np.diag([1.0] * 3 + [1000.0] * 3)
+        pose_mm = gtsam.Pose3(pose.rotation(), 1000.0 * pose.translation())
+        in_mm, _ = chart_distortion(pose_mm, camera_frame_covariance(pose_mm,
+                                                                     mm @ tangent @ mm))
+        assert np.allclose(in_mm, ratios, rtol=1e-6)
         return float(ratios.max())
 
     assert abs(worst(1e-4, 1e-4) - 1.0) < 0.01  # linear over a small region

@@ -47,10 +47,26 @@ def test_a_fisheye_lens_is_fitted_as_one(camera):
     assert any("fisheye lens" in w for w in result.warnings)
 
 
-def test_a_webcam_lens_stays_opencv():
+@pytest.mark.parametrize("n", [3, 4, 8])
+def test_a_webcam_lens_stays_opencv(n):
+    # at 3 views both fits keep k1 alone and the fisheye model won for this barrel lens
     camera = Camera("OPENCV", 640, 480, (520.0, 520.0, 322.0, 238.0, -0.3, 0.1, 0.0, 0.0))
-    views = _views(camera, 8, seed=2)
+    views = _views(camera, n, seed=2)
     result = intrinsics_from_mirror_views([BOARD] * len(views), views, 640, 480)
-    assert result.camera.model == "OPENCV"
-    assert result.rms_px < 0.06
-    assert np.allclose(result.camera.params[:4], camera.params[:4], rtol=0.01, atol=1.0)
+    assert result.camera.model == "OPENCV", result.warnings
+    if n == 8:
+        assert result.rms_px < 0.06
+        assert np.allclose(result.camera.params[:4], camera.params[:4], rtol=0.01, atol=1.0)
+
+
+def test_a_fisheye_fit_that_diverges_is_no_camera():
+    # views of no board at all (random pixels): OpenCV's fit diverges or fails; a focal
+    # length of -189 282 px raised from Camera, outside any handler
+    from mirror_factors.frontend.zhang import _fisheye
+
+    rng = np.random.default_rng(0)
+    obj = [(BOARD * [-1.0, 1.0, 0.0]).astype(np.float32)] * 5
+    views = [rng.uniform(0, 640, (70, 2)) for _ in range(5)]
+    K0 = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    out = _fisheye(obj, views, 640, 480, K0)
+    assert out is None or (out[0].model == "OPENCV_FISHEYE" and out[0].params[0] > 0)
