@@ -129,10 +129,12 @@ PRESMOOTH_SIGMA = 1.0  # px: Gaussian smoothing of the image the corners are ref
 _SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
 
 
-def refine_corners(gray: NDArray[np.uint8], corners: FloatArray, target: ChessboardTarget
-                   ) -> FloatArray:
+def refine_corners(gray: NDArray[np.uint8], corners: FloatArray, target: ChessboardTarget,
+                   camera: Camera | None = None) -> FloatArray:
     """Corners (N, 2) refined at full resolution by ``cv2.cornerSubPix`` in the image smoothed
-    by a 1 px Gaussian, the half-window half the smallest corner spacing (2 to 15 px).
+    by a 1 px Gaussian, the half-window half the smallest corner spacing (2 to 15 px); with a
+    ``camera`` whose lens bends straight lines, in each corner's patch resampled so that the
+    board's edges are straight there (:func:`straightened_subpix`).
 
     The window is as large as the squares allow (its edge reaches the neighbouring corners
     only at the grid's most foreshortened spacing): the larger the window, the more edge
@@ -150,9 +152,88 @@ def refine_corners(gray: NDArray[np.uint8], corners: FloatArray, target: Chessbo
                   np.linalg.norm(np.diff(grid, axis=1), axis=-1).min())
     win = int(np.clip(round(0.5 * spacing), 2, MAX_HALF_WINDOW))
     smooth = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), PRESMOOTH_SIGMA)
+    if camera is not None:
+        return straightened_subpix(smooth, corners, win, camera)
     out = cv2.cornerSubPix(smooth, corners.astype(np.float32).reshape(-1, 1, 2), (win, win),
                            (-1, -1), _SUBPIX)
     return np.asarray(out, dtype=float).reshape(-1, 2)
+
+
+STRAIGHT_BELOW = 1e-3  # px: a patch bent less than this by the lens is refined as it is
+
+
+def _bilinear(image: NDArray[np.float32], x: FloatArray, y: FloatArray) -> FloatArray:
+    """``image`` sampled at (x, y) (any shape) by bilinear interpolation in float64, edges
+    replicated (``cv2.remap`` rounds positions to 1/32 px, a 0.03 px step)."""
+    h, w = image.shape
+    x = np.clip(x, 0.0, w - 1.0)
+    y = np.clip(y, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.intp), w - 2)
+    y0 = np.minimum(np.floor(y).astype(np.intp), h - 2)
+    fx, fy = x - x0, y - y0
+    img = image.astype(np.float64, copy=False)
+    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
+    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    return top * (1 - fy) + bottom * fy
+
+
+def straightened_subpix(smooth: NDArray[np.float32], corners: FloatArray, win: int,
+                        camera: Camera) -> FloatArray:
+    """``cv2.cornerSubPix`` (half-window ``win``) of each corner (N, 2) in a patch of
+    ``smooth`` resampled through ``camera``'s lens so that straight lines on the board are
+    straight in it, the result mapped back to raw pixels.
+
+    Over a lens-curved edge the window's gradients pull the corner towards the edge's
+    tangents, on its convex side: on a strong barrel lens (OPENCV k1 = -0.35, f = 640 px)
+    0.01-0.02 px outwards beyond 200 px from the centre with a 15 px half-window, a bias
+    repeated in every view that ``calibrate``'s intrinsics check reads as intrinsics that do
+    not fit. A smaller window would take it off but lose the window's averaging of noise and
+    blur. The patch is the corner's neighbourhood in undistorted coordinates, mapped by the
+    inverse of the lens's local Jacobian at the corner back to raw pixel scale: ``W(p) =
+    D(x0 + J^-1 (p - c))`` (``D`` the lens from the normalised plane, ``x0`` the corner
+    there, ``J`` the derivative of ``D`` at ``x0``, ``c`` the starting corner), so ``W`` is
+    the identity to first order at the corner and its samples fall within a small fraction
+    of a pixel of the original pixel centres near it; the same window then sees the same
+    pixels' gradients, edges straightened. A corner whose patch the lens does not map (off
+    its domain) or hardly bends (under ``STRAIGHT_BELOW`` px) is refined as it is.
+    """
+    c = np.asarray(corners, dtype=float).reshape(-1, 2)
+    plain = np.asarray(cv2.cornerSubPix(smooth, c.astype(np.float32).reshape(-1, 1, 2),
+                                        (win, win), (-1, -1), _SUBPIX),
+                       dtype=float).reshape(-1, 2)
+    half = win + 3  # the window, the gradients' pixel and room for the corner to move
+    x0 = camera.normalized_from_pixels(c)
+    eps = 1e-4
+
+    def lens(xy: FloatArray) -> FloatArray:
+        flat = xy.reshape(-1, 2)
+        return camera.pixels_from_points(np.column_stack([flat, np.ones(len(flat))])
+                                         ).reshape(xy.shape)
+
+    jx = (lens(x0 + [eps, 0.0]) - lens(x0 - [eps, 0.0])) / (2 * eps)  # (N, 2): dD/dx
+    jy = (lens(x0 + [0.0, eps]) - lens(x0 - [0.0, eps])) / (2 * eps)
+    jac = np.stack([jx, jy], axis=-1)  # (N, 2, 2): column k = dD/dx_k
+    with np.errstate(all="ignore"):
+        inv = np.linalg.inv(np.where(np.isfinite(jac), jac, np.nan))
+    base = np.round(c)
+    o = np.arange(-half, half + 1, dtype=float)
+    oy, ox = np.meshgrid(o, o, indexing="ij")
+    grid = np.stack([ox, oy], axis=-1)  # (S, S, 2) offsets from base
+    rel = base[:, None, None, :] + grid[None] - c[:, None, None, :]  # p - c, (N, S, S, 2)
+    with np.errstate(all="ignore"):
+        warped = lens(x0[:, None, None, :] + np.einsum("nij,nabj->nabi", inv, rel))
+    bend = np.abs(warped - base[:, None, None, :] - grid[None]).max(axis=(1, 2, 3))
+    out = plain.copy()
+    for k in np.flatnonzero(np.isfinite(bend) & (bend >= STRAIGHT_BELOW)):
+        patch = _bilinear(smooth, warped[k, ..., 0], warped[k, ..., 1]).astype(np.float32)
+        start = (c[k] - base[k] + half).astype(np.float32).reshape(1, 1, 2)
+        q = np.asarray(cv2.cornerSubPix(patch, start, (win, win), (-1, -1), _SUBPIX),
+                       dtype=float).reshape(2)
+        p = base[k] + q - half
+        back = lens(x0[k] + inv[k] @ (p - c[k]))
+        if np.isfinite(back).all():
+            out[k] = back
+    return out
 
 
 SADDLE_REACH = 0.3  # of the way from a corner to its four squares' centres: where they are sampled
@@ -287,7 +368,8 @@ def glance(search: NDArray[np.uint8], target: ChessboardTarget,
 
 def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
                     seen: list[tuple[int, int]] | None = None,
-                    fail_fast: bool = True, check_grid: bool = True) -> FloatArray | None:
+                    fail_fast: bool = True, check_grid: bool = True,
+                    camera: Camera | None = None) -> FloatArray | None:
     """Inner corners (N, 2) in OpenCV's order, sub-pixel, or None.
 
     ``findChessboardCornersSB`` (frames larger than ``REDUCE_ABOVE`` px are searched at
@@ -301,7 +383,8 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
     such frames). ``fail_fast=False`` runs every fallback on every frame the first search
     fails on (the behaviour before the glance, kept to measure against). A grid whose
     corners are not all X-junctions (:func:`saddle_grid`) is given up; ``check_grid=False``
-    returns it (to measure the check against).
+    returns it (to measure the check against). ``camera``: the lens the corners are
+    refined through (:func:`refine_corners`; None: in the raw image).
     """
     size = (target.cols, target.rows)
     search, scale = search_image(gray)
@@ -325,7 +408,8 @@ def find_chessboard(gray: NDArray[np.uint8], target: ChessboardTarget,
                 gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
             if not ok:
                 return None
-    refined = refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2), target)
+    refined = refine_corners(gray, np.asarray(corners, dtype=float).reshape(-1, 2), target,
+                             camera)
     # a grid that is not all X-junctions is given up rather than written with wrong labels
     return refined if not check_grid or saddle_grid(gray, refined, size) else None
 
@@ -365,7 +449,7 @@ def board_view(name: str, path: str, gray: NDArray[np.uint8], target: Chessboard
     the (virtual) camera in front of the board, on its -z side (P1 -> P2 to the right and
     P1 -> P(cols+1) downwards as seen from the front). ``seen``: see
     :func:`find_chessboard`."""
-    corners = find_chessboard(gray, target, seen)
+    corners = find_chessboard(gray, target, seen, camera=camera)
     if corners is None:
         return None
     pts = target.points()

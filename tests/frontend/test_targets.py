@@ -91,6 +91,45 @@ def test_corners_refined_unbiased_at_a_small_frame_size():
         assert np.abs(err.mean(axis=0)).max() < 0.02
 
 
+WIDE = Camera("OPENCV", 1280, 720, (640.0, 640.0, 643.0, 362.0, -0.35, 0.12, 0.0006, -0.0004))
+
+
+def _radial_errors(cam, corners, truth):
+    """Corner errors along the radius from the principal point, and the truth's radii."""
+    nearest = np.linalg.norm(corners[:, None] - truth[None], axis=2).argmin(1)
+    err, r = corners - truth[nearest], truth[nearest] - np.array(cam.params[2:4])
+    radius = np.linalg.norm(r, axis=1)
+    return np.sum(err * r, axis=1) / radius, radius
+
+
+def test_corners_through_a_strong_barrel_lens_unbiased():
+    """OPENCV k1 = -0.35, f = 640 px: ``cornerSubPix`` over lens-curved edges put the corners
+    beyond 200 px from the centre 0.016 px outwards on average (these 3 views; 0.014 over
+    the 16 views of seeds 1 and 5 of the held-out scenario), a bias repeated in every view
+    that calibrate's intrinsics check took for intrinsics that do not fit; refined in
+    patches straightened through the lens: 0.003 px inwards (0.002 over those 16)."""
+    cap = render_capture(WIDE, Board(10, 7, 0.025), 3, seed=3)
+    radial, radius = [], []
+    for view in cap.views:
+        corners = find_chessboard(view.image, cap.board.target, camera=WIDE)
+        rad, r = _radial_errors(WIDE, corners, view.corners_px)
+        radial.append(rad)
+        radius.append(r)
+    radial, radius = np.concatenate(radial), np.concatenate(radius)
+    assert (radius > 200).sum() > 60
+    assert abs(radial[radius > 200].mean()) < 0.008
+    assert np.abs(radial).max() < 0.1
+
+
+def test_corners_through_a_pinhole_camera_refined_as_they_are():
+    """A lens that bends no line leaves the patches as they are: the same corners as
+    without a camera."""
+    pin = Camera("PINHOLE", 1280, 720, (640.0, 640.0, 643.0, 362.0))
+    view = render_capture(pin, Board(10, 7, 0.025), 1, seed=1).views[0]
+    assert np.array_equal(find_chessboard(view.image, Board(10, 7, 0.025).target, camera=pin),
+                          find_chessboard(view.image, Board(10, 7, 0.025).target))
+
+
 def test_a_grid_whose_last_row_is_the_squares_outer_corners_is_no_board():
     """The X-junction test: the true grid passes; the same grid with its last row moved onto
     the outer corners of the last squares (L-junctions on the white margin) does not."""
