@@ -14,10 +14,23 @@ lens, markers 40-79 px across, seeds 1-2, 4 views each): ``CORNER_REFINE_CONTOUR
 to the thresholded contour's integer pixels; its corners are 1.1 px inside the true ones with
 0.11-0.13 px of scatter along and across the diagonals, which leaves 0.080 px RMS per axis in
 the centres, noise-free or not. From the edge fits: 0.014 px noise-free, 0.021 px with the
-benchmark's blur, noise and JPEG. Each fitted edge lies 0.28 px inside the true one (+-0.01
-px; 0.00 with a linear gamma): the half-light level of a gamma-encoded edge is nearer its black
-side. The same for all four edges, it moves the corners but the centre by 0.005 px RMS
-(0.01 px at most, measured by moving the true edges 0.3 px inwards).
+benchmark's blur, noise and JPEG. Integrated in the gamma-encoded grey, each fitted edge lay
+0.28 px inside the true one (+-0.01 px; 0.00 with a linear gamma): the half-light level of a
+gamma-encoded edge is nearer its black side. The same for all four edges, it moves the corners
+but the centre by 0.005 px RMS (0.01 px at most, measured by moving the true edges 0.3 px
+inwards).
+
+The profiles are integrated in light, the grey decoded as ``(g / 255) ** DECODE_GAMMA`` (2.2,
+as sRGB-like 8-bit images are encoded): blur mixes light, not encoded grey, and the encoding
+raises the little light the blur carries into the black border from the white bits behind it
+(0.5 % of white reads as 9 % grey), by an amount that differs with the bits next to each stretch
+of the border. On small markers that bias is the same in every view of a marker: the held-out
+640x480 plate (markers 17-33 px across, modules of 2.8-5.5 px; seeds 1-3, 30 views) had
+0.049 px RMS per axis in the centres and one marker 0.11 px off on average, integrated in the
+encoded grey (2 passes); 0.025 px and 0.036 px in light (3 passes). Shortening the profile's
+reach (0.3 of a module instead of 0.45, or no 1.5 px floor) did not remove it (0.045-0.053 px
+RMS, 0.09-0.11 px). On gamma-1 renders decoding with 2.2 costs little (0.027 -> 0.031 px RMS,
+per-marker 0.028 -> 0.027 px).
 """
 
 from __future__ import annotations
@@ -32,7 +45,8 @@ FloatArray = NDArray[np.float64]
 EDGE_SPAN = (0.15, 0.85)  # the part of each edge sampled (clear of the corners' blur)
 PROFILE_STEP = 0.25  # px between the samples of a profile across an edge
 MIN_CONTRAST = 20.0  # grey levels between the black and white ends of a usable profile
-PASSES = 2  # line fits, each profiling across the edges the previous one found
+PASSES = 3  # line fits, each profiling across the edges the previous one found
+DECODE_GAMMA = 2.2  # 8-bit grey g is light (g / 255) ** DECODE_GAMMA (sRGB-like encoding)
 
 
 def _lines_meet(a: FloatArray, b: FloatArray) -> FloatArray | None:
@@ -78,7 +92,8 @@ def _edge_points(image: NDArray[np.float32], pixels: FloatArray, normals: FloatA
     half-way crossing of an interpolated profile, the integral of a blurred edge does not
     depend on where the edge falls between pixel centres (the crossing's error varies with
     that phase by +-0.07 px, which along an edge near a pixel row or column tilts its line);
-    any symmetric blur leaves it unchanged. Profiles of too little contrast are skipped."""
+    any symmetric blur leaves it unchanged, in light (``image``, linear in it), not in the
+    gamma-encoded grey. Profiles of less than ``MIN_CONTRAST`` grey levels are skipped."""
     s = np.arange(-reach, reach + 1e-9, PROFILE_STEP)
     at = pixels[:, None, :] + s[None, :, None] * normals[:, None, :]
     grey = cv2.remap(image, at[..., 0].astype(np.float32), at[..., 1].astype(np.float32),
@@ -86,7 +101,10 @@ def _edge_points(image: NDArray[np.float32], pixels: FloatArray, normals: FloatA
     grey = grey.astype(float)
     end = max(2, len(s) // 5)
     dark, light = grey[:, :end].mean(axis=1), grey[:, -end:].mean(axis=1)
-    ok = np.isfinite(grey).all(axis=1) & (light - dark > MIN_CONTRAST)
+    with np.errstate(invalid="ignore"):
+        contrast = 255.0 * ((np.maximum(light, 0.0) / 255.0) ** (1.0 / DECODE_GAMMA)
+                            - (np.maximum(dark, 0.0) / 255.0) ** (1.0 / DECODE_GAMMA))
+    ok = np.isfinite(grey).all(axis=1) & (contrast > MIN_CONTRAST)
     frac = (grey[ok] - dark[ok, None]) / (light - dark)[ok, None]
     # trapezoidal integral of the light fraction over [s_0, s_end]
     lit = PROFILE_STEP * (frac.sum(axis=1) - 0.5 * (frac[:, 0] + frac[:, -1]))
@@ -110,7 +128,9 @@ def refine_marker_outline(gray: NDArray[np.uint8], corners_px: FloatArray, camer
     pad = int(np.ceil(reach)) + 4
     x0, y0 = np.maximum(np.floor(corners_px.min(axis=0)).astype(int) - pad, 0)
     x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int) + pad + 1
-    image = gray[y0:y1, x0:x1].astype(np.float32)
+    # in light: blur spreads light linearly, the gamma encoding does not (see the module)
+    image = (255.0 * (gray[y0:y1, x0:x1].astype(np.float32) / 255.0) ** DECODE_GAMMA
+             ).astype(np.float32)
     origin = np.array([x0, y0], dtype=float)
     for _ in range(PASSES):
         centre = xy.mean(axis=0)

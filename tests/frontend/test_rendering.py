@@ -93,6 +93,32 @@ def test_rendered_aruco_fiducials_are_found_at_their_centres():
         assert np.linalg.norm(uv - view.corners_px[plate.ids.index(pid)]) < 0.5
 
 
+def test_small_fiducials_centres_unbiased():
+    """A 640x480 webcam's plate of markers 17-28 px across (modules of 3-4.5 px, blur,
+    gamma 2.2, noise, JPEG): edge profiles integrated in the gamma-encoded grey, where the
+    light the blur carries from the white bits into the thin black border is raised by the
+    encoding, put a marker's centre 0.13 px off on average over the 4 views (0.053 px RMS
+    per axis over all); integrated in light, 0.021 px at worst (0.021 px RMS)."""
+    webcam = Camera("OPENCV", 640, 480, (560.0, 560.0, 322.0, 238.0, -0.08, 0.06, 0.0004,
+                                         -0.0002))
+    plate = aruco_plate((3, 7, 11, 19, 24, 30), np.array(
+        [[0.05, 0.05], [0.2, 0.06], [0.35, 0.05], [0.06, 0.25], [0.2, 0.24], [0.34, 0.25]]),
+        0.06, (0.4, 0.3))
+    cap = render_capture(webcam, plate, 4, seed=2, scene=Scene(board_fraction=0.35))
+    markers = plate.fiducials["aruco"]["markers"]
+    errors: dict[str, list] = {}
+    for view in cap.views:
+        got = find_aruco_centres_mirrored(view.image, aruco_detector("DICT_4X4_50"), markers,
+                                          webcam)
+        for pid, uv in got.items():
+            errors.setdefault(pid, []).append(uv - view.corners_px[plate.ids.index(pid)])
+    assert len(errors) == 6 and sum(map(len, errors.values())) >= 20
+    per_marker = np.array([np.mean(e, axis=0) for e in errors.values()])
+    every = np.concatenate([np.array(e) for e in errors.values()])
+    assert np.abs(per_marker).max() < 0.05
+    assert np.sqrt(np.mean(every ** 2)) < 0.035
+
+
 def test_a_marker_whose_outline_cannot_be_refined_keeps_the_detectors_centre(monkeypatch):
     """Where the edge fit fails (an edge within a few pixels of the image's border, or too
     faint), the marker keeps the contour corners' centre instead of being dropped."""
