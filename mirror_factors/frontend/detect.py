@@ -194,13 +194,14 @@ def detect_charuco(frames: Iterable[Frame], target: CharucoTarget,
     """ChArUco corners, their ids decoded in the flipped image and their pixels refined over
     the marker-free part of each corner's window (``targets.find_charuco_mirrored``);
     ``estimate_camera``: the intrinsics from the views (Zhang's method); ``camera``: the
-    given one (its size is checked against the frames)."""
+    given one (its size is checked against the frames; the corners are refined through its
+    lens)."""
     warnings: list[str] = []
     points = {f"C{i}": p.tolist() for i, p in enumerate(target.points())}
     found = []
     size: list[tuple[int, int]] = []
     for name, path, gray in _frame_size(frames, size, camera):
-        hit = find_charuco_mirrored(gray, target)
+        hit = find_charuco_mirrored(gray, target, camera=camera)
         if hit is None:
             warnings.append(f"{name}: no mirrored ChArUco board found")
         else:

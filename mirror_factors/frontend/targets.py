@@ -531,13 +531,15 @@ class CharucoTarget:
 
 
 def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget,
-                          refine: bool = True) -> tuple[NDArray[np.intp], FloatArray] | None:
+                          refine: bool = True, camera: Camera | None = None
+                          ) -> tuple[NDArray[np.intp], FloatArray] | None:
     """ChArUco corner ids (k,) and raw pixels (k, 2) of a board seen in a mirror.
 
     The markers are decoded in the horizontally flipped image (a mirror view flipped is a
     direct view); pixel columns are mapped back with ``u -> (width - 1) - u``. With
     ``refine`` (the default) OpenCV's corners are refined over the marker-free pixels of
-    each corner's window (:func:`refine_charuco_corners`).
+    each corner's window (:func:`refine_charuco_corners`; with ``camera``, in windows
+    straightened through its lens).
     """
     detector = cv2.aruco.CharucoDetector(target.board())
     flipped = cv2.flip(gray, 1)
@@ -551,13 +553,15 @@ def find_charuco_mirrored(gray: NDArray[np.uint8], target: CharucoTarget,
     if refine and marker_ids is not None:
         marker_px = np.asarray(marker_corners, dtype=float).reshape(-1, 4, 2)
         marker_px[:, :, 0] = right - marker_px[:, :, 0]
-        px = refine_charuco_corners(gray, target, ids, px, np.ravel(marker_ids), marker_px)
+        px = refine_charuco_corners(gray, target, ids, px, np.ravel(marker_ids), marker_px,
+                                    camera)
     return ids, px
 
 
 def refine_charuco_corners(gray: NDArray[np.uint8], target: CharucoTarget,
                            ids: NDArray[np.intp], pixels: FloatArray,
-                           marker_ids: NDArray[np.intp], marker_px: FloatArray) -> FloatArray:
+                           marker_ids: NDArray[np.intp], marker_px: FloatArray,
+                           camera: Camera | None = None) -> FloatArray:
     """ChArUco corners ``ids`` (k,) at ``pixels`` (k, 2) refined by
     :func:`~mirror_factors.frontend.xcorners.refine_xcorners` over the pixels outside the
     markers (each corner's window located on the board by a homography fitted, around it,
@@ -585,7 +589,7 @@ def refine_charuco_corners(gray: NDArray[np.uint8], target: CharucoTarget,
     anchor_px = np.concatenate([pixels] + [marker_px[j].mean(axis=0, keepdims=True)
                                            for j in known])
     return refine_xcorners(gray, pixels, corner_xy[ids], objects, target.square, anchor_xy,
-                           anchor_px)
+                           anchor_px, camera=camera)
 
 
 def aruco_dictionary(name: str):

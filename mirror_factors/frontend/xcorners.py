@@ -10,7 +10,11 @@ Foerstner and cornerSubPix) is solved over the pixels of the window that lie out
 marker, each marker grown by half its margin inside its square, so that the square edges
 through the corner (and their blur) are kept whole and the markers' edges left out. Which
 pixels those are is found in board coordinates through a homography fitted to the
-neighbouring corners, so perspective and the lens's local distortion are followed.
+neighbouring corners, so perspective and the lens's local distortion are followed. With a
+``camera`` whose lens bends lines, each window is resampled so that the board's edges are
+straight in it (as ``targets.straightened_subpix`` does for a chessboard's corners): over
+lens-curved edges the gradients pull the corner towards the edges' tangents, on their convex
+side (OPENCV k1 = -0.35, f = 640 px: 0.01-0.02 px outwards beyond 200 px from the centre).
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
+from mirror_factors.core.cameras import Camera
 
 FloatArray = NDArray[np.float64]
 
@@ -29,6 +35,47 @@ MAX_SHIFT = 2  # px: a corner refined further than this from its first estimate 
 MIN_ANCHORS = 7  # points a local homography is fitted to, at least
 REACH = (1.5, 2.5)  # squares: the anchors a corner's homography is fitted to (then, wider)
 MARKER_GROW = 0.5  # of a marker's margin inside its square: how far its mask reaches beyond it
+STRAIGHT_BELOW = 1e-3  # px: a window bent less than this by the lens is refined as it is
+
+
+def lens_pixels(camera: Camera, xy: FloatArray) -> FloatArray:
+    """Raw pixels (..., 2) of normalised image points ``xy`` (..., 2) through ``camera``."""
+    flat = np.asarray(xy, dtype=float).reshape(-1, 2)
+    return camera.pixels_from_points(np.column_stack([flat, np.ones(len(flat))])
+                                     ).reshape(np.shape(xy))
+
+
+def local_lens(camera: Camera, c: FloatArray, eps: float = 1e-4
+               ) -> tuple[FloatArray, FloatArray, FloatArray] | None:
+    """The lens about the pixel ``c`` (2,): the normalised point ``x0`` (2,) there, the
+    derivative ``J`` (2, 2) of pixels by normalised coordinates at ``x0`` and its inverse;
+    None off the lens's domain. ``s(p) = c + J (N(p) - x0)`` (``N``: undistortion) takes
+    raw pixels to straightened ones, lines straight and the identity to first order at ``c``;
+    ``W(s) = D(x0 + J^-1 (s - c))`` is its inverse."""
+    x0 = camera.normalized_from_pixels(np.asarray(c, dtype=float).reshape(1, 2))[0]
+    if not np.isfinite(x0).all():
+        return None
+    steps = x0 + np.array([[eps, 0.0], [-eps, 0.0], [0.0, eps], [0.0, -eps]])
+    d = lens_pixels(camera, steps)
+    J = np.column_stack([d[0] - d[1], d[2] - d[3]]) / (2 * eps)
+    if not np.isfinite(J).all() or abs(np.linalg.det(J)) < 1e-12:
+        return None
+    return x0, J, np.linalg.inv(J)
+
+
+def bilinear(image: NDArray[np.float32], x: FloatArray, y: FloatArray) -> FloatArray:
+    """``image`` sampled at (x, y) (any shape) by bilinear interpolation in float64, edges
+    replicated (``cv2.remap`` rounds positions to 1/32 px, a 0.03 px step)."""
+    h, w = image.shape
+    x = np.clip(x, 0.0, w - 1.0)
+    y = np.clip(y, 0.0, h - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.intp), w - 2)
+    y0 = np.minimum(np.floor(y).astype(np.intp), h - 2)
+    fx, fy = x - x0, y - y0
+    img = image.astype(np.float64, copy=False)
+    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
+    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
+    return top * (1 - fy) + bottom * fy
 
 
 def local_homography(anchor_xy: FloatArray, anchor_px: FloatArray, centre: FloatArray,
@@ -97,7 +144,8 @@ def solve_xcorner(uv: FloatArray, gx: FloatArray, gy: FloatArray, keep: NDArray[
 
 def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: FloatArray,
                     markers: FloatArray, square: float, anchor_xy: FloatArray,
-                    anchor_px: FloatArray, mask_markers: bool = True) -> FloatArray:
+                    anchor_px: FloatArray, mask_markers: bool = True,
+                    camera: Camera | None = None) -> FloatArray:
     """X-corners (N, 2) refined over the marker-free pixels of each corner's window.
 
     ``gray``: the image (H, W); ``pixels`` (N, 2): the corners' first estimates (px);
@@ -112,7 +160,9 @@ def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: Floa
     edge stays out while the square edges keep theirs. A corner whose neighbourhood gives no
     homography, whose system is singular, or which would move over ``MAX_SHIFT`` px keeps
     its first estimate. ``mask_markers=False`` solves over the whole window (for
-    comparison: the markers' bias).
+    comparison: the markers' bias). ``camera``: each window straightened through its lens
+    (:func:`local_lens`; the anchors taken into the same straightened pixels, the corner
+    mapped back), unless the lens bends it less than ``STRAIGHT_BELOW`` px.
     """
     height, width = gray.shape
     # the gradients over the corners' bounding box and the windows' reach beyond it
@@ -127,10 +177,17 @@ def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: Floa
     side = markers[:, :, 0].max(axis=1) - markers[:, :, 0].min(axis=1)
     grow = MARKER_GROW * 0.5 * (square - float(np.median(side)))  # board units
     out = np.asarray(pixels, dtype=float).copy()
+    anchor_norm = None if camera is None else camera.normalized_from_pixels(anchor_px)
     for k, p0 in enumerate(out):
-        H = local_homography(anchor_xy, anchor_px, corner_xy[k], REACH[0] * square)
+        lens = None if camera is None else local_lens(camera, p0)
+        board, anchors = anchor_xy, anchor_px
+        if lens is not None:  # the anchors in pixels straightened about p0
+            anchors = p0 + (anchor_norm - lens[0]) @ lens[1].T
+            ok = np.isfinite(anchors).all(axis=1)
+            board, anchors = anchor_xy[ok], anchors[ok]
+        H = local_homography(board, anchors, corner_xy[k], REACH[0] * square)
         if H is None:
-            H = local_homography(anchor_xy, anchor_px, corner_xy[k], REACH[1] * square)
+            H = local_homography(board, anchors, corner_xy[k], REACH[1] * square)
         if H is None:
             continue
         # local spacing: the image of one square's steps from the corner
@@ -151,7 +208,27 @@ def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: Floa
             keep = marker_free(uu.shape, (cu - m, cv - m), H, markers[near], grow).ravel()
         Gx = gx[vv, uu].ravel().astype(float)
         Gy = gy[vv, uu].ravel().astype(float)
+        if lens is not None:  # the window resampled at W(p), one pixel wider for gradients
+            x0, _, inv = lens
+            wv, wu = np.mgrid[cv - m - 1:cv + m + 2, cu - m - 1:cu + m + 2].astype(float)
+            rel = np.stack([wu - p0[0], wv - p0[1]], axis=-1)
+            with np.errstate(all="ignore"):
+                warped = lens_pixels(camera, x0 + rel @ inv.T)
+            bend = np.abs(warped - np.stack([wu, wv], axis=-1)).max()
+            if not np.isfinite(bend):
+                continue
+            if bend >= STRAIGHT_BELOW:
+                patch = bilinear(smooth, warped[..., 0] - u0, warped[..., 1] - v0)
+                Gx = (0.5 * (patch[1:-1, 2:] - patch[1:-1, :-2])).ravel()
+                Gy = (0.5 * (patch[2:, 1:-1] - patch[:-2, 1:-1])).ravel()
+            else:
+                lens = None
         q = solve_xcorner(uv, Gx, Gy, keep, p0, r)
-        if q is not None:
-            out[k] = q
+        if q is None:
+            continue
+        if lens is not None:
+            q = lens_pixels(camera, lens[0] + lens[2] @ (q - p0))
+            if not np.isfinite(q).all():
+                continue
+        out[k] = q
     return out

@@ -93,6 +93,28 @@ def test_rendered_aruco_fiducials_are_found_at_their_centres():
         assert np.linalg.norm(uv - view.corners_px[plate.ids.index(pid)]) < 0.5
 
 
+def test_charuco_corners_through_a_strong_barrel_lens_unbiased():
+    """OPENCV k1 = -0.35, f = 640 px, 7x5 squares: refined over lens-curved edges the
+    ChArUco corners beyond 200 px from the centre lay 0.028 px outwards on average (these 3
+    views; 0.026 over the 16 of seeds 2 and 5 of the held-out scenario); in windows
+    straightened through the lens 0.006 px inwards (0.002 over those 16)."""
+    wide = Camera("OPENCV", 1280, 720, (640.0, 640.0, 643.0, 362.0, -0.35, 0.12, 0.0006,
+                                        -0.0004))
+    board = charuco_board(7, 5, 0.04, 0.028)
+    target = CharucoTarget(7, 5, 0.04, 0.028)
+    cap = render_capture(wide, board, 3, seed=1)
+    radial, radius = [], []
+    for view in cap.views:
+        ids, px = find_charuco_mirrored(view.image, target, camera=wide)
+        truth = view.corners_px[ids]
+        r = truth - np.array(wide.params[2:4])
+        radius.append(np.linalg.norm(r, axis=1))
+        radial.append(np.sum((px - truth) * r, axis=1) / radius[-1])
+    radial, radius = np.concatenate(radial), np.concatenate(radius)
+    assert (radius > 200).sum() > 50
+    assert abs(radial[radius > 200].mean()) < 0.012
+
+
 def test_small_fiducials_centres_unbiased():
     """A 640x480 webcam's plate of markers 17-28 px across (modules of 3-4.5 px, blur,
     gamma 2.2, noise, JPEG): edge profiles integrated in the gamma-encoded grey, where the
