@@ -30,7 +30,7 @@ from initializers.reflected_pnp import reflected_candidates
 from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
 from mirror_factors.frontend.marker_edges import diagonals_meet, refine_marker_outline
-from mirror_factors.frontend.xcorners import refine_xcorners
+from mirror_factors.frontend.xcorners import bilinear, refine_xcorners
 
 FloatArray = NDArray[np.float64]
 MAX_GRID = 200  # inner corners (or squares) per side; beyond, no detector finds the board
@@ -162,21 +162,6 @@ def refine_corners(gray: NDArray[np.uint8], corners: FloatArray, target: Chessbo
 STRAIGHT_BELOW = 1e-3  # px: a patch bent less than this by the lens is refined as it is
 
 
-def _bilinear(image: NDArray[np.float32], x: FloatArray, y: FloatArray) -> FloatArray:
-    """``image`` sampled at (x, y) (any shape) by bilinear interpolation in float64, edges
-    replicated (``cv2.remap`` rounds positions to 1/32 px, a 0.03 px step)."""
-    h, w = image.shape
-    x = np.clip(x, 0.0, w - 1.0)
-    y = np.clip(y, 0.0, h - 1.0)
-    x0 = np.minimum(np.floor(x).astype(np.intp), w - 2)
-    y0 = np.minimum(np.floor(y).astype(np.intp), h - 2)
-    fx, fy = x - x0, y - y0
-    img = image.astype(np.float64, copy=False)
-    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
-    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
-    return top * (1 - fy) + bottom * fy
-
-
 def straightened_subpix(smooth: NDArray[np.float32], corners: FloatArray, win: int,
                         camera: Camera) -> FloatArray:
     """``cv2.cornerSubPix`` (half-window ``win``) of each corner (N, 2) in a patch of
@@ -213,8 +198,11 @@ def straightened_subpix(smooth: NDArray[np.float32], corners: FloatArray, win: i
     jx = (lens(x0 + [eps, 0.0]) - lens(x0 - [eps, 0.0])) / (2 * eps)  # (N, 2): dD/dx
     jy = (lens(x0 + [0.0, eps]) - lens(x0 - [0.0, eps])) / (2 * eps)
     jac = np.stack([jx, jy], axis=-1)  # (N, 2, 2): column k = dD/dx_k
-    with np.errstate(all="ignore"):
-        inv = np.linalg.inv(np.where(np.isfinite(jac), jac, np.nan))
+    det = jac[:, 0, 0] * jac[:, 1, 1] - jac[:, 0, 1] * jac[:, 1, 0]
+    with np.errstate(all="ignore"):  # a corner off the lens's domain: NaN, refined as it is
+        inv = np.stack([np.stack([jac[:, 1, 1], -jac[:, 0, 1]], axis=-1),
+                        np.stack([-jac[:, 1, 0], jac[:, 0, 0]], axis=-1)], axis=1) \
+            / np.where(np.abs(det) > 1e-12, det, np.nan)[:, None, None]
     base = np.round(c)
     o = np.arange(-half, half + 1, dtype=float)
     oy, ox = np.meshgrid(o, o, indexing="ij")
@@ -225,7 +213,7 @@ def straightened_subpix(smooth: NDArray[np.float32], corners: FloatArray, win: i
     bend = np.abs(warped - base[:, None, None, :] - grid[None]).max(axis=(1, 2, 3))
     out = plain.copy()
     for k in np.flatnonzero(np.isfinite(bend) & (bend >= STRAIGHT_BELOW)):
-        patch = _bilinear(smooth, warped[k, ..., 0], warped[k, ..., 1]).astype(np.float32)
+        patch = bilinear(smooth, warped[k, ..., 0], warped[k, ..., 1]).astype(np.float32)
         start = (c[k] - base[k] + half).astype(np.float32).reshape(1, 1, 2)
         q = np.asarray(cv2.cornerSubPix(patch, start, (win, win), (-1, -1), _SUBPIX),
                        dtype=float).reshape(2)
@@ -623,7 +611,8 @@ def find_aruco_centres_mirrored(gray: NDArray[np.uint8], detector,
     the square's centre under the homography a plane's image is in that plane), projected
     back through the lens. On the rendered fiducial plate of ``benchmarks/bench_captures.py``
     (markers 36-79 px across, OPENCV lens, blur, noise, JPEG; seeds 0-9) the centres ``detect``
-    writes are 0.022 px from the truth on average (0.077 px at worst), against 0.099 (0.54)
+    writes are 0.021 px from the truth on average (0.060 px at worst; on a 640x480 plate of
+    markers 17-33 px, seeds 0-5: 0.030 / 0.112 px), against 0.099 (0.54)
     px from the contour-refined corners' diagonals (corners 1.1 px inside the true ones, with
     0.12 px of scatter). A marker whose outline cannot be refined (an edge within a few
     pixels of the image's border, or of too little contrast) keeps the detector's contour
