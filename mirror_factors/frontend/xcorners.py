@@ -142,6 +142,49 @@ def solve_xcorner(uv: FloatArray, gx: FloatArray, gy: FloatArray, keep: NDArray[
     return q
 
 
+def straightened_gradients(smooth: NDArray[np.float32], origin: tuple[int, int],
+                           camera: Camera, lens: tuple[FloatArray, FloatArray, FloatArray],
+                           p0: FloatArray, centre: tuple[int, int], m: int
+                           ) -> tuple[FloatArray, FloatArray] | bool | None:
+    """The gradients (each ((2m+1)^2,), row-major) of the window of half-size ``m`` about the
+    pixel ``centre`` (u, v), resampled at ``W(p)`` (:func:`local_lens` about ``p0``, from
+    ``lens``) in ``smooth`` (whose top-left pixel is ``origin`` (u, v) of the image), by
+    central differences of a window one pixel wider; None when the lens bends it by under
+    ``STRAIGHT_BELOW`` px, False where the lens does not map it."""
+    x0, _, inv = lens
+    cu, cv = centre
+    wv, wu = np.mgrid[cv - m - 1:cv + m + 2, cu - m - 1:cu + m + 2].astype(float)
+    rel = np.stack([wu - p0[0], wv - p0[1]], axis=-1)
+    with np.errstate(all="ignore"):
+        warped = lens_pixels(camera, x0 + rel @ inv.T)
+    bend = np.abs(warped - np.stack([wu, wv], axis=-1)).max()
+    if not np.isfinite(bend):
+        return False
+    if bend < STRAIGHT_BELOW:
+        return None
+    patch = bilinear(smooth, warped[..., 0] - origin[0], warped[..., 1] - origin[1])
+    return ((0.5 * (patch[1:-1, 2:] - patch[1:-1, :-2])).ravel(),
+            (0.5 * (patch[2:, 1:-1] - patch[:-2, 1:-1])).ravel())
+
+
+def _window_frame(camera: Camera | None, p0: FloatArray, anchor_xy: FloatArray,
+                  anchor_px: FloatArray, anchor_norm: FloatArray | None, corner: FloatArray,
+                  square: float):
+    """The lens about ``p0`` (:func:`local_lens`; None without a camera or off its domain)
+    and the corner's local homography (board -> pixels, straightened about ``p0`` where
+    there is a lens; None: no well-spread anchors within ``REACH`` squares)."""
+    lens = None if camera is None else local_lens(camera, p0)
+    board, anchors = anchor_xy, anchor_px
+    if lens is not None:  # the anchors in pixels straightened about p0
+        anchors = p0 + (anchor_norm - lens[0]) @ lens[1].T
+        ok = np.isfinite(anchors).all(axis=1)
+        board, anchors = anchor_xy[ok], anchors[ok]
+    H = local_homography(board, anchors, corner, REACH[0] * square)
+    if H is None:
+        H = local_homography(board, anchors, corner, REACH[1] * square)
+    return lens, H
+
+
 def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: FloatArray,
                     markers: FloatArray, square: float, anchor_xy: FloatArray,
                     anchor_px: FloatArray, mask_markers: bool = True,
@@ -179,15 +222,8 @@ def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: Floa
     out = np.asarray(pixels, dtype=float).copy()
     anchor_norm = None if camera is None else camera.normalized_from_pixels(anchor_px)
     for k, p0 in enumerate(out):
-        lens = None if camera is None else local_lens(camera, p0)
-        board, anchors = anchor_xy, anchor_px
-        if lens is not None:  # the anchors in pixels straightened about p0
-            anchors = p0 + (anchor_norm - lens[0]) @ lens[1].T
-            ok = np.isfinite(anchors).all(axis=1)
-            board, anchors = anchor_xy[ok], anchors[ok]
-        H = local_homography(board, anchors, corner_xy[k], REACH[0] * square)
-        if H is None:
-            H = local_homography(board, anchors, corner_xy[k], REACH[1] * square)
+        lens, H = _window_frame(camera, p0, anchor_xy, anchor_px, anchor_norm, corner_xy[k],
+                                square)
         if H is None:
             continue
         # local spacing: the image of one square's steps from the corner
@@ -208,21 +244,14 @@ def refine_xcorners(gray: NDArray[np.uint8], pixels: FloatArray, corner_xy: Floa
             keep = marker_free(uu.shape, (cu - m, cv - m), H, markers[near], grow).ravel()
         Gx = gx[vv, uu].ravel().astype(float)
         Gy = gy[vv, uu].ravel().astype(float)
-        if lens is not None:  # the window resampled at W(p), one pixel wider for gradients
-            x0, _, inv = lens
-            wv, wu = np.mgrid[cv - m - 1:cv + m + 2, cu - m - 1:cu + m + 2].astype(float)
-            rel = np.stack([wu - p0[0], wv - p0[1]], axis=-1)
-            with np.errstate(all="ignore"):
-                warped = lens_pixels(camera, x0 + rel @ inv.T)
-            bend = np.abs(warped - np.stack([wu, wv], axis=-1)).max()
-            if not np.isfinite(bend):
+        if lens is not None:
+            straight = straightened_gradients(smooth, (u0, v0), camera, lens, p0, (cu, cv), m)
+            if straight is False:  # off the lens's domain
                 continue
-            if bend >= STRAIGHT_BELOW:
-                patch = bilinear(smooth, warped[..., 0] - u0, warped[..., 1] - v0)
-                Gx = (0.5 * (patch[1:-1, 2:] - patch[1:-1, :-2])).ravel()
-                Gy = (0.5 * (patch[2:, 1:-1] - patch[:-2, 1:-1])).ravel()
-            else:
+            if straight is None:  # hardly bent
                 lens = None
+            else:
+                Gx, Gy = straight
         q = solve_xcorner(uv, Gx, Gy, keep, p0, r)
         if q is None:
             continue
