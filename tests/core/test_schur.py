@@ -70,3 +70,40 @@ def test_holding_a_shared_variable_gives_the_others_linear_conditional():
     full = np.linalg.solve(H, g)
     np.testing.assert_allclose(np.concatenate([free_m.ravel(), free_o]), full, rtol=1e-8,
                                atol=1e-12)
+
+
+def test_holding_the_middle_of_three_shared_variables_and_the_response_match_dense():
+    """A random arrow system (5 mirrors; shared variables of 6, 4 and 3 dimensions): holding
+    the middle one keeps the others' layout and gives the dense conditional; the response
+    ``-S_rr^-1 S_rk`` of :meth:`shared_information` is the dense conditional's shared part
+    (the intrinsics sensitivity's linear algebra)."""
+    from mirror_factors.core.schur import ReducedSystem
+
+    rng = np.random.default_rng(0)
+    n_m, dims, keys = 5, [6, 4, 3], [10, 20, 30]
+    system = ReducedSystem.empty(list(range(n_m)), keys, dims)
+    n = 3 * n_m + sum(dims)
+    A = rng.normal(size=(3 * n, n))
+    H, g = A.T @ A, rng.normal(size=n)
+    for i in range(n_m):  # an arrow: no mirror sees another
+        for j in range(n_m):
+            if i != j:
+                H[3 * i:3 * i + 3, 3 * j:3 * j + 3] = 0.0
+        system.H_mm[i] = H[3 * i:3 * i + 3, 3 * i:3 * i + 3]
+        system.H_mo[i] = H[3 * i:3 * i + 3, 3 * n_m:]
+        system.g_m[i] = g[3 * i:3 * i + 3]
+    system.H_oo, system.g_o = H[3 * n_m:, 3 * n_m:].copy(), g[3 * n_m:].copy()
+    d = rng.normal(size=4)
+    held = system.holding({20: d})
+    assert held.keys == [10, 30] and held.dims == [6, 3] and list(held.offsets) == [0, 6]
+    d_m, d_o = held.step()
+    fixed = np.arange(3 * n_m + 6, 3 * n_m + 10)
+    rest = np.setdiff1d(np.arange(n), fixed)
+    dense = np.linalg.solve(H[np.ix_(rest, rest)], g[rest] - H[np.ix_(rest, fixed)] @ d)
+    np.testing.assert_allclose(np.concatenate([d_m.ravel(), d_o]), dense, rtol=1e-9,
+                               atol=1e-12)
+    S, k = system.shared_information(), system.slice_of(20)
+    r = np.r_[0:k.start, k.stop:len(S)]
+    response = -np.linalg.solve(S[np.ix_(r, r)], S[r, k])
+    conditional = -np.linalg.solve(H[np.ix_(rest, rest)], H[np.ix_(rest, fixed)])
+    np.testing.assert_allclose(response, conditional[3 * n_m:], rtol=1e-9, atol=1e-12)
