@@ -152,6 +152,12 @@ def test_a_folder_names_frames_of_one_stem_apart_and_skips_unreadable_files(tmp_
     assert source.warnings == [f"{tmp_path / 'b.png'}: not a readable image, skipped"]
 
 
+def _sigint_default() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start_on_folder(replay, folder, out, *extra):
     import subprocess
     import sys
@@ -159,8 +165,12 @@ def _start_on_folder(replay, folder, out, *extra):
 
     args = live_args(replay, out, "--target-deg", "0.001", *extra)
     args[1] = str(folder)
+    # Ctrl-C (SIGINT) as a terminal sends it: a suite run as a background job (`cmd &` in a
+    # script, nohup) has SIGINT ignored, inherited, and Python then never raises
+    # KeyboardInterrupt: the command ran on until the watchdog
     proc = subprocess.Popen([sys.executable, "-m", "mirror_factors.apps.cli", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_sigint_default)
     watchdog = threading.Timer(240, proc.kill)  # a hang fails the test, not the suite
     watchdog.daemon = True
     watchdog.start()
