@@ -739,11 +739,11 @@ def intrinsics_sensitivity(problem: Problem, values: gtsam.Values, covariance: F
     if problem.unknown_index:
         return None
     found = _intrinsics_response(problem, values)
+    if found is None:
+        return None
     try:
         info = np.linalg.inv(covariance)
     except np.linalg.LinAlgError:
-        return None
-    if found is None:
         return None
     model, pose, own = found
     S = tangent_to_camera_frame(values.atPose3(X(0))) @ pose  # camera frame, per unit step

@@ -203,8 +203,7 @@ class ReducedSystem:
         cov = _solve_scaled(S, np.eye(len(S)), "the shared variables")
         out = {}
         for k in keys:
-            i = self.keys.index(int(k))
-            sl = slice(self.offsets[i], self.offsets[i] + self.dims[i])
+            sl = self.slice_of(k)
             out[int(k)] = 0.5 * (cov[sl, sl] + cov[sl, sl].T)
         return out
 

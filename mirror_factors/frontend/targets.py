@@ -21,6 +21,7 @@ A mirror flips handedness, which breaks the usual detectors in two ways, handled
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 
 import cv2
 import numpy as np
@@ -30,7 +31,12 @@ from initializers.reflected_pnp import reflected_candidates
 from mirror_factors.core.cameras import Camera
 from mirror_factors.errors import InputError
 from mirror_factors.frontend.marker_edges import diagonals_meet, refine_marker_outline
-from mirror_factors.frontend.xcorners import bilinear, refine_xcorners
+from mirror_factors.frontend.xcorners import (
+    STRAIGHT_BELOW,
+    bilinear,
+    lens_pixels,
+    refine_xcorners,
+)
 
 FloatArray = NDArray[np.float64]
 MAX_GRID = 200  # inner corners (or squares) per side; beyond, no detector finds the board
@@ -159,9 +165,6 @@ def refine_corners(gray: NDArray[np.uint8], corners: FloatArray, target: Chessbo
     return np.asarray(out, dtype=float).reshape(-1, 2)
 
 
-STRAIGHT_BELOW = 1e-3  # px: a patch bent less than this by the lens is refined as it is
-
-
 def straightened_subpix(smooth: NDArray[np.float32], corners: FloatArray, win: int,
                         camera: Camera) -> FloatArray:
     """``cv2.cornerSubPix`` (half-window ``win``) of each corner (N, 2) in a patch of
@@ -189,12 +192,7 @@ def straightened_subpix(smooth: NDArray[np.float32], corners: FloatArray, win: i
     half = win + 3  # the window, the gradients' pixel and room for the corner to move
     x0 = camera.normalized_from_pixels(c)
     eps = 1e-4
-
-    def lens(xy: FloatArray) -> FloatArray:
-        flat = xy.reshape(-1, 2)
-        return camera.pixels_from_points(np.column_stack([flat, np.ones(len(flat))])
-                                         ).reshape(xy.shape)
-
+    lens = partial(lens_pixels, camera)  # normalised points (..., 2) -> raw pixels
     jx = (lens(x0 + [eps, 0.0]) - lens(x0 - [eps, 0.0])) / (2 * eps)  # (N, 2): dD/dx
     jy = (lens(x0 + [0.0, eps]) - lens(x0 - [0.0, eps])) / (2 * eps)
     jac = np.stack([jx, jy], axis=-1)  # (N, 2, 2): column k = dD/dx_k

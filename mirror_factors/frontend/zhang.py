@@ -118,18 +118,15 @@ def intrinsics_from_mirror_views(points_in_base: Sequence[FloatArray],
 def _fisheye(obj: list[NDArray[np.float32]], views: Sequence[FloatArray], width: int,
              height: int, K0: FloatArray) -> tuple[Camera, float, list[str]] | None:
     """The mirror views fitted by ``cv2.fisheye.calibrate`` from the pinhole fit's camera
-    matrix ``K0``: the camera, its RMS (px) and the terms held (as many as the pinhole fit
-    holds: k4 always, k3 with fewer than 5 views, k2 with fewer than 4); None where OpenCV's
-    fit fails or gives no valid camera (a focal length diverged)."""
+    matrix ``K0`` (``FISHEYE_VIEWS`` views or more): the camera, its RMS (px) and the terms
+    held (as many as the pinhole fit holds: k4 always, k3 with fewer than 5 views); None
+    where OpenCV's fit fails or gives no valid camera (a focal length diverged)."""
     flags = (cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
              | cv2.fisheye.CALIB_USE_INTRINSIC_GUESS | cv2.fisheye.CALIB_FIX_K4)
     fixed = ["k4 (the fisheye fit)"]
     if len(views) < 5:
         flags |= cv2.fisheye.CALIB_FIX_K3
         fixed.append(f"k3 = 0 ({len(views)} views)")
-    if len(views) < 4:
-        flags |= cv2.fisheye.CALIB_FIX_K2
-        fixed.append(f"k2 = 0 ({len(views)} views)")
     pts = [o.astype(np.float64).reshape(-1, 1, 3) for o in obj]
     uv = [np.asarray(v, dtype=np.float64).reshape(-1, 1, 2) for v in views]
     try:
